@@ -1,0 +1,39 @@
+"""`lrstereo`: the library's jobs from the command line, without DVC.
+
+Each subcommand lives in its own module under `pipeline/commands/` with two functions:
+`add_arguments(parser)` and `run(args)`. This file only lists them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> one-line help; the module is pipeline.commands.<name>
+COMMANDS = {
+    "synth": "render the embedded synthetic driving-stereo benchmark (KITTI 2015 layout)",
+    "stats": "pixel statistics of a dataset: fg/bg x near/far shares (paper Table 1)",
+    "evaluate": "evaluate a folder of predicted disparity PNGs against KITTI-layout ground truth",
+    "predict": "predict disparity (and depth, point cloud) for one stereo pair",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lrstereo", description=__doc__.splitlines()[0])
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, help_text in COMMANDS.items():
+        module = importlib.import_module(f"pipeline.commands.{name}")
+        sub = subparsers.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(sub)
+        sub.set_defaults(run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.run(args) or 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,5 @@
+"""Dataset readers (one per layout), the sample type, split lists and the synthetic renderer."""
+
+from pipeline.datasets.sample import StereoSample
+
+__all__ = ["StereoSample"]

@@ -1,0 +1,212 @@
+"""File formats: images, disparity PNGs, PFM, calibration files.
+
+Every reader raises `DataFormatError` naming the file and what is wrong with it, so a user with
+a broken dataset sees which file to fix.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.geometry import StereoCalibration
+
+# Disparity PNGs store uint16 values: disparity = value / scale, 0 = no ground truth.
+KITTI_DISPARITY_SCALE = 256.0  # KITTI 2012/2015, DrivingStereo half resolution
+DRIVINGSTEREO_FULL_DISPARITY_SCALE = 128.0  # DrivingStereo full resolution
+
+# Projection-matrix keys of the left and right rectified cameras, per calibration format.
+CALIB_KEYS = {
+    "kitti2015": ("P_rect_02", "P_rect_03"),
+    "kitti2012": ("P2", "P3"),
+    "drivingstereo": ("P_rect_101", "P_rect_103"),
+}
+
+
+class DataFormatError(ValueError):
+    """A dataset file is missing, unreadable or not in the expected format."""
+
+    def __init__(self, path, problem: str):
+        self.path = Path(path)
+        super().__init__(f"{path}: {problem}")
+
+
+def _require_file(path) -> Path:
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(path, "file not found")
+    return path
+
+
+# --- images ---------------------------------------------------------------------------------
+
+def read_image(path) -> np.ndarray:
+    """An 8-bit colour image as H x W x 3 uint8, RGB order."""
+    path = _require_file(path)
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise DataFormatError(path, "not a readable image (corrupt or unknown format)")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def write_image(path, rgb: np.ndarray) -> None:
+    """Write an H x W x 3 uint8 RGB image (PNG gives byte-identical files for equal input)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)):
+        raise DataFormatError(path, "could not write image")
+
+
+def read_label_png(path) -> np.ndarray:
+    """A single-channel label image (e.g. KITTI obj_map) as stored: uint8 or uint16."""
+    path = _require_file(path)
+    labels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if labels is None:
+        raise DataFormatError(path, "not a readable PNG")
+    if labels.ndim != 2:
+        raise DataFormatError(path, f"expected a single-channel label image, got shape {labels.shape}")
+    return labels
+
+
+def write_label_png(path, labels: np.ndarray) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if labels.dtype not in (np.uint8, np.uint16):
+        raise ValueError(f"label image must be uint8 or uint16, got {labels.dtype}")
+    if not cv2.imwrite(str(path), labels):
+        raise DataFormatError(path, "could not write label PNG")
+
+
+# --- disparity PNGs -------------------------------------------------------------------------
+
+def read_disparity_png(path, scale: float = KITTI_DISPARITY_SCALE) -> np.ndarray:
+    """Disparity in px as float32 H x W; 0 where the file has no ground truth."""
+    path = _require_file(path)
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise DataFormatError(path, "not a readable PNG")
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        raise DataFormatError(
+            path, f"disparity PNG must be single-channel uint16, got {raw.dtype} with shape {raw.shape}"
+        )
+    return raw.astype(np.float32) / scale
+
+
+def write_disparity_png(path, disparity: np.ndarray, scale: float = KITTI_DISPARITY_SCALE) -> None:
+    """Write disparity (px) as uint16 * scale; non-finite or <= 0 values become 0 (invalid)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    disparity = np.asarray(disparity, dtype=np.float64)
+    disparity = np.where(np.isfinite(disparity) & (disparity > 0), disparity, 0.0)
+    raw = np.clip(np.round(disparity * scale), 0, np.iinfo(np.uint16).max).astype(np.uint16)
+    if not cv2.imwrite(str(path), raw):
+        raise DataFormatError(path, "could not write disparity PNG")
+
+
+# --- PFM (Scene Flow) -----------------------------------------------------------------------
+
+def read_pfm(path) -> np.ndarray:
+    """A PFM image as float32, H x W ('Pf') or H x W x 3 ('PF'), rows top-down.
+
+    PFM stores rows bottom-up; a negative scale means little-endian floats.
+    """
+    path = _require_file(path)
+    with open(path, "rb") as handle:
+        header = handle.readline().rstrip()
+        if header not in (b"PF", b"Pf"):
+            raise DataFormatError(path, f"not a PFM file (header {header[:8]!r})")
+        channels = 3 if header == b"PF" else 1
+        size = re.fullmatch(rb"\s*(\d+)\s+(\d+)\s*", handle.readline())
+        if size is None:
+            raise DataFormatError(path, "malformed PFM size line")
+        width, height = int(size.group(1)), int(size.group(2))
+        try:
+            scale = float(handle.readline().strip())
+        except ValueError:
+            raise DataFormatError(path, "malformed PFM scale line") from None
+        dtype = "<f4" if scale < 0 else ">f4"
+        data = np.frombuffer(handle.read(), dtype=dtype)
+    expected = width * height * channels
+    if data.size != expected:
+        raise DataFormatError(path, f"PFM holds {data.size} values, header says {expected}")
+    shape = (height, width, channels) if channels == 3 else (height, width)
+    return np.flipud(data.reshape(shape)).astype(np.float32)
+
+
+def write_pfm(path, image: np.ndarray, little_endian: bool = True) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    image = np.asarray(image, dtype=np.float32)
+    if image.ndim == 2:
+        header = b"Pf"
+    elif image.ndim == 3 and image.shape[2] == 3:
+        header = b"PF"
+    else:
+        raise ValueError(f"PFM holds H x W or H x W x 3 arrays, got shape {image.shape}")
+    height, width = image.shape[:2]
+    dtype = "<f4" if little_endian else ">f4"
+    scale = -1.0 if little_endian else 1.0
+    with open(path, "wb") as handle:
+        handle.write(header + b"\n" + f"{width} {height}\n{scale}\n".encode())
+        handle.write(np.flipud(image).astype(dtype).tobytes())
+
+
+# --- calibration ----------------------------------------------------------------------------
+
+def read_calib_matrices(path) -> dict[str, np.ndarray]:
+    """All `KEY: v1 v2 ...` lines of a KITTI-style calibration file as flat float arrays."""
+    path = _require_file(path)
+    matrices = {}
+    for line in path.read_text().splitlines():
+        key, sep, values = line.partition(":")
+        if not sep:
+            continue
+        try:
+            matrices[key.strip()] = np.array([float(v) for v in values.split()])
+        except ValueError:
+            continue  # non-numeric entries such as calib_time
+    return matrices
+
+
+def read_calibration(path, left_key: str, right_key: str) -> StereoCalibration:
+    """Focal length and baseline from the left/right rectified 3x4 projection matrices.
+
+    f = P_left[0, 0]; B = (P_left[0, 3] - P_right[0, 3]) / f (P[0, 3] = -f * t_x).
+    """
+    matrices = read_calib_matrices(path)
+    projections = []
+    for key in (left_key, right_key):
+        if key not in matrices:
+            raise DataFormatError(path, f"calibration key '{key}' not found (have: {sorted(matrices)})")
+        if matrices[key].size != 12:
+            raise DataFormatError(path, f"'{key}' has {matrices[key].size} values, expected 12 (3x4)")
+        projections.append(matrices[key].reshape(3, 4))
+    left, right = projections
+    focal = float(left[0, 0])
+    if focal <= 0:
+        raise DataFormatError(path, f"'{left_key}' has a non-positive focal length {focal}")
+    baseline = float((left[0, 3] - right[0, 3]) / focal)
+    if baseline <= 0:
+        raise DataFormatError(path, f"baseline from '{left_key}'/'{right_key}' is {baseline}, expected > 0")
+    return StereoCalibration(focal=focal, baseline=baseline)
+
+
+def write_calibration(path, calibration: StereoCalibration, left_key: str, right_key: str,
+                      cx: float, cy: float) -> None:
+    """Write a KITTI-style calibration file with the rectified left/right projection matrices."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    f = calibration.focal
+
+    def projection(tx: float) -> str:
+        values = [f, 0.0, cx, tx, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+        return " ".join(f"{v:.12e}" for v in values)
+
+    path.write_text(
+        f"{left_key}: {projection(0.0)}\n{right_key}: {projection(-f * calibration.baseline)}\n"
+    )
+
+

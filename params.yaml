@@ -1,0 +1,93 @@
+# Every run of the pipeline is defined by this file. Defaults: the embedded synthetic benchmark,
+# sized so `dvc repro` on a fresh clone finishes in about 15 minutes on a 2-core CPU.
+# The paper's recipe on real data and GPUs: see README, "The paper's recipe".
+
+# Which data each training phase reads. Each entry is a dataset the masks stage caches
+# masks for (masks@pretrain, masks@finetune). kind: kitti2015 | kitti2012 | drivingstereo | sceneflow.
+data:
+  pretrain:
+    kind: kitti2015            # the synthetic benchmark is written in KITTI 2015's layout
+    root: data/synth/pretrain
+    train_split: null          # null: every image of the root
+    options: {}                # reader options, e.g. {resolution: half} for drivingstereo
+  finetune:
+    kind: kitti2015
+    root: data/synth/kitti
+    train_split: data/splits/kitti2015_train.txt
+    val_split: data/splits/kitti2015_val.txt
+    options: {}
+
+# The embedded benchmark (stage synth), written in KITTI 2015's layout: a large set to pretrain
+# on (as the paper pretrains on DrivingStereo) and a KITTI-like set of 200 pairs split 160/40.
+# f * B = 389 px*m as KITTI's: 80 m is 4.9 px of disparity. Sets differ by seed.
+synth:
+  height: 128
+  width: 416
+  focal: 360.0
+  baseline: 1.08
+  camera_height: 1.65
+  sparse: false                # true: LiDAR-like scan lines instead of dense ground truth
+  workers: 2                   # render processes; output bytes do not depend on it
+  pretrain: {images: 400, seed: 1}
+  finetune: {images: 200, seed: 2}
+
+# The Mask R-CNN whose masks split the depth loss into fg/bg (stage detector).
+detector:
+  weights: train               # train (from scratch on synth annotations) | coco | path/to/checkpoint.pth
+  arch: light                  # light | resnet50_fpn | resnet50_fpn_v2
+  epochs: 6
+  batch_size: 4
+  lr: 0.01
+  seed: 0
+
+# Running the detector over every left image (stages masks@<dataset>).
+masks:
+  classes: [car, truck, van, bus, bicycle, motorcycle]
+  score_threshold: 0.5
+  mask_threshold: 0.5
+  batch_size: 8
+
+model:
+  maxdisp: 128                 # paper: 192
+  width: 8                     # feature channels; 32 is the original PSMNet (paper: 32)
+  num_hourglasses: 1           # 3 is the original stacked hourglass (paper: 3)
+  variant: stackhourglass      # stackhourglass | basic
+  align_corners: false         # true for checkpoints trained under PyTorch < 0.4.1
+
+# L = L_disp + beta * (lambda * L_fg + (1 - lambda) * L_bg)
+loss:
+  variant: disp+fgbg           # disp | depth | disp+depth | disp+fgbg
+  lambda: 0.6
+  beta: 1.0
+  depth_min: 1.0               # m; pixels of true depth outside [min, max] are left out of L_depth
+  depth_max: 80.0
+  output_weights: [0.5, 0.7, 1.0]
+
+pretrain:
+  epochs: 4
+  lr: 0.001
+  milestones: []
+  batch_size: 4
+  crop: [64, 256]              # paper: [256, 512]
+  seed: 0
+  workers: 2
+  steps_per_epoch: null
+
+finetune:
+  epochs: 8
+  lr: 0.001
+  milestones: [6]
+  batch_size: 4
+  crop: [64, 256]              # paper: [256, 512]
+  seed: 0
+  workers: 2
+  steps_per_epoch: null
+
+eval:
+  depth_edges: [0, 10, 20, 30, 40, 50, 60, 70, 80]
+  occluded: true               # true: disp_occ_0 (all pixels); false: disp_noc_0
+  visualisations: 3
+
+runtime:
+  device: auto                 # auto | cpu | cuda
+  amp: true                    # mixed precision on CUDA only; the CPU runs in float32

@@ -1,0 +1,49 @@
+"""`lrstereo synth`: render the embedded synthetic driving-stereo benchmark (KITTI 2015 layout).
+
+    lrstereo synth --out DIR --num N --seed S [--height H --width W --focal F --baseline B
+                   --camera-height M --sparse --sparse-density D --workers K]
+
+DIR receives image_2/, image_3/, disp_occ_0/, disp_noc_0/, obj_map/, calib_cam_to_cam/ and
+annotations/, and reads back with `make_reader("kitti2015", DIR)`.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pipeline.datasets.synthetic import SynthConfig, render_dataset
+
+_DEFAULTS = SynthConfig()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, type=Path, help="folder to write the benchmark into")
+    parser.add_argument("--num", type=int, default=_DEFAULTS.num_images,
+                        help=f"number of stereo pairs (default {_DEFAULTS.num_images})")
+    parser.add_argument("--seed", type=int, default=_DEFAULTS.seed,
+                        help=f"random seed; pair i depends on (seed, i) only (default {_DEFAULTS.seed})")
+    parser.add_argument("--height", type=int, default=_DEFAULTS.height, help="image height in px")
+    parser.add_argument("--width", type=int, default=_DEFAULTS.width, help="image width in px")
+    parser.add_argument("--focal", type=float, default=_DEFAULTS.focal, help="focal length in px")
+    parser.add_argument("--baseline", type=float, default=_DEFAULTS.baseline, help="baseline in m")
+    parser.add_argument("--camera-height", type=float, default=_DEFAULTS.camera_height,
+                        help="camera height above the road in m")
+    parser.add_argument("--sparse", action="store_true",
+                        help="ground truth on LiDAR-like scan lines only (default: dense)")
+    parser.add_argument("--sparse-density", type=float, default=_DEFAULTS.sparse_density,
+                        help="share of image rows with a scan line when --sparse")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="render in this many processes (same files for any number)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    config = SynthConfig(
+        num_images=args.num, seed=args.seed, height=args.height, width=args.width,
+        focal=args.focal, baseline=args.baseline, camera_height=args.camera_height,
+        sparse=args.sparse, sparse_density=args.sparse_density,
+    )
+    ids = render_dataset(args.out, config, progress=not args.quiet, workers=args.workers)
+    print(f"wrote {len(ids)} stereo pairs to {args.out} (f * B = {config.focal * config.baseline:g} px*m)")
+    return 0

@@ -1,0 +1,87 @@
+"""Split list files: one image id per line, `#` starts a comment.
+
+The KITTI 2015 160/40 train/validation split ships as explicit files in `data/splits/`
+(`kitti2015_train.txt`, `kitti2015_val.txt`). PSMNet sliced an unsorted directory listing, so
+its split cannot be reproduced; ours is a fixed, documented hold-out (see the files' headers).
+`split_path(name)` is the one place that knows where these files live.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from pipeline.io import DataFormatError
+
+# data/splits/ of the repository (pipeline/datasets/splits.py -> repository root is 3 levels up).
+# The package is installed editable, so this resolves inside the checkout.
+SPLITS_DIR = Path(__file__).resolve().parents[2] / "data" / "splits"
+
+# The KITTI 2015 hold-out, by frame number: train 000000..000159, validation 000160..000199.
+KITTI2015_NUM_TRAIN = 160
+KITTI2015_NUM_IMAGES = 200
+
+
+def split_path(name: str) -> Path:
+    """Repository path of a shipped split list, e.g. `split_path("kitti2015_val")`."""
+    path = SPLITS_DIR / f"{name}.txt"
+    if not path.is_file():
+        shipped = sorted(p.stem for p in SPLITS_DIR.glob("*.txt"))
+        raise DataFormatError(path, f"no such split list; shipped lists: {shipped}")
+    return path
+
+
+def read_split(path) -> list[str]:
+    """The image ids of a split file, in file order; blank lines and `#` comments skipped."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(path, "split file not found")
+    ids = []
+    seen = set()
+    for line_number, line in enumerate(path.read_text().splitlines(), start=1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        if len(text.split()) != 1:
+            raise DataFormatError(path, f"line {line_number}: expected one image id, got {text!r}")
+        if text in seen:
+            raise DataFormatError(path, f"line {line_number}: image id {text!r} listed twice")
+        seen.add(text)
+        ids.append(text)
+    return ids
+
+
+def write_split(path, ids: Sequence[str], header: str = "") -> None:
+    """Write ids one per line; each line of `header` becomes a `# ` comment line on top."""
+    path = Path(path)
+    for image_id in ids:
+        if not image_id or len(image_id.split()) != 1 or "#" in image_id:
+            raise ValueError(f"image id {image_id!r} cannot be written to a split file")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    comment = "".join(f"# {line}".rstrip() + "\n" for line in header.splitlines())
+    path.write_text(comment + "".join(f"{image_id}\n" for image_id in ids))
+
+
+def kitti2015_split_ids() -> tuple[list[str], list[str]]:
+    """The KITTI 2015 hold-out as (train ids, validation ids), built from frame numbers."""
+    ids = [f"{frame:06d}_10" for frame in range(KITTI2015_NUM_IMAGES)]
+    return ids[:KITTI2015_NUM_TRAIN], ids[KITTI2015_NUM_TRAIN:]
+
+
+KITTI2015_SPLIT_HEADER = """\
+KITTI 2015 stereo training set (200 image pairs, frames *_10), {part} part of a 160/40 hold-out.
+How it was chosen: a fixed rule, not a random draw. Frames 000000_10..000159_10 are training,
+000160_10..000199_10 are validation (sorted by frame number, the last 40 held out).
+PSMNet's own split sliced an unsorted directory listing and cannot be reproduced.
+Written by pipeline.datasets.splits.kitti2015_split_ids / write_split; do not edit by hand."""
+
+
+def write_kitti2015_splits(directory=SPLITS_DIR) -> tuple[Path, Path]:
+    """(Re)write kitti2015_train.txt and kitti2015_val.txt; returns their paths."""
+    directory = Path(directory)
+    train_ids, val_ids = kitti2015_split_ids()
+    train_path = directory / "kitti2015_train.txt"
+    val_path = directory / "kitti2015_val.txt"
+    write_split(train_path, train_ids, KITTI2015_SPLIT_HEADER.format(part="training"))
+    write_split(val_path, val_ids, KITTI2015_SPLIT_HEADER.format(part="validation"))
+    return train_path, val_path

@@ -1,0 +1,164 @@
+"""Training checkpoints: atomic writes, RNG states, and the fingerprint of the run's settings.
+
+`checkpoint.pt` (written after every epoch) holds everything needed to continue a run exactly
+where the last finished epoch left it: model, optimizer, scheduler and AMP scaler states, the
+RNG states of torch, numpy and random, the epoch and step counters, and a fingerprint of the
+settings. A checkpoint whose fingerprint differs from the current settings is refused, naming
+the settings that differ, rather than silently resumed.
+
+`model.pt` (written once, at the end) holds {"state_dict", "model_config"}: the format
+pipeline.models.checkpoint.load_psmnet_checkpoint reads, plus what is needed to rebuild the model.
+
+Both load with torch.load(weights_only=True): only tensors and plain Python values are stored.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import random
+from pathlib import Path
+
+import numpy as np
+import torch
+
+CHECKPOINT_NAME = "checkpoint.pt"
+MODEL_NAME = "model.pt"
+SUMMARY_NAME = "train_summary.json"
+
+# TrainConfig fields that do not change the weights a run produces (how fast or where it runs,
+# how often it logs) or that may grow on resume (epochs: continue a finished run for longer).
+FINGERPRINT_EXCLUDED_TRAIN_FIELDS = ("epochs", "workers", "device", "log_every")
+
+
+class CheckpointMismatchError(RuntimeError):
+    """A checkpoint in the work dir was written with other settings than the current run's."""
+
+
+def config_dict(config) -> dict:
+    """A dataclass config as a plain, JSON-serialisable dict (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def file_sha256(path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def run_settings(model_config, train_config, loss_config, dataset_size: int,
+                 init_weights=None) -> dict:
+    """The settings that determine a run's weights, as a flat {"section.key": value} dict."""
+    train = config_dict(train_config)
+    for name in FINGERPRINT_EXCLUDED_TRAIN_FIELDS:
+        train.pop(name, None)
+    settings = {f"model.{k}": v for k, v in config_dict(model_config).items()}
+    settings.update({f"train.{k}": v for k, v in train.items()})
+    settings.update({f"loss.{k}": v for k, v in config_dict(loss_config).items()})
+    settings["data.size"] = int(dataset_size)
+    settings["init_weights.sha256"] = None if init_weights is None else file_sha256(init_weights)
+    return settings
+
+
+def fingerprint(settings: dict) -> str:
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
+
+
+def check_settings(path, stored: dict, current: dict) -> None:
+    """Raise CheckpointMismatchError naming the keys where a checkpoint's settings differ."""
+    if fingerprint(stored) == fingerprint(current):
+        return
+    differing = sorted(key for key in set(stored) | set(current) if stored.get(key) != current.get(key))
+    details = ", ".join(f"{key}: {stored.get(key)!r} -> {current.get(key)!r}" for key in differing)
+    raise CheckpointMismatchError(
+        f"{path} was written by a run with other settings ({details}). Delete {path} to train "
+        "afresh with the new settings, or restore the old settings to resume it."
+    )
+
+
+# --- RNG states -----------------------------------------------------------------------------
+
+def rng_states() -> dict:
+    """The RNG states of torch (CPU and every CUDA device), numpy and random, weights_only-safe."""
+    kind, keys, position, has_gauss, cached_gaussian = np.random.get_state()
+    states = {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "kind": kind,
+            "keys": torch.from_numpy(keys.astype(np.int64)),
+            "position": int(position),
+            "has_gauss": int(has_gauss),
+            "cached_gaussian": float(cached_gaussian),
+        },
+        "random": random.getstate(),
+    }
+    if torch.cuda.is_available():
+        states["cuda"] = torch.cuda.get_rng_state_all()
+    return states
+
+
+def restore_rng_states(states: dict) -> None:
+    torch.set_rng_state(states["torch"])
+    numpy_state = states["numpy"]
+    np.random.set_state((
+        numpy_state["kind"],
+        numpy_state["keys"].numpy().astype(np.uint32),
+        numpy_state["position"],
+        numpy_state["has_gauss"],
+        numpy_state["cached_gaussian"],
+    ))
+    version, internal, gauss_next = states["random"]
+    random.setstate((version, tuple(internal), gauss_next))
+    if "cuda" in states and torch.cuda.is_available():
+        cuda_states = states["cuda"][: torch.cuda.device_count()]
+        torch.cuda.set_rng_state_all(cuda_states)
+
+
+# --- files ----------------------------------------------------------------------------------
+
+def atomic_torch_save(obj, path) -> None:
+    """torch.save to a temporary file in the same folder, then rename it over `path`: a run
+    killed while saving leaves the previous file intact, never a truncated one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp")
+    with open(temporary, "wb") as handle:
+        torch.save(obj, handle)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(temporary, path)
+
+
+def load_training_checkpoint(path) -> dict:
+    """A checkpoint.pt as a dict (tensors on the CPU); a clear error if it cannot be read."""
+    path = Path(path)
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # a truncated or foreign file: say which and what to do
+        raise CheckpointMismatchError(
+            f"{path} is not a readable training checkpoint ({error}); delete it to train afresh"
+        ) from error
+
+
+def save_model(path, state_dict: dict, model_config) -> None:
+    """The final weights: {"state_dict": ..., "model_config": {...}} (load_psmnet_checkpoint)."""
+    cpu_state = {key: value.detach().cpu() for key, value in state_dict.items()}
+    atomic_torch_save({"state_dict": cpu_state, "model_config": config_dict(model_config)}, path)
+
+
+def read_model_config(path) -> dict:
+    """The model_config dict stored in a model.pt written by `save_model`."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: model checkpoint not found (train one, or fix the path)")
+    saved = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(saved, dict) or "model_config" not in saved:
+        raise ValueError(
+            f"{path} holds no 'model_config': it is not a model.pt written by the trainer. "
+            "Give the model settings explicitly (pipeline.engine.config.ModelConfig) instead."
+        )
+    return saved["model_config"]

@@ -1,0 +1,98 @@
+"""Configs of a training run: the model to build and the optimisation recipe."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+DEVICE_CHOICES = ("auto", "cpu", "cuda")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The PSMNet to build (pipeline.models.PSMNet's arguments); saved inside model.pt."""
+
+    maxdisp: int = 192
+    width: int = 32
+    num_hourglasses: int = 3
+    variant: str = "stackhourglass"
+    align_corners: bool = False
+
+
+def build_model(config: ModelConfig) -> torch.nn.Module:
+    """A freshly initialised PSMNet (on the CPU) for `config`."""
+    from pipeline.models import PSMNet  # here, so that importing configs stays light
+
+    return PSMNet(
+        maxdisp=config.maxdisp,
+        width=config.width,
+        num_hourglasses=config.num_hourglasses,
+        variant=config.variant,
+        align_corners=config.align_corners,
+    )
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The optimisation recipe of one training phase (pretrain or finetune).
+
+    epochs: passes over the dataset. lr: Adam's learning rate, multiplied by gamma at each
+    epoch in milestones (PSMNet's KITTI finetune: 1e-3, then 1e-4 after epoch 200).
+    batch_size: the GLOBAL batch; with DDP each of the N processes takes batch_size / N.
+    crop: (h, w) of the random training crop; the caller builds the dataset with it, the
+    trainer records it in the checkpoint fingerprint. steps_per_epoch: an optional cap of
+    optimizer steps per epoch (None: the whole dataset). workers: DataLoader processes.
+    device: "auto" (CUDA when available), "cpu" or "cuda". amp: mixed precision, on CUDA only.
+    log_every: DVCLive and progress-bar logging every this many steps.
+    """
+
+    epochs: int = 10
+    lr: float = 1e-3
+    milestones: tuple[int, ...] = ()
+    gamma: float = 0.1
+    batch_size: int = 12
+    crop: tuple[int, int] = (256, 512)
+    seed: int = 0
+    workers: int = 0
+    device: str = "auto"
+    amp: bool = False
+    steps_per_epoch: int | None = None
+    log_every: int = 10
+
+    def __post_init__(self):
+        # frozen dataclass: normalise lists from params.yaml to tuples
+        object.__setattr__(self, "milestones", tuple(int(m) for m in self.milestones))
+        object.__setattr__(self, "crop", tuple(int(c) for c in self.crop))
+        if self.epochs < 1:
+            raise ValueError(f"train epochs must be >= 1, got {self.epochs}")
+        if not self.lr > 0:
+            raise ValueError(f"train lr must be > 0, got {self.lr}")
+        if self.batch_size < 1:
+            raise ValueError(f"train batch_size must be >= 1, got {self.batch_size}")
+        if len(self.crop) != 2 or min(self.crop) < 1:
+            raise ValueError(f"train crop must be [height, width] > 0, got {list(self.crop)}")
+        if self.device not in DEVICE_CHOICES:
+            raise ValueError(f"device '{self.device}' is unknown; use one of {DEVICE_CHOICES}")
+        if self.steps_per_epoch is not None and self.steps_per_epoch < 1:
+            raise ValueError(f"steps_per_epoch must be >= 1 or null, got {self.steps_per_epoch}")
+        if self.log_every < 1:
+            raise ValueError(f"log_every must be >= 1, got {self.log_every}")
+        if self.workers < 0:
+            raise ValueError(f"workers must be >= 0, got {self.workers}")
+
+
+def resolve_device(name: str, local_rank: int = 0) -> torch.device:
+    """The torch device for a device setting: auto = CUDA when available, else the CPU.
+
+    "cuda" without a visible GPU is an error. local_rank picks the GPU of a DDP process.
+    """
+    if name not in DEVICE_CHOICES:
+        raise ValueError(f"device '{name}' is unknown; use one of {DEVICE_CHOICES}")
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda":
+        if not torch.cuda.is_available():
+            raise RuntimeError("device 'cuda' was asked for but no GPU is visible: use 'auto' or 'cpu'")
+        return torch.device("cuda", local_rank)
+    return torch.device("cpu")

@@ -1,0 +1,56 @@
+"""Scoring a folder of predicted disparity PNGs against a ground-truth reader.
+
+One function for `lrstereo evaluate` and for the pipeline's evaluate stage (which writes its
+predictions first), so both give one and the same metrics dict (see pipeline.metrics).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tqdm import tqdm
+
+from pipeline.io import DataFormatError, read_disparity_png
+from pipeline.metrics import DEFAULT_DEPTH_EDGES, MetricsAccumulator
+
+
+def prediction_path(pred_dir, image_id: str) -> Path:
+    """Where the prediction of one image is expected: PRED_DIR/<image_id>.png."""
+    return Path(pred_dir) / f"{image_id}.png"
+
+
+def evaluate_prediction_folder(pred_dir, reader, depth_edges=DEFAULT_DEPTH_EDGES,
+                               progress: bool = True) -> dict:
+    """Pooled metrics of PRED_DIR/<image_id>.png (KITTI uint16 / 256 PNGs) over `reader`'s ids.
+
+    `reader` is a dataset reader (pipeline.datasets.make_reader) whose samples carry the
+    ground truth: disparity, valid, foreground (None: counted in "all" only) and f * B.
+    Raises DataFormatError naming the file when a prediction is missing or its size differs
+    from the ground truth's. Images of different sizes in one set are fine.
+    """
+    pred_dir = Path(pred_dir)
+    if not pred_dir.is_dir():
+        raise DataFormatError(pred_dir, "prediction folder not found")
+    # check every file before the (long) scoring loop, so a missing one fails at once
+    for image_id in reader.ids:
+        path = prediction_path(pred_dir, image_id)
+        if not path.is_file():
+            raise DataFormatError(
+                path, f"prediction of image '{image_id}' not found: predict every image of the "
+                "ground-truth set (or restrict the set with a split list)"
+            )
+
+    accumulator = MetricsAccumulator(depth_edges)
+    for index in tqdm(range(len(reader)), desc="evaluate", unit="image", disable=not progress):
+        sample = reader[index]
+        path = prediction_path(pred_dir, sample.image_id)
+        prediction = read_disparity_png(path)
+        if prediction.shape != sample.disparity.shape:
+            raise DataFormatError(
+                path, f"prediction is {prediction.shape[1]}x{prediction.shape[0]} (W x H) but the "
+                f"ground truth of '{sample.image_id}' is {sample.disparity.shape[1]}x"
+                f"{sample.disparity.shape[0]}: crop the prediction back to the input image size"
+            )
+        accumulator.update(prediction, sample.disparity, sample.valid, sample.foreground,
+                           sample.focal_baseline)
+    return accumulator.result()

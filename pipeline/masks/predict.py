@@ -1,0 +1,272 @@
+"""The masks stage's work: run a detector over every left image of a reader into the cache.
+
+Resumable: finished images go to a partial file next to the output (`<out>.partial.h5`, or
+`<out>.partial-<rank>-of-<world>.h5` per rank under torchrun), written after every batch. A rerun
+with the same settings skips the images already there; with other settings it starts over. The
+final cache is written once everything is done, deterministically and atomically, and the
+partial files are removed.
+
+Multi-GPU: under torchrun (WORLD_SIZE > 1) each rank takes the shard ids[rank::world] into its
+own partial file; rank 0 waits at a barrier and merges the shards into the final file.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pipeline.io import read_image
+from pipeline.masks.store import (
+    MaskCacheError,
+    MaskEntry,
+    canonical_attrs,
+    open_for_writing,
+    read_attrs,
+    read_entry,
+    write_attrs,
+    write_entry,
+    write_mask_store,
+)
+
+ENTRY_DATASETS = {"mask", "boxes", "scores", "labels"}
+
+
+# --- one batch through the detector ---------------------------------------------------------
+
+def image_to_tensor(rgb: np.ndarray, device) -> torch.Tensor:
+    """H x W x 3 uint8 RGB -> 3 x H x W float in [0, 1], as torchvision detectors take it."""
+    return torch.from_numpy(np.ascontiguousarray(rgb)).to(device).permute(2, 0, 1).float() / 255.0
+
+
+@torch.inference_mode()
+def predict_masks(
+    detector,
+    images: list[np.ndarray],
+    device,
+    score_threshold: float,
+    mask_threshold: float,
+    foreground_labels,
+) -> list[MaskEntry]:
+    """Detect in a batch of RGB images; keep vehicle instances scoring >= score_threshold.
+
+    The union mask holds the pixels whose mask probability is >= mask_threshold in any kept
+    instance.
+    """
+    detector.eval()
+    outputs = detector([image_to_tensor(image, device) for image in images])
+    wanted = torch.tensor(sorted(foreground_labels), dtype=torch.int64)
+    entries = []
+    for image, output in zip(images, outputs):
+        labels = output["labels"].cpu()
+        scores = output["scores"].cpu()
+        keep = (scores >= score_threshold) & torch.isin(labels, wanted)
+        masks = output["masks"][keep.to(output["masks"].device), 0] >= mask_threshold
+        union = masks.any(dim=0).cpu().numpy() if len(masks) else np.zeros(image.shape[:2], bool)
+        entries.append(
+            MaskEntry(
+                mask=union,
+                boxes=output["boxes"].cpu()[keep].numpy(),
+                scores=scores[keep].numpy(),
+                labels=labels[keep].numpy(),
+            )
+        )
+    return entries
+
+
+# --- partial files --------------------------------------------------------------------------
+
+def shard_ids(ids, rank: int, world_size: int) -> list[str]:
+    """The ids one rank of `world_size` handles: every world_size-th, starting at rank."""
+    return list(ids)[rank::world_size]
+
+
+def partial_path(out_path, rank: int = 0, world_size: int = 1) -> Path:
+    out_path = Path(out_path)
+    if world_size == 1:
+        return out_path.with_name(out_path.name + ".partial.h5")
+    return out_path.with_name(f"{out_path.name}.partial-{rank}-of-{world_size}.h5")
+
+
+def open_partial(path: Path, settings: Mapping) -> set[str]:
+    """Prepare a partial file for `settings`; return the ids it already holds complete.
+
+    A partial file made with other settings, or unreadable after a crash, is started over.
+    """
+    settings = canonical_attrs(settings)
+    if path.exists():
+        try:
+            with open_for_writing(path, "a") as h5file:
+                if read_attrs(h5file) == settings:
+                    images = h5file.require_group("images")
+                    finished = {key for key in images if set(images[key].keys()) >= ENTRY_DATASETS}
+                    for key in set(images.keys()) - finished:  # cut off mid-write
+                        del images[key]
+                    return finished
+        except (OSError, ValueError):
+            pass  # unreadable: start over
+        path.unlink()
+    with open_for_writing(path) as h5file:
+        write_attrs(h5file, settings)
+        h5file.require_group("images")
+    return set()
+
+
+def append_to_partial(path: Path, ids: list[str], entries: list[MaskEntry]) -> None:
+    # Open and close per batch: a closed file is consistent on disk if the run dies later.
+    with open_for_writing(path, "a") as h5file:
+        for image_id, entry in zip(ids, entries):
+            write_entry(h5file, image_id, entry)
+
+
+class _PartialEntries(Mapping):
+    """The entries for `ids`, read lazily from the partial files that hold them."""
+
+    def __init__(self, h5files: list[h5py.File], ids: list[str]):
+        self._file_of = {}
+        for h5file in h5files:
+            for image_id in h5file["images"]:
+                self._file_of.setdefault(image_id, h5file)
+        self._ids = sorted(set(ids))
+        missing = [image_id for image_id in self._ids if image_id not in self._file_of]
+        if missing:
+            raise MaskCacheError(
+                f"cannot merge mask shards: {len(missing)} images have no masks in "
+                f"{[h5file.filename for h5file in h5files]} (first: {missing[:5]}); rerun the "
+                f"masks stage to finish them"
+            )
+
+    def __getitem__(self, image_id: str) -> MaskEntry:
+        return read_entry(self._file_of[image_id], image_id)
+
+    def __iter__(self):
+        return iter(self._ids)
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+
+def merge_partials(partial_paths, out_path, ids, attrs: Mapping) -> Path:
+    """Write the final cache from the partial files (all `ids` must be there); remove them."""
+    h5files = [h5py.File(path, "r") for path in partial_paths]
+    try:
+        write_mask_store(out_path, _PartialEntries(h5files, ids), attrs)
+    finally:
+        for h5file in h5files:
+            h5file.close()
+    for path in partial_paths:
+        Path(path).unlink()
+    return Path(out_path)
+
+
+# --- the stage's loop -----------------------------------------------------------------------
+
+def distributed_rank_and_world(device: torch.device) -> tuple[int, int]:
+    """(rank, world_size); joins the torchrun process group when WORLD_SIZE > 1."""
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    if world_size <= 1:
+        return 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    return dist.get_rank(), dist.get_world_size()
+
+
+def _resolve_device(device) -> torch.device:
+    device = torch.device(device)
+    # Under torchrun each rank drives its own GPU.
+    if device.type == "cuda" and device.index is None and "LOCAL_RANK" in os.environ:
+        device = torch.device("cuda", int(os.environ["LOCAL_RANK"]))
+    return device
+
+
+def write_mask_cache(
+    detector,
+    reader,
+    out_path,
+    attrs: Mapping,
+    batch_size: int = 1,
+    device="cpu",
+    score_threshold: float = 0.5,
+    mask_threshold: float = 0.5,
+    foreground_labels=(),
+    progress: bool = True,
+    max_images: int | None = None,
+) -> Path | None:
+    """Detect vehicles in every left image of `reader` and write the mask cache `out_path`.
+
+    `attrs` records the detector (see `store.cache_attrs`); the thresholds and foreground
+    labels are added. `max_images` stops this run after that many new images (an interruption,
+    for tests and time-boxed runs): the partial file stays and None is returned. Returns the
+    final path once the cache is complete.
+    """
+    out_path = Path(out_path)
+    device = _resolve_device(device)
+    if detector.roi_heads.score_thresh > score_threshold:
+        raise ValueError(
+            f"the detector drops boxes below {detector.roi_heads.score_thresh} itself, above the "
+            f"score threshold {score_threshold}: build it with box_score_thresh <= {score_threshold}"
+        )
+    settings = canonical_attrs(
+        {
+            **attrs,
+            "score_threshold": float(score_threshold),
+            "mask_threshold": float(mask_threshold),
+            "foreground_labels": sorted(int(label) for label in foreground_labels),
+        }
+    )
+    for key in ("score_threshold", "mask_threshold"):
+        if key in attrs and canonical_attrs({key: attrs[key]})[key] != settings[key]:
+            raise ValueError(f"attrs[{key!r}]={attrs[key]} disagrees with the argument {settings[key]}")
+
+    rank, world_size = distributed_rank_and_world(device)
+    my_partial = partial_path(out_path, rank, world_size)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    finished = open_partial(my_partial, settings)
+    todo = [image_id for image_id in shard_ids(reader.ids, rank, world_size) if image_id not in finished]
+    if max_images is not None:
+        interrupted = len(todo) > max_images
+        todo = todo[:max_images]
+    else:
+        interrupted = False
+
+    detector.to(device)
+    bar = tqdm(total=len(todo), desc=f"masks {out_path.name}", unit="img", disable=not progress)
+    for start in range(0, len(todo), batch_size):
+        batch_ids = todo[start:start + batch_size]
+        images = [read_image(reader.left_path(image_id)) for image_id in batch_ids]
+        entries = predict_masks(detector, images, device, score_threshold, mask_threshold, foreground_labels)
+        append_to_partial(my_partial, batch_ids, entries)
+        bar.update(len(batch_ids))
+    bar.close()
+
+    if world_size > 1:
+        import torch.distributed as dist
+
+        dist.barrier()  # every shard's partial file is closed and complete from here on
+    result = None
+    if rank == 0:
+        partials = [partial_path(out_path, shard, world_size) for shard in range(world_size)]
+        if not interrupted and _all_present(partials, reader.ids):
+            result = merge_partials(partials, out_path, reader.ids, settings)
+    if world_size > 1:
+        dist.barrier()  # the final file exists before any rank moves on
+        if result is None and rank != 0 and out_path.exists() and not interrupted:
+            result = out_path
+    return result
+
+
+def _all_present(partials: list[Path], ids) -> bool:
+    present = set()
+    for path in partials:
+        if not path.exists():
+            return False
+        with h5py.File(path, "r") as h5file:
+            present.update(h5file["images"].keys())
+    return set(ids) <= present

@@ -1,0 +1,160 @@
+"""Train the light Mask R-CNN from scratch on the synthetic benchmark's instance annotations.
+
+No pretrained weights exist offline, so the detector for the synthetic benchmark is trained
+here, on its train ids only (the caller passes them). Seeded and single-process: equal inputs
+and seed give equal weights on the same machine.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pipeline.masks.annotations import DetectionExample, boxes_from_masks, load_detection_example
+from pipeline.masks.classes import VEHICLE_NUM_CLASSES
+from pipeline.masks.detector import LIGHT_ANCHOR_SIZES, build_detector, save_detector
+from pipeline.masks.predict import image_to_tensor
+
+
+@dataclass
+class DetectorTrainConfig:
+    """How to train. min_size/max_size None = the training images' own size (no resize)."""
+
+    arch: str = "resnet18_fpn_light"
+    steps: int = 600
+    batch_size: int = 4
+    optimizer: str = "sgd"  # "sgd" or "adam"
+    lr: float = 0.02
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    warmup_steps: int = 50
+    grad_clip_norm: float = 10.0
+    hflip: bool = True  # flips the left image and its masks together; never used for stereo
+    anchor_sizes: tuple[int, ...] = field(default_factory=lambda: tuple(LIGHT_ANCHOR_SIZES))
+    min_size: int | None = None
+    max_size: int | None = None
+    seed: int = 0
+
+
+def flip_horizontally(example: DetectionExample) -> DetectionExample:
+    masks = np.ascontiguousarray(example.masks[:, :, ::-1])
+    return DetectionExample(
+        image_id=example.image_id,
+        image=np.ascontiguousarray(example.image[:, ::-1]),
+        masks=masks,
+        boxes=boxes_from_masks(masks),
+        labels=example.labels,
+    )
+
+
+def to_target(example: DetectionExample, device) -> dict:
+    return {
+        "boxes": torch.from_numpy(example.boxes).to(device),
+        "labels": torch.from_numpy(example.labels).to(device),
+        "masks": torch.from_numpy(example.masks.astype(np.uint8)).to(device),
+    }
+
+
+def build_options(config: DetectorTrainConfig, image_shape) -> dict:
+    """The `build_detector` arguments of the trained model (saved with it)."""
+    height, width = image_shape[:2]
+    return {
+        "arch": config.arch,
+        "num_classes": VEHICLE_NUM_CLASSES,
+        "min_size": config.min_size or min(height, width),
+        "max_size": config.max_size or max(height, width),
+        "anchor_sizes": list(config.anchor_sizes),
+    }
+
+
+def _learning_rate_factor(step: int, config: DetectorTrainConfig) -> float:
+    # Linear warm-up (training from scratch diverges without it), then cosine decay to 0.
+    if step < config.warmup_steps:
+        return (step + 1) / config.warmup_steps
+    progress = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
+    return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def _batches(num_examples: int, batch_size: int, rng: random.Random):
+    """Endless shuffled batches of example indices, reshuffled every epoch."""
+    while True:
+        order = list(range(num_examples))
+        rng.shuffle(order)
+        for start in range(0, num_examples - batch_size + 1, batch_size):
+            yield order[start:start + batch_size]
+
+
+def train_detector(
+    root,
+    ids,
+    config: DetectorTrainConfig | None = None,
+    device="cpu",
+    out_path=None,
+    progress: bool = True,
+):
+    """Train a detector on the images `ids` under the synthetic benchmark `root`.
+
+    Returns the model (eval mode). With `out_path`, also saves it with `save_detector`, so
+    `load_detector(out_path)` rebuilds it.
+    """
+    config = config or DetectorTrainConfig()
+    ids = list(ids)
+    if not ids:
+        raise ValueError(f"no training ids given for the detector (root {root})")
+    if config.optimizer not in ("sgd", "adam"):
+        raise ValueError(f"optimizer must be 'sgd' or 'adam', got {config.optimizer!r}")
+    device = torch.device(device)
+    torch.manual_seed(config.seed)
+    rng = random.Random(config.seed)
+
+    examples = [
+        load_detection_example(root, image_id)
+        for image_id in tqdm(ids, desc="detector data", unit="img", disable=not progress)
+    ]
+    options = build_options(config, examples[0].image.shape)
+    model = build_detector(weights=None, **options).to(device)
+    model.train()
+
+    parameters = [parameter for parameter in model.parameters() if parameter.requires_grad]
+    if config.optimizer == "sgd":
+        optimizer = torch.optim.SGD(
+            parameters, lr=config.lr, momentum=config.momentum, weight_decay=config.weight_decay
+        )
+    else:
+        optimizer = torch.optim.AdamW(parameters, lr=config.lr, weight_decay=config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda step: _learning_rate_factor(step, config)
+    )
+
+    batch_size = min(config.batch_size, len(examples))
+    batches = _batches(len(examples), batch_size, rng)
+    bar = tqdm(range(config.steps), desc="detector training", unit="step", disable=not progress)
+    for _ in bar:
+        batch = [examples[index] for index in next(batches)]
+        if config.hflip:
+            batch = [flip_horizontally(item) if rng.random() < 0.5 else item for item in batch]
+        images = [image_to_tensor(item.image, device) for item in batch]
+        targets = [to_target(item, device) for item in batch]
+        losses = model(images, targets)
+        loss = sum(losses.values())
+        if not torch.isfinite(loss):
+            raise FloatingPointError(
+                f"detector loss became {loss.item()} ({ {k: v.item() for k, v in losses.items()} }): "
+                f"lower the learning rate (now {config.lr}) or lengthen the warm-up"
+            )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(parameters, config.grad_clip_norm)
+        optimizer.step()
+        scheduler.step()
+        bar.set_postfix(loss=f"{loss.item():.3f}", mask=f"{losses['loss_mask'].item():.3f}")
+
+    model.eval()
+    if out_path is not None:
+        save_detector(out_path, model, options, metadata={"train_config": asdict(config), "ids": ids})
+    return model

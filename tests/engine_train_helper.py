@@ -1,0 +1,107 @@
+"""A tiny training run in its own process, for the resume-after-kill and DDP tests.
+
+    python tests/engine_train_helper.py DATA_ROOT WORK_DIR [--epochs N] [--batch-size B]
+                                        [--live-dir DIR] [--stall-epoch E --stall-marker FILE]
+    torchrun --standalone --nproc_per_node 2 tests/engine_train_helper.py DATA_ROOT WORK_DIR
+
+--stall-epoch E: in epoch E (0-based) the dataset creates FILE and then blocks on the first
+item of the second batch, so the process sits mid-epoch, after one optimizer step of that
+epoch, until it is killed. The stall only delays; it changes no data, so a run without it
+trains on exactly the same batches.
+
+--replica-check-dir DIR (under torchrun): the helper joins the process group itself (so train()
+leaves it open), and after training checks pipeline.engine.distributed.max_replica_difference
+on the saved weights, unchanged and with rank 1's copy perturbed; each rank writes its two
+figures to DIR/rank<R>.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from pipeline.datasets import make_reader
+from pipeline.datasets.training import StereoTrainingDataset
+from pipeline.engine import ModelConfig, TrainConfig, build_model, distributed, train
+from pipeline.losses import LossConfig
+from pipeline.models import load_psmnet_checkpoint
+
+# The tiny settings every engine test trains with (tests import them from here).
+TINY_MODEL = ModelConfig(maxdisp=32, width=8, num_hourglasses=1)
+TINY_LOSS = LossConfig(variant="disp+fgbg", maxdisp=32)
+
+
+TINY_TRAIN = TrainConfig(epochs=2, lr=1e-3, milestones=(1,), batch_size=2, crop=(32, 64), seed=3,
+                         workers=0, device="cpu", log_every=1)
+
+
+class StallingDataset(StereoTrainingDataset):
+    """Blocks on the first item of the second batch of epoch `stall_epoch` (see module doc)."""
+
+    def __init__(self, *args, stall_epoch: int, batch_size: int, marker: Path, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.stall_epoch = stall_epoch
+        self.batch_size = batch_size
+        self.marker = marker
+        self.items_this_epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        super().set_epoch(epoch)
+        self.items_this_epoch = 0
+
+    def __getitem__(self, index: int) -> dict:
+        if self.epoch == self.stall_epoch and self.items_this_epoch == self.batch_size:
+            self.marker.touch()
+            time.sleep(600)
+        self.items_this_epoch += 1
+        return super().__getitem__(index)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("data_root")
+    parser.add_argument("work_dir")
+    parser.add_argument("--epochs", type=int, default=2)
+    parser.add_argument("--batch-size", type=int, default=2)
+    parser.add_argument("--stall-epoch", type=int, default=None)
+    parser.add_argument("--stall-marker", type=Path, default=None)
+    parser.add_argument("--live-dir", default=None)
+    parser.add_argument("--replica-check-dir", type=Path, default=None)
+    args = parser.parse_args()
+
+    train_config = replace(TINY_TRAIN, epochs=args.epochs, batch_size=args.batch_size)
+    reader = make_reader("kitti2015", args.data_root)
+    dataset_options = {"crop_size": train_config.crop, "seed": train_config.seed,
+                       "use_dataset_foreground": True}
+    if args.stall_epoch is None:
+        dataset = StereoTrainingDataset(reader, **dataset_options)
+    else:
+        dataset = StallingDataset(reader, stall_epoch=args.stall_epoch,
+                                  batch_size=train_config.batch_size, marker=args.stall_marker,
+                                  **dataset_options)
+    if args.replica_check_dir is None:
+        train(TINY_MODEL, train_config, TINY_LOSS, dataset, args.work_dir, live_dir=args.live_dir)
+        return
+
+    context = distributed.init_distributed(torch.device("cpu"))
+    path = train(TINY_MODEL, train_config, TINY_LOSS, dataset, args.work_dir)
+    model = build_model(TINY_MODEL)
+    load_psmnet_checkpoint(path, model)
+    unchanged = distributed.max_replica_difference(model, context)
+    if context.rank == 1:
+        with torch.no_grad():
+            next(model.parameters()).add_(0.25)
+    perturbed = distributed.max_replica_difference(model, context)
+    args.replica_check_dir.mkdir(parents=True, exist_ok=True)
+    result = {"unchanged": unchanged, "perturbed": perturbed, "world_size": context.world_size}
+    (args.replica_check_dir / f"rank{context.rank}.json").write_text(json.dumps(result))
+    torch.distributed.destroy_process_group()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""Two-process DDP training on the CPU (gloo), launched with torchrun like a multi-GPU run."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from engine_train_helper import TINY_MODEL, TINY_TRAIN
+
+from pipeline.datasets.synthetic import SynthConfig, render_dataset
+from pipeline.engine import build_model, read_train_summary
+from pipeline.engine.trainer import seed_everything
+from pipeline.models import load_psmnet_checkpoint
+
+HELPER = Path(__file__).with_name("engine_train_helper.py")
+
+
+def test_two_process_gloo_run_saves_one_model_with_identical_replicas(tmp_path):
+    data_root = tmp_path / "synth"
+    render_dataset(data_root, SynthConfig(num_images=4, seed=2, height=48, width=128),
+                   progress=False)
+    work_dir = tmp_path / "work"
+    torchrun = Path(sys.executable).with_name("torchrun")
+    # global batch 4 = 2 per process: one step per epoch over the 4 images
+    command = [str(torchrun), "--standalone", "--nproc_per_node", "2", str(HELPER),
+               str(data_root), str(work_dir), "--epochs", "2", "--batch-size", "4",
+               "--replica-check-dir", str(tmp_path / "replicas")]
+    environment = {**os.environ, "OMP_NUM_THREADS": "1"}
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300, env=environment,
+                            check=False)
+    assert result.returncode == 0, result.stderr[-3000:]
+
+    summary = read_train_summary(work_dir)
+    assert summary["world_size"] == 2
+    assert summary["steps"] == 2 and summary["steps_per_epoch"] == 1
+    # all-gathered from both ranks at the end of training: parameters and buffers bitwise equal
+    assert summary["replica_max_abs_diff"] == 0.0
+    # the same check, run by the helper on the saved weights, sees a change on one rank
+    for rank in (0, 1):
+        check = json.loads((tmp_path / "replicas" / f"rank{rank}.json").read_text())
+        assert check["world_size"] == 2 and check["unchanged"] == 0.0
+        assert check["perturbed"] == pytest.approx(0.25, rel=1e-5)  # float32 weights
+    assert np.isfinite(summary["final_loss"])
+
+    model = build_model(TINY_MODEL)
+    load_psmnet_checkpoint(work_dir / "model.pt", model, strict=True)
+    seed_everything(TINY_TRAIN.seed)
+    initial = build_model(TINY_MODEL).state_dict()
+    assert any(not torch.equal(initial[k], v) for k, v in model.state_dict().items())
+    # rank 0 alone writes files: one checkpoint, no stray temporary files
+    assert sorted(p.name for p in work_dir.iterdir()) == [
+        "checkpoint.pt", "model.pt", "train_summary.json"
+    ]

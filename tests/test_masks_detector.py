@@ -1,0 +1,150 @@
+"""Detector side of the masks: class map, offline builds and weights, annotations as targets,
+and a light detector trained for a few steps and run end to end into a real HDF5 cache."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.classes import VEHICLE_CLASSES
+from pipeline.datasets import make_reader
+from pipeline.datasets.synthetic import SynthConfig, render_dataset
+from pipeline.masks.annotations import annotation_path, load_detection_example, read_annotation
+from pipeline.masks.classes import (
+    COCO_VEHICLE_LABELS,
+    foreground_labels,
+    label_names,
+    vehicle_label_map,
+)
+from pipeline.masks.detector import (
+    MissingWeightsError,
+    build_detector,
+    coco_weights_path,
+    load_detector,
+    weights_fingerprint,
+)
+from pipeline.masks.predict import write_mask_cache
+from pipeline.masks.quality import mask_quality
+from pipeline.masks.store import MaskStore, cache_attrs
+from pipeline.masks.train import DetectorTrainConfig, train_detector
+
+TINY = {"height": 64, "width": 160}
+
+
+@pytest.fixture(scope="module")
+def synthetic_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synthetic")
+    render_dataset(root, SynthConfig(num_images=5, seed=3, **TINY), progress=False)
+    return root
+
+
+# --- class map ------------------------------------------------------------------------------
+
+def test_coco_vehicle_ids():
+    assert vehicle_label_map("coco") == {2: "bicycle", 3: "car", 4: "motorcycle", 6: "bus", 8: "truck"}
+    assert 7 not in COCO_VEHICLE_LABELS  # train is not one of the paper's vehicles
+    assert label_names([3, 7, 8, 1], "coco") == ["car", None, "truck", None]
+
+
+def test_trained_label_space_follows_vehicle_classes():
+    assert vehicle_label_map("vehicles") == {i + 1: name for i, name in enumerate(VEHICLE_CLASSES)}
+    assert foreground_labels(["van", "car"], "vehicles") == [1, 3]
+
+
+def test_foreground_selection_by_class_names():
+    assert foreground_labels(list(VEHICLE_CLASSES), "coco") == [2, 3, 4, 6, 8]
+    assert foreground_labels(["car", "van"], "coco") == [3]  # COCO has no van
+    with pytest.raises(ValueError, match="person"):
+        foreground_labels(["car", "person"], "coco")
+    with pytest.raises(ValueError, match="label space"):
+        foreground_labels(["car"], "cityscapes")
+
+
+# --- builds and weights ---------------------------------------------------------------------
+
+def test_missing_coco_weights_error_names_file_and_folder(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path))
+    with pytest.raises(MissingWeightsError) as error:
+        build_detector("resnet50_fpn", 91, "coco", min_size=64, max_size=96)
+    message = str(error.value)
+    assert "maskrcnn_resnet50_fpn_coco-bf2d0c1e.pth" in message
+    assert str(tmp_path / "hub" / "checkpoints") in message
+    with pytest.raises(MissingWeightsError, match="maskrcnn_resnet50_fpn_v2_coco-73cbd019.pth"):
+        build_detector("resnet50_fpn_v2", 91, "coco")
+    with pytest.raises(ValueError, match="no COCO weights"):
+        build_detector("resnet18_fpn_light", 91, "coco")
+
+
+def test_coco_weights_load_from_the_checkpoint_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path))
+    torch.manual_seed(0)
+    source = build_detector("resnet50_fpn", 91, None, min_size=64, max_size=96)
+    path = coco_weights_path("resnet50_fpn")
+    path.parent.mkdir(parents=True)
+    torch.save(source.state_dict(), path)  # stands in for torchvision's file, same structure
+
+    loaded = build_detector("resnet50_fpn", 91, "coco", min_size=64, max_size=96)
+    key = "roi_heads.mask_predictor.mask_fcn_logits.weight"
+    torch.testing.assert_close(loaded.state_dict()[key], source.state_dict()[key])
+    assert weights_fingerprint(path) == hashlib.sha256(path.read_bytes()).hexdigest()
+    with pytest.raises(ValueError, match="num_classes"):
+        build_detector("resnet50_fpn", 7, "coco")
+
+
+# --- annotations ----------------------------------------------------------------------------
+
+def test_annotations_become_detection_targets(synthetic_root):
+    image_id = "000000_10"
+    annotation = read_annotation(annotation_path(synthetic_root, image_id))
+    example = load_detection_example(synthetic_root, image_id)
+    assert example.image.shape == (TINY["height"], TINY["width"], 3)
+    assert example.masks.shape[1:] == (TINY["height"], TINY["width"])
+    visible = {instance["id"]: instance for instance in annotation["instances"]}
+    assert len(example.labels) == len(visible) > 0
+    # Boxes computed from the masks agree with the renderer's (inclusive-exclusive) boxes.
+    for box, label, instance in zip(example.boxes, example.labels, visible.values()):
+        np.testing.assert_array_equal(box, instance["box"])
+        assert VEHICLE_CLASSES[label - 1] == instance["class"]
+
+
+def test_broken_annotation_names_the_file(tmp_path):
+    path = tmp_path / "annotations" / "000000_10.json"
+    path.parent.mkdir()
+    path.write_text(json.dumps({"instances": [{"id": 1, "class": "tram"}]}))
+    with pytest.raises(ValueError, match=f"{path}.*tram"):
+        read_annotation(path)
+
+
+# --- a light detector, trained a few steps, end to end --------------------------------------
+
+def test_light_detector_trains_and_writes_a_mask_cache(synthetic_root, tmp_path):
+    train_ids = ["000000_10", "000001_10", "000002_10"]
+    config = DetectorTrainConfig(steps=3, batch_size=2, warmup_steps=2, seed=5)
+    checkpoint = tmp_path / "detector.pt"
+    model = train_detector(synthetic_root, train_ids, config, out_path=checkpoint, progress=False)
+    assert not model.training
+    again = train_detector(synthetic_root, train_ids, config, progress=False)
+    assert weights_fingerprint(again) == weights_fingerprint(model)  # seeded
+
+    detector = load_detector(checkpoint, box_score_thresh=0.0, box_detections_per_img=10)
+    assert weights_fingerprint(detector) == weights_fingerprint(model)
+    assert detector.transform.min_size == (TINY["height"],)
+    assert detector.transform.max_size == TINY["width"]
+
+    reader = make_reader("kitti2015", synthetic_root, ids=["000003_10", "000004_10"])
+    labels = foreground_labels(VEHICLE_CLASSES, "vehicles")
+    attrs = cache_attrs("resnet18_fpn_light", weights_fingerprint(checkpoint), 0.0, 0.5,
+                        VEHICLE_CLASSES, "vehicles")
+    out = write_mask_cache(detector, reader, tmp_path / "masks.h5", attrs, batch_size=2,
+                           score_threshold=0.0, mask_threshold=0.5, foreground_labels=labels,
+                           progress=False)
+    store = MaskStore(out).check(attrs, ids=reader.ids)
+    assert store.mask("000003_10").shape == (TINY["height"], TINY["width"])
+    assert set(store.instances("000004_10")["labels"]) <= set(labels)
+    quality = mask_quality(store, reader)
+    assert quality["images"] == 2 and quality["ground_truth_pixels"] > 0
+    assert quality["recall"] is not None and 0.0 <= quality["recall"] <= 1.0

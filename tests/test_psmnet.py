@@ -1,0 +1,357 @@
+"""PSMNet: structure of the original release, cost volume, checkpoints, inference, learning.
+
+Small models (width 8, one hourglass, maxdisp 48, 64x128 inputs, batch 2: small-channel Conv3d
+at batch 1 is very slow on CPU) everywhere except where only construction of the full model is
+needed.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pipeline.models import (
+    CheckpointError,
+    PSMNet,
+    build_concat_cost_volume,
+    disparity_regression,
+    load_psmnet_checkpoint,
+    predict_full_image,
+)
+from pipeline.models.cost_volume import build_concat_cost_volume_loop
+from pipeline.models.feature_extraction import ClampedAvgPool2d, FeatureExtraction
+
+SMALL = {"maxdisp": 48, "width": 8, "num_hourglasses": 1}
+HEIGHT, WIDTH = 64, 128
+
+# A few state_dict keys of the original release (JiaRenChang/PSMNet, stackhourglass.py).
+ORIGINAL_KEYS = [
+    "feature_extraction.firstconv.0.0.weight",
+    "feature_extraction.firstconv.4.1.running_var",
+    "feature_extraction.layer1.2.conv2.1.bias",
+    "feature_extraction.layer2.0.downsample.0.weight",
+    "feature_extraction.layer2.15.conv1.0.0.weight",
+    "feature_extraction.layer3.0.downsample.1.weight",
+    "feature_extraction.layer4.2.conv2.0.weight",
+    "feature_extraction.branch1.1.0.weight",
+    "feature_extraction.branch4.1.1.running_mean",
+    "feature_extraction.lastconv.0.0.weight",
+    "feature_extraction.lastconv.2.weight",
+    "dres0.0.0.weight",
+    "dres0.2.1.weight",
+    "dres1.2.0.weight",
+    "dres2.conv1.0.0.weight",
+    "dres2.conv5.0.weight",
+    "dres3.conv6.1.bias",
+    "dres4.conv4.0.1.running_var",
+    "classif1.0.0.weight",
+    "classif2.0.1.bias",
+    "classif3.2.weight",
+]
+
+
+@pytest.fixture(autouse=True)
+def one_cpu_thread():
+    """Run on one thread: on a shared 2-core machine, two busy-waiting intra-op threads made the
+    overfitting test 40x slower (115 s vs 2.6 s for 10 steps) while other jobs ran."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def parameter_count(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def random_images(batch=2, height=HEIGHT, width=WIDTH, seed=0):
+    generator = torch.Generator().manual_seed(seed)
+    left = torch.randn(batch, 3, height, width, generator=generator)
+    right = torch.randn(batch, 3, height, width, generator=generator)
+    return left, right
+
+
+def small_model(seed=0, **overrides) -> PSMNet:
+    torch.manual_seed(seed)
+    return PSMNet(**{**SMALL, **overrides})
+
+
+# --- structure of the original network -----------------------------------------------------
+
+def test_full_model_has_the_papers_parameter_count():
+    model = PSMNet(maxdisp=192)
+    assert parameter_count(model) == 5_224_768
+    # FACTS: 3.34 M in the 2D feature extractor, the rest (1.89 M) in the 3D part.
+    assert parameter_count(model.feature_extraction) == 3_339_552
+
+
+def test_full_model_keys_are_the_original_releases():
+    keys = set(PSMNet(maxdisp=192).state_dict())
+    missing = [key for key in ORIGINAL_KEYS if key not in keys]
+    assert missing == []
+    assert not any(key.startswith("classify") for key in keys)
+
+
+def test_fewer_hourglasses_keep_original_names_for_what_exists():
+    keys = set(small_model(num_hourglasses=2).state_dict())
+    assert "dres3.conv1.0.0.weight" in keys and "classif2.2.weight" in keys
+    assert not any(key.startswith(("dres4.", "classif3.")) for key in keys)
+
+
+def test_basic_variant_keys_are_the_original_releases():
+    keys = set(PSMNet(maxdisp=192, variant="basic").state_dict())
+    for key in ["dres2.0.0.weight", "dres4.2.1.running_mean", "classify.0.0.weight",
+                "classify.2.weight", "feature_extraction.lastconv.2.weight"]:
+        assert key in keys
+    assert not any(key.startswith("classif1") for key in keys)
+
+
+@pytest.mark.parametrize("arguments", [{"maxdisp": 50}, {"num_hourglasses": 0},
+                                       {"num_hourglasses": 4}, {"variant": "gwcnet"}])
+def test_bad_constructor_arguments_are_rejected(arguments):
+    with pytest.raises(ValueError):
+        PSMNet(**{**SMALL, **arguments})
+
+
+# --- cost volume -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("num_levels", [1, 6, 20])  # 20 > feature width: all-zero levels
+def test_vectorised_cost_volume_equals_the_loop_in_values_and_gradients(num_levels):
+    generator = torch.Generator().manual_seed(1)
+    left = torch.randn(2, 3, 5, 17, generator=generator, requires_grad=True)
+    right = torch.randn(2, 3, 5, 17, generator=generator, requires_grad=True)
+    weights = torch.randn(2, 6, num_levels, 5, 17, generator=generator)
+
+    fast = build_concat_cost_volume(left, right, num_levels)
+    fast_grads = torch.autograd.grad((fast * weights).sum(), (left, right))
+    loop = build_concat_cost_volume_loop(left, right, num_levels)
+    loop_grads = torch.autograd.grad((loop * weights).sum(), (left, right))
+
+    assert fast.shape == (2, 6, num_levels, 5, 17)
+    torch.testing.assert_close(fast, loop, rtol=0, atol=0)
+    for fast_grad, loop_grad in zip(fast_grads, loop_grads, strict=True):
+        torch.testing.assert_close(fast_grad, loop_grad)
+
+
+def test_cost_volume_pairs_left_x_with_right_x_minus_d():
+    left = torch.arange(8.0).view(1, 1, 1, 8)
+    right = 100 + torch.arange(8.0).view(1, 1, 1, 8)
+    volume = build_concat_cost_volume(left, right, 4)
+    d, x = 3, 5
+    assert volume[0, 0, d, 0, x] == left[0, 0, 0, x]
+    assert volume[0, 1, d, 0, x] == right[0, 0, 0, x - d]
+    assert volume[0, :, d, 0, :d].abs().sum() == 0  # no partner: zero in both halves
+
+
+# --- regression and forward ----------------------------------------------------------------
+
+def test_disparity_regression_is_the_expectation_over_levels():
+    levels = 12
+    one_hot = F.one_hot(torch.tensor([[[7]]]), levels).permute(0, 3, 1, 2).float()
+    uniform = torch.full((1, levels, 1, 1), 1.0 / levels)
+    assert disparity_regression(one_hot).item() == 7.0
+    assert disparity_regression(uniform).item() == pytest.approx((levels - 1) / 2)
+
+
+@pytest.mark.parametrize("variant, num_hourglasses, expected_outputs",
+                         [("stackhourglass", 1, 1), ("stackhourglass", 3, 3), ("basic", 3, 1)])
+def test_train_mode_returns_one_map_per_head_and_eval_mode_the_final_one(
+        variant, num_hourglasses, expected_outputs):
+    model = small_model(variant=variant, num_hourglasses=num_hourglasses)
+    left, right = random_images()
+
+    model.train()
+    outputs = model(left, right)
+    assert isinstance(outputs, tuple) and len(outputs) == expected_outputs
+    for disparity in outputs:
+        assert disparity.shape == (2, HEIGHT, WIDTH)
+
+    model.eval()
+    with torch.no_grad():
+        disparity = model(left, right)
+    assert disparity.shape == (2, HEIGHT, WIDTH)
+    # Soft-argmax over levels 0..maxdisp-1 stays inside that range.
+    assert disparity.min() >= 0 and disparity.max() <= SMALL["maxdisp"] - 1
+
+
+def test_input_not_a_multiple_of_16_is_rejected_with_the_fix():
+    model = small_model().eval()
+    left, right = random_images(height=60)
+    with pytest.raises(ValueError, match="predict_full_image"):
+        model(left, right)
+
+
+def test_spp_works_on_small_crops():
+    features = FeatureExtraction(width=8)
+    image = torch.randn(2, 3, HEIGHT, WIDTH)
+    assert features(image).shape == (2, 8, HEIGHT // 4, WIDTH // 4)
+
+
+def test_clamped_pooling_is_the_original_pooling_where_that_works():
+    x = torch.randn(1, 2, 70, 140)  # features of a 280x560 input
+    torch.testing.assert_close(ClampedAvgPool2d(64)(x), nn.AvgPool2d(64, stride=64)(x))
+    small = torch.randn(1, 2, 16, 32)
+    torch.testing.assert_close(ClampedAvgPool2d(64)(small),
+                               small.mean(dim=(2, 3), keepdim=True))
+
+
+def test_align_corners_option_reaches_the_upsampling():
+    model_false = small_model(align_corners=False).eval()
+    model_true = small_model(align_corners=True).eval()
+    model_true.load_state_dict(model_false.state_dict())
+    left, right = random_images()
+    with torch.no_grad():
+        assert not torch.allclose(model_false(left, right), model_true(left, right))
+
+
+def test_gradients_are_finite_and_reach_every_parameter():
+    model = small_model().train()
+    left, right = random_images()
+    target = torch.full((2, HEIGHT, WIDTH), 10.0)
+    outputs = model(left, right)
+    sum(F.smooth_l1_loss(disparity, target) for disparity in outputs).backward()
+    for name, parameter in model.named_parameters():
+        assert parameter.grad is not None, name
+        assert torch.isfinite(parameter.grad).all(), name
+    assert sum(parameter.grad.abs().sum() for parameter in model.parameters()) > 0
+
+
+def test_forward_and_backward_under_cpu_autocast():
+    model = small_model().train()
+    left, right = random_images()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        outputs = model(left, right)
+    assert outputs[-1].dtype == torch.float32  # regression runs in float32
+    assert torch.isfinite(outputs[-1]).all()
+    outputs[-1].mean().backward()
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
+
+
+# --- checkpoints ---------------------------------------------------------------------------
+
+def assert_same_state(model_a: nn.Module, model_b: nn.Module):
+    state_b = model_b.state_dict()
+    for key, value in model_a.state_dict().items():
+        torch.testing.assert_close(value, state_b[key], rtol=0, atol=0, msg=key)
+
+
+def test_original_checkpoint_format_round_trips_strictly(tmp_path):
+    saved = small_model(seed=1)
+    with torch.no_grad():  # non-default BN statistics, so that buffers are checked too
+        saved.dres0[0][1].running_mean.uniform_()
+    path = tmp_path / "checkpoint_10.tar"
+    # As the original's finetune.py: a DataParallel model's state_dict plus metadata.
+    state = {"module." + key: value for key, value in saved.state_dict().items()}
+    torch.save({"epoch": 10, "state_dict": state, "train_loss": 0.42}, path)
+
+    loaded = small_model(seed=2)
+    result = load_psmnet_checkpoint(path, loaded, strict=True)
+    assert result.missing_keys == [] and result.unexpected_keys == []
+    assert_same_state(saved, loaded)
+
+
+def test_bare_state_dict_without_num_batches_tracked_loads(tmp_path):
+    # Checkpoints from PyTorch < 0.4.1 have no BatchNorm num_batches_tracked buffers.
+    saved = small_model(seed=1)
+    state = {key: value for key, value in saved.state_dict().items()
+             if not key.endswith("num_batches_tracked")}
+    path = tmp_path / "bare.pth"
+    torch.save(state, path)
+    loaded = small_model(seed=2)
+    load_psmnet_checkpoint(path, loaded)
+    assert_same_state(saved, loaded)
+
+
+def test_missing_checkpoint_names_the_file(tmp_path):
+    path = tmp_path / "absent.tar"
+    with pytest.raises(CheckpointError, match=r"absent\.tar"):
+        load_psmnet_checkpoint(path, small_model())
+
+
+def test_mismatching_keys_name_the_file_and_the_keys(tmp_path):
+    path = tmp_path / "two_hourglasses.pth"
+    torch.save({"state_dict": small_model(num_hourglasses=2).state_dict()}, path)
+    model = small_model(num_hourglasses=1)
+    expected = r"two_hourglasses\.pth.*missing none, unexpected \d+ \(classif2"
+    with pytest.raises(CheckpointError, match=expected):
+        load_psmnet_checkpoint(path, model)
+    result = load_psmnet_checkpoint(path, model, strict=False)
+    assert any(key.startswith("classif2.") for key in result.unexpected_keys)
+
+
+def test_mismatching_shapes_name_the_file(tmp_path):
+    path = tmp_path / "width16.pth"
+    torch.save(small_model(width=16).state_dict(), path)
+    with pytest.raises(CheckpointError, match=r"width16\.pth"):
+        load_psmnet_checkpoint(path, small_model(width=8))
+
+
+def test_unreadable_checkpoint_names_the_file(tmp_path):
+    path = tmp_path / "broken.tar"
+    path.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match=r"broken\.tar"):
+        load_psmnet_checkpoint(path, small_model())
+
+
+# --- full-image inference ------------------------------------------------------------------
+
+def test_predict_full_image_returns_the_input_size_for_odd_sizes():
+    model = small_model().train()
+    left, right = random_images(height=37, width=101)
+    disparity = predict_full_image(model, left, right)
+
+    assert disparity.shape == (2, 37, 101)
+    assert not disparity.requires_grad
+    assert model.training  # the caller's mode is restored
+
+    # Same as padding by hand (11 rows on top, 11 columns on the right) and cropping.
+    model.eval()
+    with torch.no_grad():
+        padded = model(F.pad(left, (0, 11, 11, 0)), F.pad(right, (0, 11, 11, 0)))
+    torch.testing.assert_close(disparity, padded[:, 11:, :101])
+
+
+# --- learning ------------------------------------------------------------------------------
+
+def normalise(image: torch.Tensor) -> torch.Tensor:
+    """[0, 1] texture -> roughly zero-mean, unit-variance, like ImageNet-normalised images."""
+    return (image - 0.5) / 0.25
+
+
+def make_plane_stereo_pair(seed: int, height=HEIGHT, width=WIDTH):
+    """Random-texture pair with a known disparity field of three fronto-parallel planes.
+
+    The left image samples the right one at x - d(x); columns with x - d < 0 are invalid.
+    """
+    generator = torch.Generator().manual_seed(seed)
+    # Texture at half resolution, upsampled: features at 1/4 resolution still see it.
+    right = F.interpolate(torch.rand(1, 3, height // 2, width // 2, generator=generator),
+                          size=(height, width), mode="bilinear", align_corners=False)[0]
+    disparity = torch.full((height, width), 6.0)
+    disparity[10:40, 20:60] = 14.0
+    disparity[30:60, 70:110] = 24.0
+    source_column = torch.arange(width).view(1, width) - disparity.long()
+    valid = source_column >= 0
+    index = source_column.clamp(min=0).unsqueeze(0).expand(3, height, width)
+    left = torch.gather(right, 2, index)
+    return normalise(left), normalise(right), disparity, valid
+
+
+def test_small_psmnet_overfits_one_generated_stereo_pair():
+    pairs = [make_plane_stereo_pair(seed) for seed in (1, 2)]
+    left, right, disparity, valid = (torch.stack(items) for items in zip(*pairs, strict=True))
+    model = small_model().train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3, betas=(0.9, 0.999))
+
+    losses = []
+    for _ in range(30):
+        outputs = model(left, right)
+        loss = sum(F.smooth_l1_loss(output[valid], disparity[valid]) for output in outputs)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+
+    assert losses[-1] < losses[0] / 5, losses

@@ -1,0 +1,216 @@
+"""The synthetic benchmark: KITTI 2015 layout, exact ground truth, determinism."""
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.classes import VEHICLE_CLASSES
+from pipeline.cli import main as lrstereo
+from pipeline.datasets import make_reader
+from pipeline.datasets.synthetic import (
+    SynthConfig,
+    image_id,
+    make_scene,
+    render_dataset,
+    render_example,
+    scan_line_rows,
+)
+from pipeline.geometry import depth_from_disparity
+from pipeline.io import (
+    CALIB_KEYS,
+    read_calibration,
+    read_disparity_png,
+    read_image,
+    read_label_png,
+)
+
+# Tiny but keeps KITTI's f * B = 389 px*m.
+CONFIG = SynthConfig(num_images=3, seed=5, height=64, width=160, focal=180.0, baseline=2.16)
+FOLDERS = ("image_2", "image_3", "disp_occ_0", "disp_noc_0", "obj_map", "annotations",
+           "calib_cam_to_cam")
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synth")
+    render_dataset(root, CONFIG, progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def renders():
+    return [render_example(CONFIG, index) for index in range(CONFIG.num_images)]
+
+
+def _files(root):
+    return {path.relative_to(root): path.read_bytes() for path in sorted(root.rglob("*")) if path.is_file()}
+
+
+def test_layout_and_formats(dataset):
+    ids = [image_id(i) for i in range(CONFIG.num_images)]
+    assert ids == ["000000_10", "000001_10", "000002_10"]
+    assert sorted(path.name for path in dataset.iterdir()) == sorted(FOLDERS)
+    for name in ids:
+        left = read_image(dataset / "image_2" / f"{name}.png")
+        right = read_image(dataset / "image_3" / f"{name}.png")
+        assert left.shape == right.shape == (64, 160, 3) and left.dtype == np.uint8
+        assert not np.array_equal(left, right)
+        for folder in ("disp_occ_0", "disp_noc_0"):
+            disparity = read_disparity_png(dataset / folder / f"{name}.png")
+            assert disparity.shape == (64, 160) and disparity.max() > 0
+        obj_map = read_label_png(dataset / "obj_map" / f"{name}.png")
+        assert obj_map.dtype == np.uint8 and obj_map.shape == (64, 160)
+        assert (dataset / "calib_cam_to_cam" / f"{name.split('_')[0]}.txt").is_file()
+
+    reader = make_reader("kitti2015", dataset)
+    assert reader.ids == ids
+    sample = reader[1]
+    assert sample.foreground is not None and sample.foreground.any()
+    assert sample.valid.mean() > 0.9  # dense ground truth: everything but the sky
+
+
+def test_calibration_round_trip(dataset):
+    left_key, right_key = CALIB_KEYS["kitti2015"]
+    calibration = read_calibration(dataset / "calib_cam_to_cam" / "000002.txt", left_key, right_key)
+    assert calibration.focal == pytest.approx(180.0, abs=1e-9)
+    assert calibration.baseline == pytest.approx(2.16, abs=1e-9)
+
+
+def test_same_config_gives_byte_identical_files(dataset, tmp_path):
+    # A second render, in two worker processes, must write exactly the same bytes.
+    render_dataset(tmp_path, CONFIG, progress=False, workers=2)
+    first, second = _files(dataset), _files(tmp_path)
+    assert list(first) == list(second)
+    assert all(first[name] == second[name] for name in first)
+    # And another seed gives another scene.
+    other = render_example(SynthConfig(num_images=1, seed=6, height=64, width=160, focal=180.0,
+                                       baseline=2.16), 0)
+    assert not np.array_equal(other.left, read_image(dataset / "image_2" / "000000_10.png"))
+
+
+def _warp_right_to_left(right, disparity):
+    """Left pixel (r, x) sampled from the right image at (r, x - d), linear in x."""
+    height, width = disparity.shape
+    columns = np.arange(width)[None, :] - disparity
+    low = np.floor(columns).astype(int)
+    weight = (columns - low)[..., None]
+    rows = np.arange(height)[:, None]
+    right = right.astype(np.float64)
+    return (right[rows, np.clip(low, 0, width - 1)] * (1 - weight)
+            + right[rows, np.clip(low + 1, 0, width - 1)] * weight)
+
+
+def test_warping_right_by_gt_disparity_reproduces_left(dataset):
+    for name in ("000000_10", "000001_10", "000002_10"):
+        left = read_image(dataset / "image_2" / f"{name}.png").astype(np.float64)
+        right = read_image(dataset / "image_3" / f"{name}.png")
+        disparity = read_disparity_png(dataset / "disp_noc_0" / f"{name}.png")
+        seen = disparity > 0
+        error = np.abs(_warp_right_to_left(right, disparity) - left).mean(axis=2)[seen]
+        # Sensor noise (std 1.5 per view) and depth edges aside, the views agree.
+        assert np.median(error) < 2.5
+        assert np.mean(error < 6.0) > 0.9
+        # A disparity 3 px off does not: the texture is what makes the test meaningful.
+        shifted = np.where(seen, disparity + 3.0, 0.0)
+        wrong = np.abs(_warp_right_to_left(right, shifted) - left).mean(axis=2)[seen]
+        assert wrong.mean() > 3 * error.mean()
+
+
+def test_depth_from_gt_disparity_is_the_renderers_depth(dataset, renders):
+    for index, pair in enumerate(renders):
+        disparity = read_disparity_png(dataset / "disp_occ_0" / f"{image_id(index)}.png")
+        valid = disparity > 0
+        # Dense: ground truth on every pixel that is not sky.
+        assert np.array_equal(valid, np.isfinite(pair.depth_left))
+        depth = depth_from_disparity(disparity[valid].astype(np.float64), CONFIG.focal, CONFIG.baseline)
+        true_depth = pair.depth_left[valid]
+        # The PNG stores disparity to 1/256 px: depth is exact up to that rounding.
+        true_disparity = CONFIG.focal * CONFIG.baseline / true_depth
+        bound = (0.5 / 256 + 1e-6) / true_disparity
+        assert np.all(np.abs(depth - true_depth) / true_depth <= bound * 1.01)
+
+
+def test_noc_is_occ_minus_occluded_and_out_of_frame(dataset, renders):
+    for index, pair in enumerate(renders):
+        name = image_id(index)
+        occ = read_disparity_png(dataset / "disp_occ_0" / f"{name}.png")
+        noc = read_disparity_png(dataset / "disp_noc_0" / f"{name}.png")
+        assert np.array_equal(noc[noc > 0], occ[noc > 0])
+        dropped = (occ > 0) & (noc == 0)
+        assert dropped.any()
+        # Every kept pixel lands inside the right frame; pixels leaving it were dropped.
+        right_column = np.arange(CONFIG.width)[None, :] - occ
+        assert np.all(right_column[noc > 0] >= -0.5)
+        assert np.all(dropped[right_column < -0.5])
+        # A kept pixel's match in the right view lies at the same depth (within a pixel).
+        rows, cols = np.nonzero(noc > 0)
+        match = np.clip(np.round(right_column[rows, cols]).astype(int), 0, CONFIG.width - 1)
+        neighbours = np.stack([pair.depth_right[rows, np.clip(match + k, 0, CONFIG.width - 1)]
+                               for k in (-1, 0, 1)])
+        closest = np.min(np.abs(neighbours - pair.depth_left[rows, cols]), axis=0)
+        assert np.mean(closest / pair.depth_left[rows, cols] < 0.05) > 0.99
+
+
+def test_obj_map_and_annotations_agree(dataset, renders):
+    for index, pair in enumerate(renders):
+        name = image_id(index)
+        obj_map = read_label_png(dataset / "obj_map" / f"{name}.png")
+        annotation = json.loads((dataset / "annotations" / f"{name}.json").read_text())
+        assert annotation["image_id"] == name
+        assert (annotation["height"], annotation["width"]) == (64, 160)
+        ids = [instance["id"] for instance in annotation["instances"]]
+        assert ids == sorted(set(np.unique(obj_map[obj_map > 0]).tolist()))
+        assert ids == list(range(1, len(ids) + 1))
+        for instance in annotation["instances"]:
+            assert instance["class"] in VEHICLE_CLASSES
+            rows, cols = np.nonzero(obj_map == instance["id"])
+            assert instance["box"] == [cols.min(), rows.min(), cols.max() + 1, rows.max() + 1]
+        # Foreground is exactly the renderer's vehicle pixels.
+        assert np.array_equal(obj_map > 0, pair.vehicle_left > 0)
+
+
+def test_far_content_exists(dataset, renders):
+    far_vehicle = False
+    for index, pair in enumerate(renders):
+        valid = np.isfinite(pair.depth_left)
+        assert np.count_nonzero(valid & (pair.depth_left > 40) & (pair.depth_left <= 80)) > 50
+        far_vehicle |= bool(np.any((pair.vehicle_left > 0) & (pair.depth_left > 20)))
+    assert far_vehicle
+    distances = [make_scene(SynthConfig(), i).vehicle_footprints[:, 2] for i in range(10)]
+    assert np.concatenate(distances).max() > 60
+
+
+def test_sparse_ground_truth_on_scan_lines_only(tmp_path):
+    config = SynthConfig(num_images=1, seed=5, height=64, width=160, focal=180.0, baseline=2.16,
+                         sparse=True, sparse_density=0.25)
+    render_dataset(tmp_path, config, progress=False)
+    occ = read_disparity_png(tmp_path / "disp_occ_0" / "000000_10.png")
+    noc = read_disparity_png(tmp_path / "disp_noc_0" / "000000_10.png")
+    rows_with_truth = np.nonzero((occ > 0).any(axis=1))[0]
+    lines = scan_line_rows(config, 0)
+    assert set(rows_with_truth) <= set(lines) and len(lines) == 16
+    assert np.all(noc[occ == 0] == 0)
+    # The scan lines carry the same values as a dense render would.
+    dense = render_example(config, 0)
+    expected = config.focal * config.baseline / dense.depth_left[lines]
+    finite = np.isfinite(expected)
+    assert np.allclose(occ[lines][finite], expected[finite], atol=1 / 256)
+
+
+def test_bad_config_names_the_field(tmp_path):
+    with pytest.raises(ValueError, match="sparse_density"):
+        render_dataset(tmp_path, SynthConfig(num_images=1, sparse=True, sparse_density=0.0))
+    with pytest.raises(ValueError, match="num_images"):
+        render_dataset(tmp_path, SynthConfig(num_images=0))
+
+
+def test_cli_synth_writes_a_readable_benchmark(tmp_path):
+    out = tmp_path / "bench"
+    assert lrstereo(["synth", "--out", str(out), "--num", "2", "--seed", "3", "--height", "48",
+                     "--width", "128", "--focal", "150", "--baseline", "2.6", "--quiet"]) == 0
+    reader = make_reader("kitti2015", out)
+    assert len(reader) == 2
+    sample = reader[0]
+    assert sample.left.shape == (48, 128, 3)
+    assert sample.focal == pytest.approx(150.0) and sample.baseline == pytest.approx(2.6)

@@ -17,11 +17,10 @@ stages:
       - stages/detector.py
       - pipeline/masks
       - ${data.pretrain.root}
-      - ${data.finetune.root}
     params:
       - data
       - detector
-      - masks
+      - runtime
     outs:
       - models/detector/model.pt
     metrics:

@@ -33,17 +33,17 @@ synth:
 
 # The Mask R-CNN whose masks split the depth loss into fg/bg (stage detector).
 detector:
-  weights: train               # train (from scratch on synth annotations) | coco | path/to/checkpoint.pth
-  arch: light                  # light | resnet50_fpn | resnet50_fpn_v2
-  epochs: 6
+  weights: train               # train (from scratch on the synthetic annotations) | coco | path/to/weights.pth
+  arch: resnet18_fpn_light     # resnet18_fpn_light | resnet50_fpn | resnet50_fpn_v2
+  steps: 300                   # training steps of batch_size images (weights: train only)
   batch_size: 4
-  lr: 0.01
+  lr: 0.02
   seed: 0
 
 # Running the detector over every left image (stages masks@<dataset>).
 masks:
   classes: [car, truck, van, bus, bicycle, motorcycle]
-  score_threshold: 0.5
+  score_threshold: 0.1         # the detector trained here is best at 0.1; COCO weights: 0.5
   mask_threshold: 0.5
   batch_size: 8
 

@@ -52,3 +52,15 @@ def foreground_labels(class_names, label_space: str) -> list[int]:
         )
     wanted = set(class_names)
     return sorted(label for label, name in vehicle_label_map(label_space).items() if name in wanted)
+
+
+def label_space_of(num_classes: int) -> str:
+    """The label space of a detector with `num_classes` outputs (background included)."""
+    for label_space, count in NUM_CLASSES.items():
+        if count == num_classes:
+            return label_space
+    raise ValueError(
+        f"a detector with {num_classes} classes matches no known label space "
+        f"({ {name: count for name, count in NUM_CLASSES.items()} }): use COCO-trained weights "
+        f"or a detector trained by the detector stage"
+    )

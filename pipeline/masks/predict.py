@@ -7,7 +7,8 @@ final cache is written once everything is done, deterministically and atomically
 partial files are removed.
 
 Multi-GPU: under torchrun (WORLD_SIZE > 1) each rank takes the shard ids[rank::world] into its
-own partial file; rank 0 waits at a barrier and merges the shards into the final file.
+own partial file; rank 0 waits at a barrier and merges the shards into the final file. A rerun
+with another world size does not reuse the old shards' partial files (they are named by world).
 """
 
 from __future__ import annotations

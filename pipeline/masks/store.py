@@ -15,9 +15,9 @@ half-written cache under the final name.
 
 Compression: gzip level 1, one chunk per mask. Measured by bench/bench_mask_store.py (200
 synthetic vehicle masks of 375 x 1242, 23 % foreground, ragged borders; medians in
-bench/results/mask_store.json, on the shared 2-core machine): none 93 MB, lzf 1.95 MB,
-gzip-1 1.35 MB, gzip-4 0.91 MB; random read of one mask 0.2 / 1.1 / 0.5 / 1.2 ms. gzip-1 is
-smaller than lzf and read as fast, while gzip-4 saves a few hundred kB per dataset for reads
+bench/results/mask_store.json, 2-core machine): none 93 MB, lzf 1.95 MB,
+gzip-1 1.35 MB, gzip-4 0.91 MB; random read of one mask 0.2 / 0.9 / 0.4 / 1.1 ms. gzip-1 is
+smaller than lzf and faster to read, while gzip-4 saves a few hundred kB per dataset for reads
 and writes about twice as slow, and the training loader reads one mask per sample.
 """
 

@@ -26,7 +26,9 @@ class DetectorTrainConfig:
     """How to train. min_size/max_size None = the training images' own size (no resize)."""
 
     arch: str = "resnet18_fpn_light"
-    steps: int = 600
+    # 300 steps of 4 images at 128 x 416: about 3.5 min on 2 idle cores (0.7 s/step), 9 min
+    # on the shared machine with torch.set_num_threads(1); longer training raises mask IoU.
+    steps: int = 300
     batch_size: int = 4
     optimizer: str = "sgd"  # "sgd" or "adam"
     lr: float = 0.02

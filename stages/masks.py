@@ -1,0 +1,56 @@
+"""Stage masks@<dataset>: cache the detector's vehicle masks for every left image in HDF5.
+
+`python stages/masks.py pretrain` reads data.pretrain, writes data/masks/pretrain.h5 and, where
+the dataset has ground-truth foreground (obj_map), the masks' IoU / precision / recall.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import torch
+import yaml
+
+from pipeline.datasets import make_reader
+from pipeline.engine.config import resolve_device
+from pipeline.masks.classes import foreground_labels, label_space_of
+from pipeline.masks.detector import load_detector, weights_fingerprint
+from pipeline.masks.predict import write_mask_cache
+from pipeline.masks.quality import mask_quality
+from pipeline.masks.store import MaskStore, cache_attrs
+
+DETECTOR = Path("models/detector/model.pt")
+
+
+def main(name: str) -> int:
+    params = yaml.safe_load(Path("params.yaml").read_text())
+    data, settings = params["data"][name], params["masks"]
+    reader = make_reader(data["kind"], data["root"], **data.get("options", {}))
+    build_options = torch.load(DETECTOR, map_location="cpu", weights_only=True)["build_options"]
+    label_space = label_space_of(build_options["num_classes"])
+    height, width = reader[0].left.shape[:2]
+    # Detect at the images' own size: torchvision's default resize makes small images huge.
+    detector = load_detector(DETECTOR, min_size=min(height, width), max_size=max(height, width),
+                             box_score_thresh=settings["score_threshold"])
+    attrs = cache_attrs(build_options["arch"], weights_fingerprint(DETECTOR),
+                        settings["score_threshold"], settings["mask_threshold"],
+                        settings["classes"], label_space)
+    out = Path("data/masks") / f"{name}.h5"
+    write_mask_cache(detector, reader, out, attrs, batch_size=settings["batch_size"],
+                     device=resolve_device(params["runtime"]["device"]),
+                     score_threshold=settings["score_threshold"],
+                     mask_threshold=settings["mask_threshold"],
+                     foreground_labels=foreground_labels(settings["classes"], label_space))
+    quality = {"images": len(reader)}
+    if reader[0].foreground is not None:
+        quality = mask_quality(MaskStore(out), reader, progress=True)
+    metrics = Path("results/masks") / name / "metrics.json"
+    metrics.parent.mkdir(parents=True, exist_ok=True)
+    metrics.write_text(json.dumps(quality, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 2:
+        sys.exit("usage: python stages/masks.py DATASET   (a key of params.yaml's data section)")
+    sys.exit(main(sys.argv[1]))

@@ -52,7 +52,8 @@ model:
   width: 8                     # feature channels; 32 is the original PSMNet (paper: 32)
   num_hourglasses: 1           # 3 is the original stacked hourglass (paper: 3)
   variant: stackhourglass      # stackhourglass | basic
-  align_corners: false         # true for checkpoints trained under PyTorch < 0.4.1
+  align_corners: false         # true for published PSMNet checkpoints (trained under PyTorch <= 0.3)
+  negate_cost: false           # false: softmax over the cost as the released code; true: softmax(-cost) as the paper writes
 
 # L = L_disp + beta * (lambda * L_fg + (1 - lambda) * L_bg)
 loss:
@@ -64,7 +65,7 @@ loss:
   output_weights: [0.5, 0.7, 1.0]
 
 pretrain:
-  epochs: 4
+  epochs: 3
   lr: 0.001
   milestones: []
   batch_size: 4

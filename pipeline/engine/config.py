@@ -18,6 +18,7 @@ class ModelConfig:
     num_hourglasses: int = 3
     variant: str = "stackhourglass"
     align_corners: bool = False
+    negate_cost: bool = False
 
 
 def build_model(config: ModelConfig) -> torch.nn.Module:
@@ -30,6 +31,7 @@ def build_model(config: ModelConfig) -> torch.nn.Module:
         num_hourglasses=config.num_hourglasses,
         variant=config.variant,
         align_corners=config.align_corners,
+        negate_cost=config.negate_cost,
     )
 
 

@@ -1,0 +1,107 @@
+"""The whole DVC pipeline, end to end, in a temporary git repository with tiny params.
+
+`dvc repro` runs every stage; `dvc exp run -S loss.lambda=...` reruns only pretrain, finetune
+and evaluate; `dvc metrics diff` lists the d1 and depth keys.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline.datasets.splits import write_split
+from pipeline.datasets.synthetic import image_id
+
+PROJECT = Path(__file__).resolve().parents[1]
+
+TINY = {
+    "synth": {"height": 64, "width": 160, "focal": 160.0, "baseline": 0.5, "workers": 1,
+              "pretrain": {"images": 6, "seed": 1}, "finetune": {"images": 6, "seed": 2}},
+    "detector": {"steps": 2, "batch_size": 2},
+    "masks": {"batch_size": 2},
+    "model": {"maxdisp": 32, "width": 8, "num_hourglasses": 1},
+    "pretrain": {"epochs": 1, "batch_size": 2, "crop": [32, 96], "workers": 0,
+                 "steps_per_epoch": 2},
+    "finetune": {"epochs": 1, "batch_size": 2, "crop": [32, 96], "workers": 0,
+                 "steps_per_epoch": 2},
+    "eval": {"visualisations": 1},
+}
+
+
+def run(args, cwd, env):
+    result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, check=False)
+    assert result.returncode == 0, f"{' '.join(args)} failed:\n{result.stdout}\n{result.stderr}"
+    return result.stdout + result.stderr
+
+
+def merge(base: dict, update: dict) -> dict:
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            merge(base[key], value)
+        else:
+            base[key] = value
+    return base
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pipeline")
+    for name in ("pipeline", "stages"):
+        shutil.copytree(PROJECT / name, root / name, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(PROJECT / "dvc.yaml", root / "dvc.yaml")
+    params = merge(yaml.safe_load((PROJECT / "params.yaml").read_text()), TINY)
+    splits = root / "data" / "splits"
+    write_split(splits / "train.txt", [image_id(i) for i in range(4)])
+    write_split(splits / "val.txt", [image_id(i) for i in range(4, 6)])
+    params["data"]["finetune"]["train_split"] = "data/splits/train.txt"
+    params["data"]["finetune"]["val_split"] = "data/splits/val.txt"
+    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+
+    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+               OMP_NUM_THREADS="1", GIT_AUTHOR_NAME="t", GIT_AUTHOR_EMAIL="t@t",
+               GIT_COMMITTER_NAME="t", GIT_COMMITTER_EMAIL="t@t")
+    run(["git", "init", "-q"], root, env)
+    run(["dvc", "init", "-q"], root, env)
+    run(["git", "add", "-A"], root, env)
+    run(["git", "commit", "-qm", "tiny pipeline"], root, env)
+    log = run(["dvc", "repro"], root, env)
+    run(["git", "add", "-A"], root, env)
+    run(["git", "commit", "-qm", "repro"], root, env)
+    return root, env, log
+
+
+def test_repro_runs_every_stage_and_writes_metrics(repo):
+    root, _, log = repo
+    for stage in ("synth", "detector", "masks@pretrain", "masks@finetune", "stats", "pretrain",
+                  "finetune", "evaluate"):
+        assert f"Running stage '{stage}'" in log
+    metrics = json.loads((root / "results/evaluate/metrics.json").read_text())
+    assert metrics["images"] == 2
+    assert set(metrics["d1"]) == {"all", "fg", "bg"}
+    assert "70-80" in metrics["depth_epe"] and "80-inf" in metrics["depth_epe"]
+    pretrained = json.loads((root / "results/evaluate/pretrained/metrics.json").read_text())
+    assert pretrained["images"] == 2
+    assert len(list((root / "results/evaluate/disp_0").glob("*.png"))) == 2
+    assert (root / "data/masks/finetune.h5").is_file()
+    assert json.loads((root / "results/masks/finetune/metrics.json").read_text())["images"] == 6
+
+
+def test_experiment_reruns_only_training_and_changes_metrics(repo):
+    root, env, _ = repo
+    before = (root / "results/evaluate/metrics.json").read_text()
+    log = run(["dvc", "exp", "run", "-S", "loss.lambda=0.2"], root, env)
+    for stage in ("synth", "detector", "masks@pretrain", "masks@finetune", "stats"):
+        assert f"Running stage '{stage}'" not in log
+    for stage in ("pretrain", "finetune", "evaluate"):
+        assert f"Running stage '{stage}'" in log
+    assert (root / "results/evaluate/metrics.json").read_text() != before
+
+    diff = run(["dvc", "metrics", "diff", "--json"], root, env)
+    changed = json.loads(diff)["results/evaluate/metrics.json"]
+    assert any(key.startswith("d1.") for key in changed)
+    assert any(key.startswith("depth_epe.") for key in changed)

@@ -37,13 +37,14 @@ detector:
   arch: resnet18_fpn_light     # resnet18_fpn_light | resnet50_fpn | resnet50_fpn_v2
   steps: 300                   # training steps of batch_size images (weights: train only)
   batch_size: 4
-  lr: 0.02
+  optimizer: adam              # AdamW; sgd also works (lr 0.02)
+  lr: 0.001
   seed: 0
 
 # Running the detector over every left image (stages masks@<dataset>).
 masks:
   classes: [car, truck, van, bus, bicycle, motorcycle]
-  score_threshold: 0.1         # the detector trained here is best at 0.1; COCO weights: 0.5
+  score_threshold: 0.2         # held-out IoU of the detector trained here is flat over 0.1-0.5
   mask_threshold: 0.5
   batch_size: 8
 

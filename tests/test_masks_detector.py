@@ -13,7 +13,12 @@ import torch
 from pipeline.classes import VEHICLE_CLASSES
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
-from pipeline.masks.annotations import annotation_path, load_detection_example, read_annotation
+from pipeline.masks.annotations import (
+    DetectionExample,
+    annotation_path,
+    load_detection_example,
+    read_annotation,
+)
 from pipeline.masks.classes import (
     COCO_VEHICLE_LABELS,
     foreground_labels,
@@ -30,7 +35,7 @@ from pipeline.masks.detector import (
 from pipeline.masks.predict import write_mask_cache
 from pipeline.masks.quality import mask_quality
 from pipeline.masks.store import MaskStore, cache_attrs
-from pipeline.masks.train import DetectorTrainConfig, train_detector
+from pipeline.masks.train import DetectorTrainConfig, drop_small_instances, train_detector
 
 TINY = {"height": 64, "width": 160}
 
@@ -148,3 +153,17 @@ def test_light_detector_trains_and_writes_a_mask_cache(synthetic_root, tmp_path)
     quality = mask_quality(store, reader)
     assert quality["images"] == 2 and quality["ground_truth_pixels"] > 0
     assert quality["recall"] is not None and 0.0 <= quality["recall"] <= 1.0
+
+
+def test_drop_small_instances_keeps_instances_of_at_least_min_area():
+    masks = np.zeros((3, 8, 8), dtype=bool)
+    masks[0, :5, :4] = True  # 20 px: kept at min_area 20
+    masks[1, 0, :7] = True  # 7 px: dropped
+    masks[2, 2:8, 2:8] = True  # 36 px: kept
+    example = DetectionExample(image_id="x", image=np.zeros((8, 8, 3), np.uint8), masks=masks,
+                               boxes=np.arange(12, dtype=np.float32).reshape(3, 4),
+                               labels=np.array([1, 2, 3], dtype=np.int64))
+    kept = drop_small_instances(example, min_area=20)
+    assert kept.labels.tolist() == [1, 3]
+    assert kept.boxes.tolist() == [[0, 1, 2, 3], [8, 9, 10, 11]]
+    assert kept.masks.sum(axis=(1, 2)).tolist() == [20, 36]

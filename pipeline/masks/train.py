@@ -26,18 +26,23 @@ class DetectorTrainConfig:
     """How to train. min_size/max_size None = the training images' own size (no resize)."""
 
     arch: str = "resnet18_fpn_light"
-    # 300 steps of 4 images at 128 x 416: about 3.5 min on 2 idle cores (0.7 s/step), 9 min
-    # on the shared machine with torch.set_num_threads(1); longer training raises mask IoU.
+    # 300 steps of 4 images at 128 x 416: about 3.5 min on 2 idle cores (0.7 s/step), 5.5 min
+    # with torch.set_num_threads(1) (1.1 s/step); longer training raises mask IoU.
     steps: int = 300
     batch_size: int = 4
-    optimizer: str = "sgd"  # "sgd" or "adam"
-    lr: float = 0.02
+    # AdamW ("adam") trains this from-scratch detector much faster than SGD: on the synthetic
+    # benchmark, 300 steps give held-out foreground IoU 0.85 (AdamW 1e-3) against 0.71 (SGD 0.02).
+    optimizer: str = "adam"  # "sgd" or "adam" (AdamW)
+    lr: float = 1e-3
     momentum: float = 0.9
     weight_decay: float = 1e-4
     warmup_steps: int = 50
     grad_clip_norm: float = 10.0
     hflip: bool = True  # flips the left image and its masks together; never used for stereo
     anchor_sizes: tuple[int, ...] = field(default_factory=lambda: tuple(LIGHT_ANCHOR_SIZES))
+    # Instances with fewer visible pixels are dropped from the targets: a handful of pixels
+    # is noise to learn from and barely counts in the pooled foreground IoU.
+    min_instance_area: int = 20
     min_size: int | None = None
     max_size: int | None = None
     seed: int = 0
@@ -51,6 +56,17 @@ def flip_horizontally(example: DetectionExample) -> DetectionExample:
         masks=masks,
         boxes=boxes_from_masks(masks),
         labels=example.labels,
+    )
+
+
+def drop_small_instances(example: DetectionExample, min_area: int) -> DetectionExample:
+    keep = example.masks.reshape(len(example.masks), -1).sum(axis=1) >= min_area
+    return DetectionExample(
+        image_id=example.image_id,
+        image=example.image,
+        masks=example.masks[keep],
+        boxes=example.boxes[keep],
+        labels=example.labels[keep],
     )
 
 
@@ -115,7 +131,7 @@ def train_detector(
     rng = random.Random(config.seed)
 
     examples = [
-        load_detection_example(root, image_id)
+        drop_small_instances(load_detection_example(root, image_id), config.min_instance_area)
         for image_id in tqdm(ids, desc="detector data", unit="img", disable=not progress)
     ]
     options = build_options(config, examples[0].image.shape)

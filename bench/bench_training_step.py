@@ -1,0 +1,574 @@
+"""Benchmark: PSMNet training step (forward + loss + backward + Adam) and full-image inference.
+
+Sections (`--only` picks some; all by default):
+
+- steps: step time and peak memory of the paper's network (width 32, 3 hourglasses, maxdisp
+  192) at the 256x512 crop, batch 1 and 2, and of the default configuration of params.yaml;
+  the Python-loop cost volume against the vectorised one; bf16 autocast; channels_last.
+- loss: the LR loss's overhead, `disp` against `disp+fgbg`, steps of the two interleaved on one
+  model so that a busy machine slows both alike.
+- bf16: what bf16 autocast does to the numbers: the EPE between fp32 and bf16 predictions of
+  the same trained weights, and the loss after N training steps from one initialisation.
+- inference: eval-mode `predict_full_image` of the paper's network at 384x1248.
+
+Each step case runs in a fresh process, so that its peak memory (ru_maxrss on the CPU,
+torch.cuda.max_memory_allocated on CUDA) is its own and a crash (channels_last with oneDNN has
+crashed here) is recorded instead of ending the benchmark. Every figure is the median of
+`--repeats` timed repeats after one warm-up. Results: bench/results/training_step.json.
+
+    .venv/bin/python bench/bench_training_step.py [--repeats 3] [--only steps loss bf16 inference]
+    .venv/bin/python bench/bench_training_step.py --tiny   # seconds: a smoke test of every path
+
+The functions `machine_info`, `peak_memory_mb`, `synchronize` and `median_time` are shared by
+the other scripts of bench/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import platform
+import resource
+import statistics
+import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+PROJECT = Path(__file__).resolve().parents[1]
+DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "training_step.json"
+# Synthetic and KITTI f * B (px * m); only the depth terms of the loss use it.
+FOCAL_BASELINE = 389.0
+
+
+# --- shared by the bench scripts ------------------------------------------------------------
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo (the platform's processor string elsewhere)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def cpu_flags(wanted=("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")) -> list[str]:
+    """Which of the `wanted` instruction-set flags /proc/cpuinfo lists (bf16 speed hinges on them)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return []
+    flags = set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            flags.update(line.split(":", 1)[1].split())
+            break
+    return [flag for flag in wanted if flag in flags]
+
+
+def machine_info(device: torch.device) -> dict:
+    """What the figures were measured on: recorded next to every result."""
+    info = {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "cpu_model": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "cpu_flags": cpu_flags(),
+        "torch_threads": torch.get_num_threads(),
+        "device": str(device),
+    }
+    if device.type == "cuda":
+        info["gpu"] = torch.cuda.get_device_name(device)
+    return info
+
+
+def machine_label(info: dict) -> str:
+    """One line naming the machine, for printing next to the figures."""
+    where = info.get("gpu") or f"{info['cpu_model']}, {info['cpu_count']} cores"
+    return f"{where}, torch {info['torch']}, {info['torch_threads']} threads"
+
+
+def synchronize(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def peak_memory_mb(device: torch.device) -> float:
+    """Peak memory so far: allocated GPU memory on CUDA, the process's peak RSS on the CPU."""
+    if device.type == "cuda":
+        return torch.cuda.max_memory_allocated(device) / 2**20
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KiB
+
+
+def median_time(function, repeats: int, device: torch.device, warmup: int = 1) -> dict:
+    """Seconds per call of `function`: the median and every repeat, after `warmup` calls."""
+    for _ in range(warmup):
+        function()
+    synchronize(device)
+    seconds = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        synchronize(device)
+        seconds.append(time.perf_counter() - start)
+    return {"median_s": statistics.median(seconds), "all_s": seconds}
+
+
+def default_device() -> str:
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def read_params() -> dict:
+    """The repository's params.yaml (the default configuration, one place for it)."""
+    return yaml.safe_load((PROJECT / "params.yaml").read_text())
+
+
+def run_in_fresh_process(function, *args):
+    """function(*args) in a new spawned process: its own peak RSS; a crash becomes an error."""
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+        try:
+            return pool.submit(function, *args).result()
+        except BrokenProcessPool:
+            return {"error": "the process died (crashed or was killed) during this case"}
+        except Exception as error:  # noqa: BLE001 - a failed case is a result to record
+            return {"error": f"{type(error).__name__}: {error}"}
+
+
+# --- the cases ------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class StepCase:
+    """One training-step configuration to time."""
+
+    name: str
+    width: int
+    num_hourglasses: int
+    maxdisp: int
+    crop: tuple[int, int]
+    batch: int
+    loss_variant: str = "disp+fgbg"
+    cost_volume: str = "vectorised"   # vectorised | loop (the original's in-place writes)
+    precision: str = "fp32"           # fp32 | bf16 (autocast)
+    channels_last: bool = False
+
+
+def paper_case(args, batch: int, **changes) -> StepCase:
+    case = StepCase(name=f"paper b{batch}", width=32, num_hourglasses=3, maxdisp=192,
+                    crop=tuple(args.paper_crop), batch=batch)
+    return replace(case, **changes)
+
+
+def default_case(args, **changes) -> StepCase:
+    model, train = args.params["model"], args.params["pretrain"]
+    case = StepCase(name=f"default b{train['batch_size']}", width=model["width"],
+                    num_hourglasses=model["num_hourglasses"], maxdisp=model["maxdisp"],
+                    crop=tuple(train["crop"]), batch=train["batch_size"],
+                    loss_variant=args.params["loss"]["variant"])
+    return replace(case, **changes)
+
+
+def random_batch(case: StepCase, device: torch.device, seed: int = 0) -> dict:
+    """A training batch of random images, disparities inside (0, maxdisp), 20 % foreground."""
+    generator = torch.Generator().manual_seed(seed)
+    height, width = case.crop
+    shape = (case.batch, height, width)
+    batch = {
+        "left": torch.randn(case.batch, 3, height, width, generator=generator),
+        "right": torch.randn(case.batch, 3, height, width, generator=generator),
+        "disparity": torch.rand(shape, generator=generator) * (case.maxdisp - 2) + 1,
+        "valid": torch.ones(shape, dtype=torch.bool),
+        "foreground": torch.rand(shape, generator=generator) < 0.2,
+        "focal_baseline": torch.full((case.batch,), FOCAL_BASELINE),
+    }
+    return {name: value.to(device) for name, value in batch.items()}
+
+
+def build_model(case: StepCase, device: torch.device, seed: int = 0):
+    from pipeline.models import PSMNet
+
+    torch.manual_seed(seed)
+    model = PSMNet(maxdisp=case.maxdisp, width=case.width, num_hourglasses=case.num_hourglasses)
+    model = model.to(device).train()
+    if case.channels_last:
+        # channels_last for the 2D weights, its 3D form for the Conv3d weights (no one call
+        # converts a model holding both).
+        for parameter in model.parameters():
+            if parameter.dim() == 4:
+                parameter.data = parameter.data.contiguous(memory_format=torch.channels_last)
+            elif parameter.dim() == 5:
+                parameter.data = parameter.data.contiguous(memory_format=torch.channels_last_3d)
+    return model
+
+
+def make_step(model, case: StepCase, device: torch.device):
+    """A function running one training step on a batch, with one Adam; it returns the loss."""
+    from pipeline.losses import LossConfig, stereo_loss
+
+    loss_config = LossConfig(variant=case.loss_variant, maxdisp=case.maxdisp)
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3, betas=(0.9, 0.999))
+    memory_format = torch.channels_last if case.channels_last else torch.contiguous_format
+
+    def step(batch: dict) -> float:
+        left = batch["left"].contiguous(memory_format=memory_format)
+        right = batch["right"].contiguous(memory_format=memory_format)
+        optimizer.zero_grad(set_to_none=True)
+        with torch.autocast(device_type=device.type, dtype=torch.bfloat16,
+                            enabled=case.precision == "bf16"):
+            outputs = model(left, right)
+        # The loss in float32, as the trainer computes it (depth = f*B/d is badly scaled in bf16).
+        outputs = tuple(output.float() for output in outputs)
+        total, _ = stereo_loss(outputs, batch, loss_config)
+        total.backward()
+        optimizer.step()
+        return float(total.detach())
+
+    return step
+
+
+def measure_step_case(case: StepCase, repeats: int, device_name: str, threads: int) -> dict:
+    """Time one case (run in a fresh process by the caller)."""
+    if threads > 0:
+        torch.set_num_threads(threads)
+    device = torch.device(device_name)
+    if case.cost_volume == "loop":
+        # Swap PSMNet's vectorised builder for the original's loop (only inside this process).
+        import pipeline.models.psmnet as psmnet_module
+        from pipeline.models.cost_volume import build_concat_cost_volume_loop
+
+        psmnet_module.build_concat_cost_volume = build_concat_cost_volume_loop
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+    model = build_model(case, device)
+    batch = random_batch(case, device)
+    step = make_step(model, case, device)
+    timing = median_time(lambda: step(batch), repeats, device)
+    return {**asdict(case), **timing, "peak_memory_mb": peak_memory_mb(device),
+            "samples_per_s": case.batch / timing["median_s"]}
+
+
+def step_cases(args) -> list[StepCase]:
+    cases = [paper_case(args, batch) for batch in args.paper_batches]
+    first = args.paper_batches[0]
+    cases += [
+        paper_case(args, first, cost_volume="loop", name=f"paper b{first} loop cost volume"),
+        paper_case(args, first, precision="bf16", name=f"paper b{first} bf16 autocast"),
+        paper_case(args, first, channels_last=True, name=f"paper b{first} channels_last"),
+    ]
+    cases += [
+        default_case(args),
+        default_case(args, cost_volume="loop", name="default loop cost volume"),
+        default_case(args, precision="bf16", name="default bf16 autocast"),
+    ]
+    return cases
+
+
+def run_steps(args) -> list[dict]:
+    results = []
+    for case in step_cases(args):
+        repeats = args.repeats if case.name.startswith("default") else args.paper_repeats
+        result = run_in_fresh_process(measure_step_case, case, repeats, args.device, args.threads)
+        result = {**asdict(case), **result}
+        results.append(result)
+        if "error" in result:
+            print(f"{case.name:>34}: {result['error']}")
+        else:
+            print(f"{case.name:>34}: {result['median_s']:.3f} s/step, "
+                  f"{result['samples_per_s']:.2f} samples/s, peak {result['peak_memory_mb']:.0f} MB")
+    return results
+
+
+# --- the LR loss's overhead -----------------------------------------------------------------
+
+def measure_loss_overhead(case: StepCase, repeats: int, device_name: str, threads: int) -> dict:
+    """Steps with `disp` and with `disp+fgbg`, interleaved on one model; and the loss alone."""
+    from pipeline.losses import LossConfig, stereo_loss
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+    device = torch.device(device_name)
+    model = build_model(case, device)
+    batch = random_batch(case, device)
+    # One model; only the loss differs between the two steps (each has its own Adam).
+    variants = ("disp", "disp+fgbg")
+    configs = {variant: replace(case, loss_variant=variant) for variant in variants}
+    steps = {variant: make_step(model, configs[variant], device) for variant in variants}
+    for variant in variants:  # warm-up
+        steps[variant](batch)
+    seconds = {variant: [] for variant in variants}
+    for _ in range(repeats):
+        for variant in variants:
+            timing = median_time(lambda variant=variant: steps[variant](batch), 1, device,
+                                 warmup=0)
+            seconds[variant].append(timing["median_s"])
+
+    # The loss by itself (forward and backward of its own graph), on fixed predictions.
+    with torch.no_grad():
+        outputs = tuple(output.detach() for output in model(batch["left"], batch["right"]))
+    loss_alone = {}
+    for variant in steps:
+        config = LossConfig(variant=variant, maxdisp=case.maxdisp)
+        leaves = tuple(output.clone().requires_grad_() for output in outputs)
+
+        def loss_step(config=config, leaves=leaves):
+            total, _ = stereo_loss(leaves, batch, config)
+            total.backward()
+
+        loss_alone[variant] = median_time(loss_step, repeats, device)["median_s"]
+
+    medians = {variant: statistics.median(values) for variant, values in seconds.items()}
+    return {
+        **asdict(case),
+        "step_median_s": medians,
+        "step_all_s": seconds,
+        "overhead_percent": 100 * (medians["disp+fgbg"] / medians["disp"] - 1),
+        "loss_alone_median_s": loss_alone,
+    }
+
+
+def run_loss(args) -> list[dict]:
+    results = []
+    cases = [(default_case(args), args.loss_repeats),
+             (paper_case(args, args.paper_batches[0]), args.paper_repeats)]
+    for case, repeats in cases:
+        result = run_in_fresh_process(measure_loss_overhead, case, repeats, args.device,
+                                      args.threads)
+        results.append(result)
+        if "error" in result:
+            print(f"loss overhead, {case.name}: {result['error']}")
+            continue
+        print(f"loss overhead, {case.name}: disp {result['step_median_s']['disp']:.3f} s, "
+              f"disp+fgbg {result['step_median_s']['disp+fgbg']:.3f} s/step "
+              f"({result['overhead_percent']:+.1f} %); the loss alone "
+              f"{1000 * result['loss_alone_median_s']['disp']:.1f} / "
+              f"{1000 * result['loss_alone_median_s']['disp+fgbg']:.1f} ms")
+    return results
+
+
+# --- bf16 accuracy --------------------------------------------------------------------------
+
+def training_batches(root: Path, masks_path: Path | None, crop, batch_size: int, count: int):
+    """`count` batches of real training crops (the trainer's dataset), always the same ones."""
+    from torch.utils.data import DataLoader
+
+    from pipeline.datasets import make_reader
+    from pipeline.datasets.training import StereoTrainingDataset
+    from pipeline.masks.store import MaskStore
+
+    masks = MaskStore(masks_path) if masks_path is not None and masks_path.exists() else None
+    dataset = StereoTrainingDataset(make_reader("kitti2015", root), crop_size=tuple(crop),
+                                    masks=masks, seed=0)
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
+    batches = []
+    for batch in loader:
+        batches.append({name: value for name, value in batch.items() if name != "image_id"})
+        if len(batches) == count:
+            break
+    return batches
+
+
+def measure_bf16_accuracy(args_dict: dict) -> dict:
+    """fp32 against bf16: predictions of the same trained weights, and N training steps."""
+    from pipeline.datasets import make_reader
+    from pipeline.datasets.training import StereoTrainingDataset
+    from pipeline.engine.predict import load_model
+    from pipeline.models.inference import predict_full_image
+
+    threads, device = args_dict["threads"], torch.device(args_dict["device"])
+    if threads > 0:
+        torch.set_num_threads(threads)
+    data_root = Path(args_dict["data_root"])
+    result = {"data_root": str(data_root)}
+
+    # 1. Predictions of the trained model in fp32 and under bf16 autocast.
+    checkpoint = Path(args_dict["checkpoint"])
+    if checkpoint.exists():
+        model, model_config = load_model(checkpoint, device)
+        # The held-out images when the set has the KITTI split's ids (the default benchmark).
+        val_split = PROJECT / "data" / "splits" / "kitti2015_val.txt"
+        reader = make_reader("kitti2015", data_root)
+        if val_split.exists() and len(reader) >= 200:
+            reader = make_reader("kitti2015", data_root, split_file=val_split)
+        dataset = StereoTrainingDataset(reader, train=False)
+        epe_between, epe_to_truth = [], {"fp32": [], "bf16": []}
+        for index in range(min(args_dict["accuracy_images"], len(dataset))):
+            item = dataset[index]
+            left, right = item["left"][None].to(device), item["right"][None].to(device)
+            predictions = {"fp32": predict_full_image(model, left, right)[0]}
+            with torch.autocast(device_type=device.type, dtype=torch.bfloat16):
+                predictions["bf16"] = predict_full_image(model, left, right)[0].float()
+            truth = item["disparity"].to(device)
+            # ground truth outside (0, maxdisp) is ignored, as in training and evaluation
+            valid = item["valid"].to(device) & (truth < model_config.maxdisp)
+            epe_between.append(float((predictions["fp32"] - predictions["bf16"]).abs().mean()))
+            for precision, prediction in predictions.items():
+                error = (prediction - truth).abs()[valid]
+                epe_to_truth[precision].append(float(error.mean()))
+        result["prediction"] = {
+            "checkpoint": str(checkpoint),
+            "model_config": {key: getattr(model_config, key)
+                             for key in ("maxdisp", "width", "num_hourglasses")},
+            "images": len(epe_between),
+            "split": str(reader.ids[0]) + " .. " + str(reader.ids[-1]),
+            "epe_fp32_vs_bf16_px": float(np.mean(epe_between)),
+            "epe_to_ground_truth_px": {k: float(np.mean(v)) for k, v in epe_to_truth.items()},
+        }
+    else:
+        result["prediction"] = {"error": f"{checkpoint} not found: pass --checkpoint"}
+
+    # 2. N training steps from one initialisation on the same real batches, fp32 and bf16.
+    case = StepCase(**args_dict["case"])
+    batches = training_batches(data_root, Path(args_dict["masks"]), case.crop, case.batch,
+                               args_dict["accuracy_steps"])
+    batches = [{name: value.to(device) for name, value in batch.items()} for batch in batches]
+    losses = {}
+    for precision in ("fp32", "bf16"):
+        precise_case = replace(case, precision=precision)
+        step = make_step(build_model(precise_case, device, seed=0), precise_case, device)
+        losses[precision] = [step(batch) for batch in batches]
+    tail = max(1, len(batches) // 4)
+    result["training"] = {
+        **asdict(case),
+        "steps": len(batches),
+        "loss_curve": losses,
+        f"mean_loss_last_{tail}": {k: float(np.mean(v[-tail:])) for k, v in losses.items()},
+    }
+    return result
+
+
+def run_bf16(args) -> dict:
+    args_dict = {
+        "threads": args.threads, "device": args.device, "data_root": str(args.data_root),
+        "masks": str(args.masks), "checkpoint": str(args.checkpoint),
+        "accuracy_images": args.accuracy_images, "accuracy_steps": args.accuracy_steps,
+        "case": asdict(default_case(args)),
+    }
+    result = run_in_fresh_process(measure_bf16_accuracy, args_dict)
+    prediction, training = result.get("prediction", {}), result.get("training", {})
+    if "epe_fp32_vs_bf16_px" in prediction:
+        truth = prediction["epe_to_ground_truth_px"]
+        print(f"bf16 prediction: EPE fp32 vs bf16 {prediction['epe_fp32_vs_bf16_px']:.3f} px; "
+              f"EPE to ground truth fp32 {truth['fp32']:.3f}, bf16 {truth['bf16']:.3f} px "
+              f"({prediction['images']} images)")
+    if training:
+        key = next(k for k in training if k.startswith("mean_loss_last"))
+        print(f"bf16 training, {training['steps']} steps: {key} fp32 {training[key]['fp32']:.4f}, "
+              f"bf16 {training[key]['bf16']:.4f}")
+    return result
+
+
+# --- inference ------------------------------------------------------------------------------
+
+def measure_inference(size, repeats: int, device_name: str, threads: int, precision: str) -> dict:
+    from pipeline.models import PSMNet
+    from pipeline.models.inference import predict_full_image
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+    device = torch.device(device_name)
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+    torch.manual_seed(0)
+    model = PSMNet(maxdisp=192, width=32, num_hourglasses=3).to(device).eval()
+    height, width = size
+    left = torch.randn(1, 3, height, width, device=device)
+    right = torch.randn(1, 3, height, width, device=device)
+
+    def infer():
+        with torch.autocast(device_type=device.type, dtype=torch.bfloat16,
+                            enabled=precision == "bf16"):
+            predict_full_image(model, left, right)
+
+    timing = median_time(infer, repeats, device)
+    return {"size": list(size), "precision": precision, **timing,
+            "peak_memory_mb": peak_memory_mb(device)}
+
+
+def run_inference(args) -> list[dict]:
+    results = []
+    for precision in args.inference_precisions:
+        result = run_in_fresh_process(measure_inference, tuple(args.inference_size),
+                                      args.paper_repeats, args.device, args.threads, precision)
+        results.append(result)
+        if "error" in result:
+            print(f"inference {precision}: {result['error']}")
+        else:
+            print(f"inference {args.inference_size[0]}x{args.inference_size[1]} {precision}: "
+                  f"{result['median_s']:.2f} s/image, peak {result['peak_memory_mb']:.0f} MB")
+    return results
+
+
+# --- main -----------------------------------------------------------------------------------
+
+SECTIONS = {"steps": run_steps, "loss": run_loss, "bf16": run_bf16, "inference": run_inference}
+
+
+def parse_args():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="+", choices=list(SECTIONS), default=list(SECTIONS))
+    parser.add_argument("--repeats", type=int, default=5, help="repeats at the default config")
+    parser.add_argument("--paper-repeats", type=int, default=3,
+                        help="repeats at the paper's config (about 10 s a step on 2 cores)")
+    parser.add_argument("--loss-repeats", type=int, default=15,
+                        help="interleaved step pairs for the loss overhead at the default config")
+    parser.add_argument("--paper-crop", type=int, nargs=2, default=[256, 512])
+    parser.add_argument("--paper-batches", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--inference-size", type=int, nargs=2, default=[384, 1248])
+    parser.add_argument("--inference-precisions", nargs="+", default=["fp32", "bf16"],
+                        choices=["fp32", "bf16"])
+    parser.add_argument("--accuracy-steps", type=int, default=40,
+                        help="training steps of fp32 and of bf16 compared")
+    parser.add_argument("--accuracy-images", type=int, default=10,
+                        help="images whose fp32 and bf16 predictions are compared")
+    parser.add_argument("--data-root", type=Path, default=PROJECT / "data" / "synth" / "kitti",
+                        help="a KITTI-2015-layout set for the bf16 comparison")
+    parser.add_argument("--masks", type=Path, default=PROJECT / "data" / "masks" / "finetune.h5")
+    parser.add_argument("--checkpoint", type=Path,
+                        default=PROJECT / "models" / "finetune" / "model.pt",
+                        help="trained weights whose fp32 and bf16 predictions are compared")
+    parser.add_argument("--device", default=default_device())
+    parser.add_argument("--threads", type=int, default=0,
+                        help="CPU threads for torch (0: torch's default)")
+    parser.add_argument("--tiny", action="store_true",
+                        help="smoke test: tiny sizes, 1 repeat (figures mean nothing)")
+    parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT)
+    args = parser.parse_args()
+    args.params = read_params()
+    if args.tiny:
+        args.repeats = args.paper_repeats = args.loss_repeats = 1
+        # batch 2: at batch 1 the SPP's 64x64 pooling of a small crop leaves one value per channel
+        args.paper_crop, args.paper_batches = [64, 128], [2]
+        args.inference_size, args.accuracy_steps, args.accuracy_images = [64, 160], 2, 1
+        args.params["pretrain"].update(crop=[32, 64], batch_size=2)
+    return args
+
+
+def main() -> None:
+    args = parse_args()
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    report = {"machine": machine_info(device), "tiny": args.tiny}
+    if args.output.exists():  # keep the sections not rerun this time
+        previous = json.loads(args.output.read_text())
+        report = {**previous, **report}
+    print(f"machine: {machine_label(report['machine'])}")
+    for name in args.only:
+        report[name] = SECTIONS[name](args)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {args.output}")
+
+
+if __name__ == "__main__":
+    main()

@@ -16,7 +16,7 @@ import numpy as np
 
 from pipeline.datasets.sample import StereoSample
 from pipeline.datasets.splits import read_split
-from pipeline.io import DataFormatError
+from pipeline.io import DataFormatError, read_image
 
 # How many offending names an error message lists before it says "and N more".
 _MAX_NAMES_IN_ERROR = 5
@@ -88,6 +88,13 @@ def check_same_size(reference: np.ndarray, reference_path: Path, other: np.ndarr
             f"size {other.shape[0]}x{other.shape[1]} differs from {height}x{width} of "
             f"{reference_path}",
         )
+
+
+def read_stereo_pair(left_path: Path, right_path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The left and right RGB images of a pair, checked to be of one size."""
+    left, right = read_image(left_path), read_image(right_path)
+    check_same_size(left, left_path, right, right_path)
+    return left, right
 
 
 # --- image ids ------------------------------------------------------------------------------

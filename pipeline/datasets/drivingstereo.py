@@ -41,6 +41,7 @@ from pipeline.datasets.base import (
     StereoReader,
     check_same_size,
     disparity_and_valid,
+    read_stereo_pair,
     require_dir,
     require_files,
     require_root,
@@ -56,7 +57,6 @@ from pipeline.io import (
     read_calib_matrices,
     read_calibration,
     read_disparity_png,
-    read_image,
 )
 
 DISPARITY_SCALES = {"half": KITTI_DISPARITY_SCALE, "full": DRIVINGSTEREO_FULL_DISPARITY_SCALE}
@@ -156,9 +156,7 @@ class DrivingStereoReader(StereoReader):
         right_path = self._right_path(image_id)
         disparity_path = self._disparity_path(image_id)
 
-        left = read_image(left_path)
-        right = read_image(right_path)
-        check_same_size(left, left_path, right, right_path)
+        left, right = read_stereo_pair(left_path, right_path)
         disparity = read_disparity_png(disparity_path, scale=self.disparity_scale)
         check_same_size(left, left_path, disparity, disparity_path)
         disparity, valid = disparity_and_valid(disparity)

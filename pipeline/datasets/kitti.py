@@ -24,6 +24,7 @@ from pipeline.datasets.base import (
     StereoReader,
     check_same_size,
     disparity_and_valid,
+    read_stereo_pair,
     require_dir,
     require_files,
     require_root,
@@ -35,7 +36,6 @@ from pipeline.io import (
     KITTI_DISPARITY_SCALE,
     read_calibration,
     read_disparity_png,
-    read_image,
     read_label_png,
 )
 
@@ -113,9 +113,7 @@ class KittiReader(StereoReader):
         right_path = self.right_dir / f"{image_id}.png"
         disparity_path = self.disparity_dir / f"{image_id}.png"
 
-        left = read_image(left_path)
-        right = read_image(right_path)
-        check_same_size(left, left_path, right, right_path)
+        left, right = read_stereo_pair(left_path, right_path)
         disparity = read_disparity_png(disparity_path, scale=KITTI_DISPARITY_SCALE)
         check_same_size(left, left_path, disparity, disparity_path)
         disparity, valid = disparity_and_valid(disparity)

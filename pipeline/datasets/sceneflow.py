@@ -25,13 +25,14 @@ from pipeline.datasets.base import (
     StereoReader,
     check_same_size,
     disparity_and_valid,
+    read_stereo_pair,
     require_dir,
     require_files,
     require_root,
     select_ids,
 )
 from pipeline.datasets.sample import StereoSample
-from pipeline.io import DataFormatError, read_image, read_pfm
+from pipeline.io import DataFormatError, read_pfm
 
 SUBSETS = ("flyingthings3d", "driving", "monkaa")
 FRAME_PASSES = ("cleanpass", "finalpass")
@@ -101,9 +102,7 @@ class SceneFlowReader(StereoReader):
         right_path = self._right_path(image_id)
         disparity_path = self._disparity_path(image_id)
 
-        left = read_image(left_path)
-        right = read_image(right_path)
-        check_same_size(left, left_path, right, right_path)
+        left, right = read_stereo_pair(left_path, right_path)
         disparity = read_pfm(disparity_path)
         if disparity.ndim != 2:
             raise DataFormatError(

@@ -73,7 +73,8 @@ pretrain:
   crop: [64, 256]              # paper: [256, 512]
   seed: 0
   workers: 2
-  steps_per_epoch: null
+  steps_per_epoch: null        # null: the whole dataset each epoch
+  log_every: 10                # steps between DVCLive rows
 
 finetune:
   epochs: 8
@@ -83,7 +84,8 @@ finetune:
   crop: [64, 256]              # paper: [256, 512]
   seed: 0
   workers: 2
-  steps_per_epoch: null
+  steps_per_epoch: null        # null: the whole dataset each epoch
+  log_every: 10                # steps between DVCLive rows
 
 eval:
   depth_edges: [0, 10, 20, 30, 40, 50, 60, 70, 80]

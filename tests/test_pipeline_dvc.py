@@ -26,9 +26,9 @@ TINY = {
     "masks": {"batch_size": 2},
     "model": {"maxdisp": 32, "width": 8, "num_hourglasses": 1},
     "pretrain": {"epochs": 1, "batch_size": 2, "crop": [32, 96], "workers": 0,
-                 "steps_per_epoch": 2},
+                 "steps_per_epoch": 2, "log_every": 1},
     "finetune": {"epochs": 1, "batch_size": 2, "crop": [32, 96], "workers": 0,
-                 "steps_per_epoch": 2},
+                 "steps_per_epoch": 2, "log_every": 1},
     "eval": {"visualisations": 1},
 }
 
@@ -37,6 +37,13 @@ def run(args, cwd, env):
     result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, check=False)
     assert result.returncode == 0, f"{' '.join(args)} failed:\n{result.stdout}\n{result.stderr}"
     return result.stdout + result.stderr
+
+
+def run_json(args, cwd, env):
+    """A `dvc ... --json` command's standard output, parsed (its log goes to stderr)."""
+    result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, check=False)
+    assert result.returncode == 0, f"{' '.join(args)} failed:\n{result.stderr}"
+    return json.loads(result.stdout)
 
 
 def merge(base: dict, update: dict) -> dict:
@@ -101,7 +108,17 @@ def test_experiment_reruns_only_training_and_changes_metrics(repo):
         assert f"Running stage '{stage}'" in log
     assert (root / "results/evaluate/metrics.json").read_text() != before
 
-    diff = run(["dvc", "metrics", "diff", "--json"], root, env)
-    changed = json.loads(diff)["results/evaluate/metrics.json"]
+    changed = run_json(["dvc", "metrics", "diff", "--json"], root, env)["results/evaluate/metrics.json"]
     assert any(key.startswith("d1.") for key in changed)
     assert any(key.startswith("depth_epe.") for key in changed)
+
+
+def test_plots_diff_renders_every_declared_plot_without_a_remote(repo):
+    root, env, _ = repo
+    plots = run_json(["dvc", "plots", "diff", "--json"], root, env)
+    assert not plots.get("errors"), plots.get("errors")
+    data = plots["data"]
+    assert "Training loss (finetune)" in data
+    assert any(name.startswith("results/evaluate/images/") for name in data)
+    depth_rows = data["Depth EPE per bin (m)"][0]["content"]["data"]["values"]
+    assert {"0-10", "70-80"} <= {row["bin"] for row in depth_rows}

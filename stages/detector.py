@@ -14,7 +14,7 @@ from pathlib import Path
 import yaml
 
 from pipeline.configs import config_from_dict
-from pipeline.datasets import make_reader
+from pipeline.datasets import reader_from_section
 from pipeline.engine.config import resolve_device
 from pipeline.masks.classes import COCO_NUM_CLASSES
 from pipeline.masks.detector import build_detector, save_detector
@@ -32,8 +32,7 @@ def main() -> int:
     started = time.perf_counter()
     if weights == "train":
         data = params["data"]["pretrain"]
-        reader = make_reader(data["kind"], data["root"], split_file=data.get("train_split"),
-                             **data.get("options", {}))
+        reader = reader_from_section(data, "train_split")
         config = config_from_dict(DetectorTrainConfig, settings, "detector")
         train_detector(data["root"], reader.ids, config, device=device, out_path=OUT)
         summary = {"weights": "train", "arch": config.arch, "steps": config.steps,

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import yaml
 
-from pipeline.datasets import make_reader
+from pipeline.datasets import reader_from_section
 from pipeline.engine.config import resolve_device
 from pipeline.engine.evaluate import depth_bin_rows, evaluate_model
 from pipeline.engine.predict import load_model
@@ -29,8 +29,7 @@ def write_json(path: Path, value) -> None:
 def main() -> int:
     params = yaml.safe_load(Path("params.yaml").read_text())
     data, settings = params["data"]["finetune"], params["eval"]
-    reader = make_reader(data["kind"], data["root"], split_file=data.get("val_split"),
-                         occluded=settings["occluded"], **data.get("options", {}))
+    reader = reader_from_section(data, "val_split", occluded=settings["occluded"])
     device = resolve_device(params["runtime"]["device"])
     for name, (weights, out_dir) in MODELS.items():
         print(f"evaluate: {name} model {weights} on {len(reader)} images")

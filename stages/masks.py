@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 import yaml
 
-from pipeline.datasets import make_reader
+from pipeline.datasets import reader_from_section
 from pipeline.engine.config import resolve_device
 from pipeline.masks.classes import foreground_labels, label_space_of
 from pipeline.masks.detector import load_detector, weights_fingerprint
@@ -25,7 +25,7 @@ DETECTOR = Path("models/detector/model.pt")
 def main(name: str) -> int:
     params = yaml.safe_load(Path("params.yaml").read_text())
     data, settings = params["data"][name], params["masks"]
-    reader = make_reader(data["kind"], data["root"], **data.get("options", {}))
+    reader = reader_from_section(data)
     build_options = torch.load(DETECTOR, map_location="cpu", weights_only=True)["build_options"]
     label_space = label_space_of(build_options["num_classes"])
     height, width = reader[0].left.shape[:2]

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import yaml
 
-from pipeline.datasets import make_reader
+from pipeline.datasets import reader_from_section
 from pipeline.stats import pixel_statistics
 
 OUT = Path("results/stats/metrics.json")
@@ -16,7 +16,7 @@ def main() -> int:
     data = yaml.safe_load(Path("params.yaml").read_text())["data"]
     stats = {}
     for name, dataset in data.items():
-        reader = make_reader(dataset["kind"], dataset["root"], **dataset.get("options", {}))
+        reader = reader_from_section(dataset)
         if reader[0].foreground is None:
             print(f"stats: {name} ({dataset['kind']}) has no ground-truth foreground; skipped")
             continue

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import yaml
 
-from pipeline.datasets import make_reader
+from pipeline.datasets import reader_from_section
 from pipeline.engine.phase import phase_configs, run_training_phase
 from pipeline.engine.trainer import read_train_summary
 
@@ -21,8 +21,7 @@ INIT_WEIGHTS = {"pretrain": None, "finetune": Path("models/pretrain/model.pt")}
 def main(phase: str) -> int:
     params = yaml.safe_load(Path("params.yaml").read_text())
     data = params["data"][phase]
-    reader = make_reader(data["kind"], data["root"], split_file=data.get("train_split"),
-                         **data.get("options", {}))
+    reader = reader_from_section(data, "train_split")
     model_config, loss_config, train_config = phase_configs(
         params["model"], params["loss"], params[phase], params["runtime"])
     work_dir, results = Path("models") / phase, Path("results") / phase

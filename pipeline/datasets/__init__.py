@@ -33,6 +33,15 @@ def make_reader(kind: str, root, **options) -> StereoReader:
     return reader_class(root, **options)
 
 
+def reader_from_section(section: dict, split_key: str | None = None, **options) -> StereoReader:
+    """A reader from a dataset section (params.yaml's `data.<name>`: kind, root, options, and
+    split files): `split_key` names the split to read (e.g. "train_split"; None or a null
+    value: every image); `options` join the section's own."""
+    split_file = section.get(split_key) if split_key else None
+    return make_reader(section["kind"], section["root"], split_file=split_file,
+                       **section.get("options", {}), **options)
+
+
 __all__ = [
     "READERS",
     "DrivingStereoReader",
@@ -42,4 +51,5 @@ __all__ = [
     "StereoReader",
     "StereoSample",
     "make_reader",
+    "reader_from_section",
 ]

@@ -72,7 +72,6 @@ stages:
     params:
       - data
       - model
-      - loss
       - pretrain
       - runtime
     outs:

@@ -56,7 +56,9 @@ model:
   align_corners: false         # true for published PSMNet checkpoints (trained under PyTorch <= 0.3)
   negate_cost: false           # false: softmax over the cost as the released code; true: softmax(-cost) as the paper writes
 
+# The loss of finetuning, the one the paper's tables vary:
 # L = L_disp + beta * (lambda * L_fg + (1 - lambda) * L_bg)
+# Pretraining has its own (pretrain.loss), so `-S loss.lambda=...` reruns finetune and evaluate.
 loss:
   variant: disp+fgbg           # disp | depth | disp+depth | disp+fgbg
   lambda: 0.6
@@ -66,6 +68,10 @@ loss:
   output_weights: [0.5, 0.7, 1.0]
 
 pretrain:
+  # the loss of pretraining; keys left out take the defaults of pipeline.losses.LossConfig
+  # (the paper's: beta 1, depth 1-80 m, output weights 0.5/0.7/1.0). The paper pretrains with
+  # its loss; the benchmark profile pretrains once with {variant: disp} for all its ablations.
+  loss: {variant: disp+fgbg, lambda: 0.6}
   epochs: 3
   lr: 0.001
   milestones: []

@@ -2,7 +2,9 @@
 
 pretrain starts from scratch on data.pretrain (as the paper pretrains on DrivingStereo);
 finetune starts from the pretrained weights on data.finetune's train split (KITTI 2015).
-Each reads params: data, model, loss, runtime and its own section (pretrain or finetune).
+Each reads params: data, model, runtime and its own section (pretrain or finetune). Finetuning
+trains with the loss section; pretraining with its own pretrain.loss, so that an experiment on
+the loss (`dvc exp run -S loss.lambda=...`) can reuse one pretrained model.
 """
 
 import json
@@ -22,8 +24,11 @@ def main(phase: str) -> int:
     params = yaml.safe_load(Path("params.yaml").read_text())
     data = params["data"][phase]
     reader = reader_from_section(data, "train_split")
+    recipe = dict(params[phase])
+    loss, loss_section = ((recipe.pop("loss"), "pretrain.loss") if phase == "pretrain"
+                          else (params["loss"], "loss"))
     model_config, loss_config, train_config = phase_configs(
-        params["model"], params["loss"], params[phase], params["runtime"])
+        params["model"], loss, recipe, params["runtime"], loss_section)
     work_dir, results = Path("models") / phase, Path("results") / phase
     run_training_phase(reader, f"data/masks/{phase}.h5", model_config, train_config, loss_config,
                        work_dir, live_dir=results / "live", init_weights=INIT_WEIGHTS[phase])

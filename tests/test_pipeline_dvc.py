@@ -1,7 +1,7 @@
 """The whole DVC pipeline, end to end, in a temporary git repository with tiny params.
 
-`dvc repro` runs every stage; `dvc exp run -S loss.lambda=...` reruns only pretrain, finetune
-and evaluate; `dvc metrics diff` lists the d1 and depth keys.
+`dvc repro` runs every stage; `dvc exp run -S loss.lambda=...` reruns only finetune and evaluate
+(pretraining has a loss of its own); `dvc metrics diff` lists the d1 and depth keys.
 """
 
 import json
@@ -102,9 +102,9 @@ def test_experiment_reruns_only_training_and_changes_metrics(repo):
     root, env, _ = repo
     before = (root / "results/evaluate/metrics.json").read_text()
     log = run(["dvc", "exp", "run", "-S", "loss.lambda=0.2"], root, env)
-    for stage in ("synth", "detector", "masks@pretrain", "masks@finetune", "stats"):
+    for stage in ("synth", "detector", "masks@pretrain", "masks@finetune", "stats", "pretrain"):
         assert f"Running stage '{stage}'" not in log
-    for stage in ("pretrain", "finetune", "evaluate"):
+    for stage in ("finetune", "evaluate"):
         assert f"Running stage '{stage}'" in log
     assert (root / "results/evaluate/metrics.json").read_text() != before
 

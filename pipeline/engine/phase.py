@@ -39,13 +39,13 @@ def run_training_phase(reader, masks_path, model_config: ModelConfig, train_conf
                      init_weights=init_weights, live_dir=live_dir)
 
 
-def phase_configs(model: dict, loss: dict, phase: dict, runtime: dict
+def phase_configs(model: dict, loss: dict, phase: dict, runtime: dict, loss_section: str = "loss"
                   ) -> tuple[ModelConfig, LossConfig, TrainConfig]:
     """The configs of a training phase from plain dicts (params.yaml's model, loss, phase and
-    runtime sections). The loss's maxdisp is the model's; the runtime's device and AMP join the
-    phase's recipe."""
+    runtime sections; `loss_section` names the loss's for error messages). The loss's maxdisp
+    is the model's; the runtime's device and AMP join the phase's recipe."""
     model_config = config_from_dict(ModelConfig, model, "model")
-    loss_config = config_from_dict(LossConfig, {**loss, "maxdisp": model_config.maxdisp}, "loss",
-                                   renames={"lambda": "lam"})
+    loss_config = config_from_dict(LossConfig, {**loss, "maxdisp": model_config.maxdisp},
+                                   loss_section, renames={"lambda": "lam"})
     train_config = config_from_dict(TrainConfig, {**phase, **runtime}, "pretrain/finetune")
     return model_config, loss_config, train_config

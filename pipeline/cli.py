@@ -16,6 +16,7 @@ COMMANDS = {
     "stats": "pixel statistics of a dataset: fg/bg x near/far shares (paper Table 1)",
     "evaluate": "evaluate a folder of predicted disparity PNGs against KITTI-layout ground truth",
     "predict": "predict disparity (and depth, point cloud) for one stereo pair",
+    "sgbm": "OpenCV StereoSGBM disparities of a KITTI-layout set (the classical baseline)",
 }
 
 

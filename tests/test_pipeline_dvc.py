@@ -1,7 +1,8 @@
 """The whole DVC pipeline, end to end, in a temporary git repository with tiny params.
 
 `dvc repro` runs every stage; `dvc exp run -S loss.lambda=...` reruns only finetune and evaluate
-(pretraining has a loss of its own); `dvc metrics diff` lists the d1 and depth keys.
+(pretraining has a loss of its own); `dvc metrics diff` lists the d1 and depth keys;
+scripts/ablation.py runs a part of the study as experiments and exports their metrics.
 """
 
 import json
@@ -58,7 +59,7 @@ def merge(base: dict, update: dict) -> dict:
 @pytest.fixture(scope="module")
 def repo(tmp_path_factory):
     root = tmp_path_factory.mktemp("pipeline")
-    for name in ("pipeline", "stages"):
+    for name in ("pipeline", "stages", "scripts", "profiles"):
         shutil.copytree(PROJECT / name, root / name, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(PROJECT / "dvc.yaml", root / "dvc.yaml")
     params = merge(yaml.safe_load((PROJECT / "params.yaml").read_text()), TINY)
@@ -122,3 +123,39 @@ def test_plots_diff_renders_every_declared_plot_without_a_remote(repo):
     assert any(name.startswith("results/evaluate/images/") for name in data)
     depth_rows = data["Depth EPE per bin (m)"][0]["content"]["data"]["values"]
     assert {"0-10", "70-80"} <= {row["bin"] for row in depth_rows}
+
+
+def test_ablation_runs_paired_experiments_on_one_pretraining_and_exports_metrics(repo):
+    root, env, _ = repo
+    (root / "profiles" / "tiny.yaml").write_text("pretrain:\n  loss: {variant: disp}\n")
+    run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
+    run(["git", "add", "-A"], root, env)
+    run(["git", "commit", "-qm", "tiny profile"], root, env)
+    ablation = [sys.executable, "scripts/ablation.py", "--profile", "tiny", "--parts", "variants",
+                "--seeds", "0"]
+
+    with (root / "params.yaml").open("a") as params:
+        params.write("# an uncommitted edit\n")
+    refused = subprocess.run(ablation, cwd=root, env=env, capture_output=True, text=True,
+                             check=False)
+    assert refused.returncode != 0 and "uncommitted" in refused.stderr
+    run(["git", "checkout", "--", "params.yaml"], root, env)
+
+    log = run(ablation, root, env)
+    assert log.count("Running stage 'pretrain'") == 1  # shared by the three variants
+    assert log.count("Running stage 'finetune'") == 3
+    study = root / "results" / "ablation" / "tiny"
+    d1 = {}
+    for name, variant in (("disp-seed0", "disp"), ("disp-depth-seed0", "disp+depth"),
+                          ("fgbg-l06-seed0", "disp+fgbg")):
+        record = json.loads((study / name / "run.json").read_text())
+        assert record["params"]["loss"]["variant"] == variant
+        assert record["params"]["pretrain"]["loss"]["variant"] == "disp"
+        assert (study / name / "finetune_loss.tsv").read_text().startswith("step\t")
+        d1[name] = json.loads((study / name / "evaluate.json").read_text())["d1"]["all"]
+    assert len(set(d1.values())) > 1, d1  # the losses change the model
+    assert json.loads((study / "pretrained" / "evaluate.json").read_text())["images"] == 2
+    assert run(["git", "status", "--porcelain", "params.yaml", "dvc.lock"], root, env) == ""
+
+    again = run(ablation, root, env)
+    assert "Running stage" not in again and again.count("done before") == 3

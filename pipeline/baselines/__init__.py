@@ -1,0 +1,1 @@
+"""Classical stereo baselines the learned models are compared against."""

@@ -1,0 +1,489 @@
+"""Write docs/RESULTS.md (and its lambda-curve plot) from the ablation study's metrics files.
+
+    python scripts/report.py [--profile benchmark] [--out docs/RESULTS.md]
+
+Reads results/ablation/<profile>/ as scripts/ablation.py writes it: one folder per experiment
+with evaluate.json (the metrics of `lrstereo evaluate` / the evaluate stage), run.json (the
+params it ran with, its cost) and finetune_loss.tsv; pretrained/ for the shared pretrained
+model; sgbm/ for the classical baseline. Every number in the report is computed here from those
+files; the paper's numbers are the ones of its tables (PAPER below). Experiments not run yet
+show as "-", so the report can be made from a study run in parts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no display
+import matplotlib.pyplot as plt
+import yaml
+
+PROJECT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(PROJECT / "scripts"))
+from ablation import LAMBDA_GRID, PAPER_LAMBDA, SWEEP, lambda_name
+
+BINS = ("0-10", "10-20", "20-30", "30-40", "40-50", "50-60", "60-70", "70-80")
+BEYOND = "80-inf"
+# pooled ranges of the issue's expectations: near (0-20 m) and far (50-80 m)
+NEAR, FAR = ("0-10", "10-20"), ("50-60", "60-70", "70-80")
+VARIANTS = {"disp": "L_disp", "depth": "L_depth", "disp-depth": "L_disp + L_depth",
+            lambda_name(PAPER_LAMBDA): f"L_disp + lambda fg/bg (lambda {PAPER_LAMBDA:g})"}
+
+# The paper's KITTI 2015 validation numbers (40 images), Tables 3, 4 and 5.
+PAPER = {
+    "table3_depth_epe": {
+        "L_disp": (0.12, 0.38, 0.89, 1.50, 2.42, 3.69, 5.39, 6.47),
+        "L_depth": (0.12, 0.35, 0.87, 1.51, 2.48, 3.68, 5.12, 5.89),
+        "L_disp + L_depth": (0.13, 0.40, 0.86, 1.46, 2.33, 3.53, 4.61, 5.66),
+    },
+    "table4_d1_fg_bg_all": {
+        "L_disp": (1.89, 1.83, 1.98),
+        "L_depth": (1.66, 1.85, 1.90),
+        "L_disp + L_depth": (1.53, 1.95, 1.95),
+        "L_disp + lambda fg/bg (lambda 0.6)": (1.31, 1.80, 1.78),
+    },
+    # D1 all/fg/bg, EPE all/fg/bg
+    "table5": {
+        "L_disp": (1.98, 1.89, 1.83, 0.65, 1.18, 0.53),
+        "L_disp + L_fg (lambda 1)": (2.03, 1.69, 1.99, 0.68, 1.16, 0.58),
+        "L_disp + L_bg (lambda 0)": (2.06, 2.04, 1.87, 0.65, 1.18, 0.53),
+        "L_disp + L_fg + L_bg (lambda 0.6)": (1.78, 1.31, 1.80, 0.63, 1.11, 0.53),
+    },
+}
+
+
+# --- reading the study -------------------------------------------------------------------------
+
+def read_study(folder: Path) -> dict[str, dict]:
+    """name -> {"metrics", "run", "loss"} of every finished experiment (and pretrained, sgbm)."""
+    study = {}
+    for path in sorted(folder.glob("*/evaluate.json")):
+        entry = {"metrics": json.loads(path.read_text())}
+        run_file = path.parent / "run.json"
+        if run_file.is_file():
+            entry["run"] = json.loads(run_file.read_text())
+        for name in ("finetune_loss.tsv", "pretrain_loss.tsv"):
+            if (path.parent / name).is_file():
+                entry[name] = read_loss(path.parent / name)
+        for name in ("pretrain.json", "finetune.json"):
+            if (path.parent / name).is_file():
+                entry[name] = json.loads((path.parent / name).read_text())
+        study[path.parent.name] = entry
+    return study
+
+
+def read_loss(path: Path) -> list[tuple[int, float]]:
+    with path.open() as handle:
+        return [(int(row["step"]), float(row["loss"])) for row in csv.DictReader(handle, delimiter="\t")]
+
+
+def seeds_of(study: dict, variant: str) -> dict[int, dict]:
+    """seed -> metrics of `variant`'s runs named <variant>-seed<N>."""
+    prefix = f"{variant}-seed"
+    return {int(name[len(prefix):]): entry["metrics"] for name, entry in study.items()
+            if name.startswith(prefix) and name[len(prefix):].isdigit()}
+
+
+def pooled(metrics: dict, key: str, bins) -> float | None:
+    """A per-bin mean pooled over several bins, weighted by their pixel counts."""
+    suffix = key[len("depth_epe"):] if key.startswith("depth_epe") else ""
+    counts = metrics.get(f"depth_pixels{suffix}", metrics["depth_pixels"])
+    total = sum(counts[b] for b in bins)
+    if total == 0 or any(metrics[key][b] is None for b in bins):
+        return None
+    return sum(metrics[key][b] * counts[b] for b in bins) / total
+
+
+# the scalar measures of the paired-difference table: (label, function of a metrics dict)
+MEASURES = {
+    "D1 all (%)": lambda m: m["d1"]["all"],
+    "D1 fg (%)": lambda m: m["d1"]["fg"],
+    "D1 bg (%)": lambda m: m["d1"]["bg"],
+    "EPE all (px)": lambda m: m["epe"]["all"],
+    "depth EPE 0-20 m (m)": lambda m: pooled(m, "depth_epe", NEAR),
+    "depth EPE 20-50 m (m)": lambda m: pooled(m, "depth_epe", ("20-30", "30-40", "40-50")),
+    "depth EPE 50-80 m (m)": lambda m: pooled(m, "depth_epe", FAR),
+    "depth bias 50-80 m (m)": lambda m: pooled(m, "depth_bias", FAR),
+    "depth EPE > 80 m (m)": lambda m: m["depth_epe"][BEYOND],
+    "depth bias > 80 m (m)": lambda m: m["depth_bias"][BEYOND],
+}
+
+
+def mean_over_seeds(runs: dict[int, dict], measure) -> float | None:
+    values = [measure(m) for m in runs.values()]
+    return statistics.fmean(values) if values and None not in values else None
+
+
+def mean_metrics(runs: dict[int, dict]) -> dict | None:
+    """The seed-mean of every per-bin and all/fg/bg value of `runs` (None when no run)."""
+    if not runs:
+        return None
+    first = next(iter(runs.values()))
+    mean = {}
+    for key, value in first.items():
+        if isinstance(value, dict):
+            mean[key] = {k: (statistics.fmean(r[key][k] for r in runs.values())
+                             if all(r[key][k] is not None for r in runs.values()) else None)
+                         for k in value}
+        else:
+            mean[key] = value
+    return mean
+
+
+# --- formatting --------------------------------------------------------------------------------
+
+def fmt(value, digits: int = 2) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def relative(new: float | None, old: float | None) -> float | None:
+    return None if new is None or old is None or old == 0 else 100.0 * (new - old) / old
+
+
+# --- sections ------------------------------------------------------------------------------------
+
+def section_setup(profile: str, study: dict) -> str:
+    overrides = yaml.safe_load((PROJECT / "profiles" / f"{profile}.yaml").read_text())
+    runs = [e["run"] for e in study.values() if "run" in e]
+    params = runs[0]["params"] if runs else yaml.safe_load((PROJECT / "params.yaml").read_text())
+    model, synth = params["model"], params["synth"]
+    pretrained = study.get("pretrained", {})
+    seconds = [r["seconds"] for r in runs]
+    pretrain_seconds = pretrained.get("pretrain.json", {}).get("seconds")
+    finetune_seconds = [e["finetune.json"]["seconds"] for e in study.values() if "finetune.json" in e]
+    val_images = pretrained.get("metrics", {}).get("images", "-")
+    lines = [
+        "## Setup",
+        "",
+        f"Profile `{profile}` (`profiles/{profile}.yaml`) over `params.yaml`:",
+        "",
+        "```yaml",
+        yaml.safe_dump(overrides, sort_keys=False).strip(),
+        "```",
+        "",
+        (f"Data: the embedded synthetic benchmark, {synth['height']} x {synth['width']} px, "
+        f"f = {synth['focal']:g} px, B = {synth['baseline']:g} m (f * B as KITTI's); pretraining on "
+        f"{synth['pretrain']['images']} pairs, finetuning on the 160-pair train split, every number "
+        f"below on the {val_images} validation images (dense ground truth, all pixels). Model: "
+        f"PSMNet of width {model['width']}, {model['num_hourglasses']} hourglass(es), maxdisp "
+        f"{model['maxdisp']}. Every experiment finetunes the one shared L_disp-pretrained model "
+        "with its own loss, so the paper's loss acts in finetuning only (the paper pretrains "
+        "with it too); a seed changes finetuning's crops and order, and the variants of one seed "
+        "share them (paired runs)."),
+        "",
+        "Commands that produced this report:",
+        "",
+        "```bash",
+        f"python scripts/ablation.py --profile {profile} --parts variants sgbm --seeds 0",
+        f"python scripts/ablation.py --profile {profile} --parts depth lambda --seeds 0",
+        f"python scripts/ablation.py --profile {profile} --parts variants --seeds 0 1 2",
+        f"python scripts/ablation.py --profile {profile} --parts sweep --seeds 0",
+        f"python scripts/report.py --profile {profile}",
+        "```",
+        "",
+        "(`python scripts/ablation.py --profile benchmark` runs all of it in one go.)",
+        "",
+        ("Cost on the 2-core CPU (AMD EPYC, no GPU): the shared pretraining "
+        f"{fmt(pretrain_seconds and pretrain_seconds / 60, 1)} min once; an experiment (finetune "
+        f"+ evaluate) median {fmt(seconds and statistics.median(seconds) / 60, 1)} min "
+        f"(finetuning alone {fmt(finetune_seconds and statistics.median(finetune_seconds) / 60, 1)}"
+        f" min); {len(runs)} experiments done."),
+    ]
+    return "\n".join(lines)
+
+
+def section_convergence(study: dict) -> str:
+    pretrained = study.get("pretrained")
+    if not pretrained or "pretrain_loss.tsv" not in pretrained:
+        return "## Convergence\n\nNo pretraining log yet."
+
+    def quarter_means(rows):
+        losses = [loss for _, loss in rows]
+        quarter = max(len(losses) // 4, 1)
+        return statistics.fmean(losses[-2 * quarter:-quarter]), statistics.fmean(losses[-quarter:])
+
+    def row(label, rows):
+        third, last = quarter_means(rows)
+        return [label, str(rows[-1][0]), fmt(third, 3), fmt(last, 3),
+                f"{fmt(relative(last, third), 1)} %"]
+
+    rows = [row("pretraining (L_disp)", pretrained["pretrain_loss.tsv"])]
+    rows += [row(f"finetuning {name}", entry["finetune_loss.tsv"])
+             for name, entry in study.items()
+             if name.startswith("disp-seed") and "finetune_loss.tsv" in entry]
+    lines = ["## Convergence", "",
+             ("Training loss as logged (the weighted sum over PSMNet's outputs, mean of each "
+              "logging window), mean over the third and the last quarter of each run's steps:"),
+             "", table(["run", "steps", "3rd quarter", "last quarter", "change"], rows)]
+    base = mean_metrics(seeds_of(study, "disp"))
+    if base:
+        lines += ["", "The pretrained model against L_disp finetuned from it (seed mean):", "",
+                  table(["model", "D1 all %", "EPE px", "depth EPE 50-80 m", "depth bias 50-80 m",
+                         "depth EPE > 80 m"],
+                        [[name, fmt(m["d1"]["all"]), fmt(m["epe"]["all"]),
+                          fmt(pooled(m, "depth_epe", FAR)), fmt(pooled(m, "depth_bias", FAR)),
+                          fmt(m["depth_epe"][BEYOND])]
+                         for name, m in (("pretrained (L_disp)", pretrained["metrics"]),
+                                         ("finetuned L_disp", base))])]
+    return "\n".join(lines)
+
+
+def section_table3(study: dict) -> str:
+    rows = []
+    for variant, label in VARIANTS.items():
+        runs = seeds_of(study, variant)
+        mean = mean_metrics(runs)
+        cells = [fmt(mean["depth_epe"][b]) if mean else "-" for b in (*BINS, BEYOND)]
+        rows.append([f"{label} (ours, {len(runs)} seed(s))", *cells])
+    if "sgbm" in study:
+        rows.append(["OpenCV StereoSGBM (ours)",
+                     *[fmt(study["sgbm"]["metrics"]["depth_epe"][b]) for b in (*BINS, BEYOND)]])
+    for label, values in PAPER["table3_depth_epe"].items():
+        rows.append([f"{label} (paper)", *[fmt(v) for v in values], "-"])
+    return "\n".join(["## Table 3: depth EPE (m) per bin of true depth", "",
+                      table(["loss", *[f"{b} m" for b in BINS], "> 80 m"], rows)])
+
+
+def section_table4(study: dict) -> str:
+    rows = []
+    for variant, label in VARIANTS.items():
+        runs = seeds_of(study, variant)
+        mean = mean_metrics(runs)
+        rows.append([f"{label} (ours, {len(runs)} seed(s))",
+                     *[fmt(mean["d1"][k]) if mean else "-" for k in ("fg", "bg", "all")]])
+    if "sgbm" in study:
+        rows.append(["OpenCV StereoSGBM (ours)",
+                     *[fmt(study["sgbm"]["metrics"]["d1"][k]) for k in ("fg", "bg", "all")]])
+    for label, values in PAPER["table4_d1_fg_bg_all"].items():
+        rows.append([f"{label} (paper)", *[fmt(v) for v in values]])
+    return "\n".join(["## Table 4: D1 (%) by loss", "",
+                      table(["loss", "D1 fg", "D1 bg", "D1 all"], rows)])
+
+
+def section_table5(study: dict) -> str:
+    ours = {"L_disp": "disp-seed0", "L_disp + L_fg (lambda 1)": f"{lambda_name(1.0)}-seed0",
+            "L_disp + L_bg (lambda 0)": f"{lambda_name(0.0)}-seed0",
+            "L_disp + L_fg + L_bg (lambda 0.6)": f"{lambda_name(PAPER_LAMBDA)}-seed0"}
+    rows = []
+    for label, name in ours.items():
+        m = study.get(name, {}).get("metrics")
+        rows.append([f"{label} (ours, seed 0)",
+                     *([fmt(m["d1"][k]) for k in ("all", "fg", "bg")]
+                       + [fmt(m["epe"][k]) for k in ("all", "fg", "bg")] if m else ["-"] * 6)])
+    for label, values in PAPER["table5"].items():
+        rows.append([f"{label} (paper)", *[fmt(v) for v in values]])
+    return "\n".join(["## Table 5: the fg and bg depth terms", "",
+                      table(["loss", "D1 all", "D1 fg", "D1 bg", "EPE all", "EPE fg", "EPE bg"],
+                            rows)])
+
+
+def section_paired(study: dict) -> str:
+    base = seeds_of(study, "disp")
+    lines = ["## Paired differences against L_disp", "",
+             ("Each seed's run minus the L_disp run of the same seed (same pretrained model, same "
+             "finetuning crops); mean +- sample standard deviation over seeds, then each seed's "
+             "difference. Negative is better for errors; for a bias, nearer to 0 is better.")]
+    for variant in ("disp-depth", lambda_name(PAPER_LAMBDA), "depth"):
+        runs = seeds_of(study, variant)
+        common = sorted(set(runs) & set(base))
+        if not common:
+            continue
+        rows = []
+        for label, measure in MEASURES.items():
+            diffs = [measure(runs[s]) - measure(base[s]) for s in common
+                     if measure(runs[s]) is not None and measure(base[s]) is not None]
+            base_mean = mean_over_seeds({s: base[s] for s in common}, measure)
+            spread = f" +- {statistics.stdev(diffs):.2f}" if len(diffs) > 1 else ""
+            mean_diff = statistics.fmean(diffs) if diffs else None
+            # a relative change of a signed bias means nothing
+            change = (relative(base_mean + mean_diff, base_mean)
+                      if diffs and "bias" not in label else None)
+            rows.append([label, fmt(base_mean), f"{fmt(mean_diff)}{spread}",
+                         "-" if change is None else f"{change:+.1f} %",
+                         ", ".join(f"{d:+.2f}" for d in diffs)])
+        lines += ["", (f"### {VARIANTS[variant]} - L_disp ({len(common)} seed(s): "
+                      f"{', '.join(map(str, common))})"), "",
+                  table(["measure", "L_disp (mean)", "difference", "relative", "per seed"], rows)]
+    return "\n".join(lines)
+
+
+def section_whole_picture(study: dict) -> str:
+    rows = []
+    entries = [(VARIANTS[v], mean_metrics(seeds_of(study, v))) for v in VARIANTS]
+    if "sgbm" in study:
+        entries.append(("OpenCV StereoSGBM", study["sgbm"]["metrics"]))
+    if "pretrained" in study:
+        entries.append(("pretrained (L_disp)", study["pretrained"]["metrics"]))
+    for label, m in entries:
+        if m is None:
+            continue
+        for key, name in (("depth_epe", "mean abs. error"), ("depth_median", "median abs. error"),
+                          ("depth_bias", "bias (pred - true)")):
+            rows.append([label, name, *[fmt(m[key][b]) for b in (*BINS, BEYOND)]])
+    counts = next((m for _, m in entries if m), None)
+    pixel_row = ([["pixels", "(count)", *[str(round(counts["depth_pixels"][b])) for b in (*BINS, BEYOND)]]]
+                 if counts else [])
+    return "\n".join(["## The whole picture: depth error per bin (m), mean, median and bias", "",
+                      ("Seed means for the loss variants. Bias is the mean signed error: negative "
+                      "means too near (disparity overestimated)."), "",
+                      table(["model", "statistic", *[f"{b} m" for b in BINS], "> 80 m"],
+                            rows + pixel_row)])
+
+
+def section_lambda(study: dict, figure: Path, out: Path) -> str:
+    points = [(lam, study[f"{lambda_name(lam)}-seed0"]["metrics"]) for lam in LAMBDA_GRID
+              if f"{lambda_name(lam)}-seed0" in study]
+    if not points:
+        return "## The lambda curve\n\nNo lambda run yet."
+    base = study.get("disp-seed0", {}).get("metrics")
+    figure.parent.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    for axis, group in zip(axes, ("all", "fg", "bg")):
+        axis.plot([p[0] for p in points], [p[1]["d1"][group] for p in points], "o-",
+                  label="L_disp + lambda fg/bg")
+        if base:
+            axis.axhline(base["d1"][group], color="red", linestyle=":", label="L_disp")
+        axis.set_xlabel("lambda")
+        axis.set_ylabel(f"D1 {group} (%)")
+        axis.set_title(f"D1 {group}")
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(figure, dpi=100)
+    plt.close(fig)
+    rows = [[f"{lam:g}", *[fmt(m["d1"][g]) for g in ("all", "fg", "bg")],
+             fmt(pooled(m, "depth_epe", NEAR)), fmt(pooled(m, "depth_epe", FAR)),
+             fmt(m["depth_epe"][BEYOND])] for lam, m in points]
+    if base:
+        rows.append(["L_disp", *[fmt(base["d1"][g]) for g in ("all", "fg", "bg")],
+                     fmt(pooled(base, "depth_epe", NEAR)), fmt(pooled(base, "depth_epe", FAR)),
+                     fmt(base["depth_epe"][BEYOND])])
+    return "\n".join(["## The lambda curve (seed 0)", "",
+                      f"![D1 against lambda]({figure.relative_to(out.parent).as_posix()})", "",
+                      ("The paper's curves (its Fig. 4) are V-shaped with the minimum near "
+                      "lambda = 0.6, below the L_disp line."), "",
+                      table(["lambda", "D1 all", "D1 fg", "D1 bg", "depth EPE 0-20 m",
+                             "depth EPE 50-80 m", "depth EPE > 80 m"], rows)])
+
+
+def section_sweep(study: dict) -> str:
+    rows = []
+    for change in ({}, *SWEEP):
+        if change:
+            (key, value), = change.items()
+            name = f"{lambda_name(PAPER_LAMBDA)}-{key.split('.')[1].replace('_', '')}{value:g}"
+            name, label = f"{name}-seed0".replace(".", ""), f"{key} = {value:g}"
+        else:
+            name, label = f"{lambda_name(PAPER_LAMBDA)}-seed0", "beta 1, depth 1-80 m (default)"
+        m = study.get(name, {}).get("metrics")
+        rows.append([label, *([fmt(m["d1"]["all"]), fmt(pooled(m, "depth_epe", NEAR)),
+                               fmt(pooled(m, "depth_epe", FAR)), fmt(pooled(m, "depth_bias", FAR)),
+                               fmt(m["depth_epe"][BEYOND]), fmt(m["depth_bias"][BEYOND])]
+                              if m else ["-"] * 6)])
+    return "\n".join([("## Sweep of the depth loss's range and weight (L_disp + lambda fg/bg, "
+                      "lambda 0.6, seed 0)"), "",
+                      table(["setting", "D1 all", "EPE 0-20 m", "EPE 50-80 m", "bias 50-80 m",
+                             "EPE > 80 m", "bias > 80 m"], rows)])
+
+
+def section_expectations(study: dict) -> str:
+    """The issue's expected directions, each checked against the paired seed means."""
+    base = seeds_of(study, "disp")
+    checks = []
+
+    def paired_relative(variant, measure):
+        runs = seeds_of(study, variant)
+        common = sorted(set(runs) & set(base))
+        if not common:
+            return None, 0
+        new = mean_over_seeds({s: runs[s] for s in common}, measure)
+        old = mean_over_seeds({s: base[s] for s in common}, measure)
+        return relative(new, old), len(common)
+
+    for variant in ("disp-depth", lambda_name(PAPER_LAMBDA)):
+        far, n = paired_relative(variant, MEASURES["depth EPE 50-80 m (m)"])
+        near, _ = paired_relative(variant, MEASURES["depth EPE 0-20 m (m)"])
+        if far is not None:
+            checks.append([f"{VARIANTS[variant]}: 50-80 m depth EPE -15 % or better",
+                           f"{far:+.1f} % ({n} seeds)", "yes" if far <= -15 else "no"])
+            checks.append([f"{VARIANTS[variant]}: 0-20 m depth EPE within +5 %",
+                           f"{near:+.1f} % ({n} seeds)", "yes" if near <= 5 else "no"])
+    fgbg, plain = seeds_of(study, lambda_name(PAPER_LAMBDA)), seeds_of(study, "disp-depth")
+    for other, label in ((plain, "L_disp + L_depth"), (base, "L_disp")):
+        common = sorted(set(fgbg) & set(other))
+        if common:
+            new = statistics.fmean(fgbg[s]["d1"]["fg"] for s in common)
+            old = statistics.fmean(other[s]["d1"]["fg"] for s in common)
+            checks.append([f"fg/bg split lowers foreground D1 against {label}",
+                           f"{old:.2f} -> {new:.2f} % ({len(common)} seeds)",
+                           "yes" if new < old else "no"])
+    if fgbg and "sgbm" in study:
+        sgbm = study["sgbm"]["metrics"]
+        mean = mean_metrics(fgbg)
+        for key, unit in (("d1", "%"), ("epe", "px")):
+            checks.append([f"learned (L_disp + lambda fg/bg) beats SGBM on {key.upper()} all",
+                           f"{mean[key]['all']:.2f} vs {sgbm[key]['all']:.2f} {unit}",
+                           "yes" if mean[key]["all"] < sgbm[key]["all"] else "no"])
+    if not checks:
+        return "## Expected directions\n\nNot enough runs yet."
+    return "\n".join(["## Expected directions (from the issue), checked", "",
+                      table(["expectation", "measured", "holds"], checks)])
+
+
+def report(profile: str, out: Path, folder: Path | None = None) -> str:
+    """The report's Markdown; writes the lambda-curve figure next to `out` (figures/).
+    `folder`: the study's metrics (default results/ablation/<profile>)."""
+    folder = folder or PROJECT / "results" / "ablation" / profile
+    study = read_study(folder)
+    if not study:
+        raise SystemExit(f"report: no experiment in {folder}; run scripts/ablation.py first")
+    figure = out.parent / "figures" / f"{profile}_lambda_curve.png"
+    discussion = PROJECT / "docs" / f"{profile}_discussion.md"
+    parts = [
+        (f"# Results: the {profile} profile\n\n"
+        f"Generated by `python scripts/report.py --profile {profile}` from the metrics files in "
+        f"`results/ablation/{profile}/` (do not edit by hand). Paper numbers: KITTI 2015 "
+        "validation, the paper's Tables 3-5. Ours: the embedded synthetic benchmark, so compare "
+        "directions and relative changes, not absolute values."),
+        section_setup(profile, study),
+        section_expectations(study),
+        section_table3(study),
+        section_table4(study),
+        section_table5(study),
+        section_paired(study),
+        section_whole_picture(study),
+        section_lambda(study, figure, out),
+        section_sweep(study),
+        section_convergence(study),
+    ]
+    if discussion.is_file():
+        parts.append(discussion.read_text().strip())
+    return "\n\n".join(parts) + "\n"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--profile", default="benchmark")
+    parser.add_argument("--out", type=Path, default=PROJECT / "docs" / "RESULTS.md")
+    args = parser.parse_args()
+    text = report(args.profile, args.out.resolve())
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

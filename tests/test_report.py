@@ -1,0 +1,113 @@
+"""scripts/report.py on a small study of real metrics files: SGBM of several block sizes on
+rendered pairs, scored by `lrstereo evaluate`, stand in for the experiments' evaluate.json."""
+
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline.cli import main as lrstereo
+from pipeline.datasets.synthetic import SynthConfig, render_dataset
+
+PROJECT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(PROJECT / "scripts"))
+import ablation
+import report
+
+# experiment -> SGBM block size whose metrics it gets (any distinct real metrics will do)
+BLOCKS = {"disp-seed0": 3, "disp-seed1": 5, "disp-depth-seed0": 7, "disp-depth-seed1": 9,
+          "fgbg-l06-seed0": 11, "fgbg-l06-seed1": 13, "fgbg-l0-seed0": 15, "sgbm": 5,
+          "pretrained": 17}
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    root = tmp_path_factory.mktemp("report")
+    data = root / "data"
+    render_dataset(data, SynthConfig(num_images=2, seed=3, height=96, width=320), progress=False)
+    folder = root / "results"
+    params = yaml.safe_load((PROJECT / "params.yaml").read_text())
+    for name, block in BLOCKS.items():
+        predictions = root / "pred" / str(block)
+        if not predictions.is_dir():
+            assert lrstereo(["sgbm", "--root", str(data), "--out", str(predictions),
+                             "--maxdisp", "96", "--block-size", str(block)]) == 0
+        out = folder / name
+        assert lrstereo(["evaluate", "--pred", str(predictions), "--gt", str(data),
+                         "--out", str(out / "evaluate.json")]) == 0
+        if name not in ("sgbm", "pretrained"):
+            (out / "run.json").write_text(json.dumps({"seconds": block * 10, "params": params}))
+            (out / "finetune.json").write_text(json.dumps({"seconds": block}))
+            (out / "finetune_loss.tsv").write_text("step\tloss\n" + "".join(
+                f"{step}\t{10 / step}\n" for step in range(1, 21)))
+    (folder / "pretrained" / "pretrain.json").write_text(json.dumps({"seconds": 600}))
+    (folder / "pretrained" / "pretrain_loss.tsv").write_text("step\tloss\n1\t3\n2\t2\n3\t1.5\n4\t1.4\n")
+    return folder
+
+
+def metrics(folder, name):
+    return json.loads((folder / name / "evaluate.json").read_text())
+
+
+def test_report_has_every_table_and_the_paper_numbers(study, tmp_path):
+    text = report.report("benchmark", tmp_path / "RESULTS.md", folder=study)
+    for heading in ("## Setup", "## Table 3", "## Table 4", "## Table 5", "## Paired differences",
+                    "## The whole picture", "## The lambda curve", "## Sweep", "## Convergence",
+                    "## Expected directions"):
+        assert heading in text
+    assert "| L_disp + lambda fg/bg (lambda 0.6) (paper) | 1.31 | 1.80 | 1.78 |" in text
+    assert "L_depth (ours, 0 seed(s)) | - |" in text  # not run: a dash, not a number
+    assert (tmp_path / "figures" / "benchmark_lambda_curve.png").stat().st_size > 1000
+
+
+def test_paired_difference_is_the_mean_of_per_seed_differences(study, tmp_path):
+    text = report.report("benchmark", tmp_path / "RESULTS.md", folder=study)
+    diffs = [metrics(study, f"disp-depth-seed{s}")["d1"]["all"]
+             - metrics(study, f"disp-seed{s}")["d1"]["all"] for s in (0, 1)]
+    section = text.split("### L_disp + L_depth - L_disp")[1].split("###")[0]
+    row = next(line for line in section.splitlines() if line.startswith("| D1 all (%)"))
+    assert f"{statistics.fmean(diffs):.2f} +- {statistics.stdev(diffs):.2f}" in row
+    assert ", ".join(f"{d:+.2f}" for d in diffs) in row
+
+
+def test_expectations_follow_the_numbers(study, tmp_path):
+    text = report.report("benchmark", tmp_path / "RESULTS.md", folder=study)
+    fgbg = statistics.fmean(metrics(study, f"fgbg-l06-seed{s}")["d1"]["all"] for s in (0, 1))
+    sgbm = metrics(study, "sgbm")["d1"]["all"]
+    line = next(line for line in text.splitlines() if "beats SGBM on D1 all" in line)
+    assert line.endswith("| yes |") == (fgbg < sgbm)
+
+
+def test_pooled_depth_error_weights_bins_by_pixels(study):
+    m = metrics(study, "disp-seed0")
+    counts = m["depth_pixels"]
+    expected = sum(m["depth_epe"][b] * counts[b] for b in report.FAR) / sum(counts[b] for b in report.FAR)
+    assert report.pooled(m, "depth_epe", report.FAR) == pytest.approx(expected)
+
+
+def test_report_without_runs_says_what_to_run(tmp_path):
+    with pytest.raises(SystemExit, match="ablation.py"):
+        report.report("benchmark", tmp_path / "RESULTS.md", folder=tmp_path / "empty")
+
+
+def test_ablation_plan_names_are_unique_and_cover_the_grid():
+    planned = ablation.experiments(ablation.PARTS, [0, 1, 2])
+    names = [name for name, _ in planned]
+    assert len(names) == len(set(names))
+    assert sum(name.startswith("disp-seed") for name in names) == 3
+    lambdas = {o["loss.lambda"] for _, o in planned if o.get("loss.variant") == "disp+fgbg"
+               and set(o) == {"loss.variant", "loss.lambda", "finetune.seed"}}
+    assert lambdas == set(ablation.LAMBDA_GRID)
+    # the report finds each run under the name the plan gives it
+    assert report.lambda_name(0.6) + "-seed0" in names
+
+
+def test_profile_overrides_flatten_to_set_keys():
+    assert ablation.flatten({"pretrain": {"loss": {"variant": "disp"}, "epochs": 20},
+                             "finetune": {"milestones": [8]}}) == {
+        "pretrain.loss.variant": "disp", "pretrain.epochs": 20, "finetune.milestones": [8]}
+    assert ablation.set_value([8]) == "[8]" and ablation.set_value(0.6) == "0.6"
+    assert ablation.set_value("disp+fgbg") == "disp+fgbg"

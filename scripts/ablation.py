@@ -17,7 +17,10 @@ Each experiment is `dvc exp run -n NAME -S <profile overrides> -S <its own>`, on
 as committed. Its metrics are then copied to results/ablation/<profile>/<NAME>/ with the params
 it ran with: commit that folder (`git add results/ablation`), as the DVC experiments live only
 in this clone. An experiment whose folder is complete is skipped, so an interrupted study goes on
-where it stopped. At the end params.yaml and dvc.lock are put back as committed.
+where it stopped. At the end params.yaml is put back as committed; dvc.lock and the outputs stay
+the last experiment's (`git checkout dvc.lock && dvc checkout` returns to the committed run), so
+that the next part finds the shared pretraining up to date (DVC's run cache skips stages with
+persistent outputs, as the training stages have).
 """
 
 from __future__ import annotations
@@ -199,8 +202,7 @@ def main() -> int:
         for name, overrides in planned:
             run_experiment(name, overrides, args.profile)
     finally:
-        for path in ("params.yaml", "dvc.lock"):
-            (PROJECT / path).write_text(committed(path))
+        (PROJECT / "params.yaml").write_text(committed("params.yaml"))
     print(f"ablation: done; commit results/ablation/{args.profile}, then: python scripts/report.py")
     return 0
 

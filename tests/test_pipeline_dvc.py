@@ -155,7 +155,7 @@ def test_ablation_runs_paired_experiments_on_one_pretraining_and_exports_metrics
         d1[name] = json.loads((study / name / "evaluate.json").read_text())["d1"]["all"]
     assert len(set(d1.values())) > 1, d1  # the losses change the model
     assert json.loads((study / "pretrained" / "evaluate.json").read_text())["images"] == 2
-    assert run(["git", "status", "--porcelain", "params.yaml", "dvc.lock"], root, env) == ""
+    assert run(["git", "status", "--porcelain", "params.yaml"], root, env) == ""
 
     again = run(ablation, root, env)
     assert "Running stage" not in again and again.count("done before") == 3

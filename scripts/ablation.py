@@ -49,12 +49,15 @@ EXPORTS = {
     "evaluate.json": "results/evaluate/metrics.json",
     "finetune.json": "results/finetune/metrics.json",
     "finetune_loss.tsv": "results/finetune/live/plots/metrics/train/loss.tsv",
+    # L_disp's mean over each epoch: the convergence check of docs/RESULTS.md
+    "finetune_disp_per_epoch.tsv": "results/finetune/live/plots/metrics/epoch/disp.tsv",
 }
 # the pretrained model's, once per profile (every experiment of a profile shares it)
 PRETRAINED_EXPORTS = {
     "evaluate.json": "results/evaluate/pretrained/metrics.json",
     "pretrain.json": "results/pretrain/metrics.json",
     "pretrain_loss.tsv": "results/pretrain/live/plots/metrics/train/loss.tsv",
+    "pretrain_disp_per_epoch.tsv": "results/pretrain/live/plots/metrics/epoch/disp.tsv",
 }
 
 

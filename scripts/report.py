@@ -72,6 +72,9 @@ def read_study(folder: Path) -> dict[str, dict]:
         for name in ("finetune_loss.tsv", "pretrain_loss.tsv"):
             if (path.parent / name).is_file():
                 entry[name] = read_loss(path.parent / name)
+        for name in ("finetune_disp_per_epoch.tsv", "pretrain_disp_per_epoch.tsv"):
+            if (path.parent / name).is_file():
+                entry[name] = read_loss(path.parent / name, "disp")
         for name in ("pretrain.json", "finetune.json"):
             if (path.parent / name).is_file():
                 entry[name] = json.loads((path.parent / name).read_text())
@@ -79,9 +82,11 @@ def read_study(folder: Path) -> dict[str, dict]:
     return study
 
 
-def read_loss(path: Path) -> list[tuple[int, float]]:
+def read_loss(path: Path, column: str = "loss") -> list[tuple[int, float]]:
+    """(step, value) rows of a DVCLive .tsv log."""
     with path.open() as handle:
-        return [(int(row["step"]), float(row["loss"])) for row in csv.DictReader(handle, delimiter="\t")]
+        return [(int(row["step"]), float(row[column]))
+                for row in csv.DictReader(handle, delimiter="\t")]
 
 
 def seeds_of(study: dict, variant: str) -> dict[int, dict]:
@@ -207,27 +212,26 @@ def section_setup(profile: str, study: dict) -> str:
 
 def section_convergence(study: dict) -> str:
     pretrained = study.get("pretrained")
-    if not pretrained or "pretrain_loss.tsv" not in pretrained:
+    if not pretrained or "pretrain_disp_per_epoch.tsv" not in pretrained:
         return "## Convergence\n\nNo pretraining log yet."
 
-    def quarter_means(rows):
-        losses = [loss for _, loss in rows]
+    def row(label, epochs):
+        losses = [loss for _, loss in epochs]
         quarter = max(len(losses) // 4, 1)
-        return statistics.fmean(losses[-2 * quarter:-quarter]), statistics.fmean(losses[-quarter:])
+        before, last = statistics.fmean(losses[-2 * quarter:-quarter]), statistics.fmean(losses[-quarter:])
+        shown = ", ".join(f"{loss:.2f}" for loss in losses)
+        return [label, str(len(losses)), shown, f"{fmt(relative(last, before), 1)} %"]
 
-    def row(label, rows):
-        third, last = quarter_means(rows)
-        return [label, str(rows[-1][0]), fmt(third, 3), fmt(last, 3),
-                f"{fmt(relative(last, third), 1)} %"]
-
-    rows = [row("pretraining (L_disp)", pretrained["pretrain_loss.tsv"])]
-    rows += [row(f"finetuning {name}", entry["finetune_loss.tsv"])
+    rows = [row("pretraining", pretrained["pretrain_disp_per_epoch.tsv"])]
+    rows += [row(f"finetuning {name}", entry["finetune_disp_per_epoch.tsv"])
              for name, entry in study.items()
-             if name.startswith("disp-seed") and "finetune_loss.tsv" in entry]
-    lines = ["## Convergence", "",
-             ("Training loss as logged (the weighted sum over PSMNet's outputs, mean of each "
-              "logging window), mean over the third and the last quarter of each run's steps:"),
-             "", table(["run", "steps", "3rd quarter", "last quarter", "change"], rows)]
+             if name.startswith("disp-seed") and "finetune_disp_per_epoch.tsv" in entry]
+    lines = ["## Convergence of the L_disp baseline", "",
+             ("Training L_disp (px, smooth-L1 summed over PSMNet's weighted outputs), mean over "
+              "each epoch; the last column compares the last quarter of the epochs with the "
+              "quarter before. Finetuning's loss is on other data (the 160 KITTI-like pairs)."),
+             "", table(["run", "epochs", "L_disp per epoch", "last quarter vs the one before"],
+                       rows)]
     base = mean_metrics(seeds_of(study, "disp"))
     if base:
         lines += ["", "The pretrained model against L_disp finetuned from it (seed mean):", "",

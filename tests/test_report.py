@@ -44,7 +44,8 @@ def study(tmp_path_factory):
             (out / "finetune_loss.tsv").write_text("step\tloss\n" + "".join(
                 f"{step}\t{10 / step}\n" for step in range(1, 21)))
     (folder / "pretrained" / "pretrain.json").write_text(json.dumps({"seconds": 600}))
-    (folder / "pretrained" / "pretrain_loss.tsv").write_text("step\tloss\n1\t3\n2\t2\n3\t1.5\n4\t1.4\n")
+    (folder / "pretrained" / "pretrain_disp_per_epoch.tsv").write_text(
+        "step\tdisp\n1\t3\n2\t2\n3\t1.5\n4\t1.2\n")
     return folder
 
 
@@ -61,6 +62,12 @@ def test_report_has_every_table_and_the_paper_numbers(study, tmp_path):
     assert "| L_disp + lambda fg/bg (lambda 0.6) (paper) | 1.31 | 1.80 | 1.78 |" in text
     assert "L_depth (ours, 0 seed(s)) | - |" in text  # not run: a dash, not a number
     assert (tmp_path / "figures" / "benchmark_lambda_curve.png").stat().st_size > 1000
+
+
+def test_convergence_compares_the_last_quarter_of_epochs_with_the_one_before(study, tmp_path):
+    text = report.report("benchmark", tmp_path / "RESULTS.md", folder=study)
+    row = next(line for line in text.splitlines() if line.startswith("| pretraining |"))
+    assert "3.00, 2.00, 1.50, 1.20" in row and "-20.0 %" in row  # 1.2 against 1.5
 
 
 def test_paired_difference_is_the_mean_of_per_seed_differences(study, tmp_path):

@@ -421,9 +421,9 @@ def section_expectations(study: dict) -> str:
         near, _ = paired_relative(variant, MEASURES["depth EPE 0-20 m (m)"])
         if far is not None:
             checks.append([f"{VARIANTS[variant]}: 50-80 m depth EPE -15 % or better",
-                           f"{far:+.1f} % ({n} seeds)", "yes" if far <= -15 else "no"])
+                           f"{far:+.1f} % ({n} seed(s))", "yes" if far <= -15 else "no"])
             checks.append([f"{VARIANTS[variant]}: 0-20 m depth EPE within +5 %",
-                           f"{near:+.1f} % ({n} seeds)", "yes" if near <= 5 else "no"])
+                           f"{near:+.1f} % ({n} seed(s))", "yes" if near <= 5 else "no"])
     fgbg, plain = seeds_of(study, lambda_name(PAPER_LAMBDA)), seeds_of(study, "disp-depth")
     for other, label in ((plain, "L_disp + L_depth"), (base, "L_disp")):
         common = sorted(set(fgbg) & set(other))
@@ -431,7 +431,7 @@ def section_expectations(study: dict) -> str:
             new = statistics.fmean(fgbg[s]["d1"]["fg"] for s in common)
             old = statistics.fmean(other[s]["d1"]["fg"] for s in common)
             checks.append([f"fg/bg split lowers foreground D1 against {label}",
-                           f"{old:.2f} -> {new:.2f} % ({len(common)} seeds)",
+                           f"{old:.2f} -> {new:.2f} % ({len(common)} seed(s))",
                            "yes" if new < old else "no"])
     if fgbg and "sgbm" in study:
         sgbm = study["sgbm"]["metrics"]

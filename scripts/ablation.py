@@ -42,8 +42,7 @@ PARTS = ("variants", "depth", "lambda", "sweep", "sgbm")
 LAMBDA_GRID = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 PAPER_LAMBDA = 0.6
 # the sweep of the loss's depth range (m) and weight: does the far-range trade-off flatten?
-SWEEP = ({"loss.beta": 0.3}, {"loss.beta": 3.0}, {"loss.depth_max": 40.0},
-         {"loss.depth_max": 200.0})
+SWEEP = ({"loss.beta": 0.3}, {"loss.beta": 3.0}, {"loss.depth_max": 200.0})
 # files of a finished experiment's workspace copied into its results folder
 EXPORTS = {
     "evaluate.json": "results/evaluate/metrics.json",

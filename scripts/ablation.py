@@ -89,6 +89,13 @@ def lambda_name(lam: float) -> str:
     return f"fgbg-l{lam:g}".replace(".", "")
 
 
+def sweep_name(change: dict[str, object], seed: int) -> str:
+    """fgbg-l06-beta03-seed0 for {"loss.beta": 0.3}: the run name of a sweep setting."""
+    (key, value), = change.items()
+    setting = f"{key.split('.')[1].replace('_', '')}{value:g}".replace(".", "")
+    return f"{lambda_name(PAPER_LAMBDA)}-{setting}-seed{seed}"
+
+
 def experiments(parts, seeds) -> list[tuple[str, dict[str, object]]]:
     """(name, overrides) of every DVC experiment of `parts`, in running order."""
     first = seeds[0]
@@ -108,9 +115,7 @@ def experiments(parts, seeds) -> list[tuple[str, dict[str, object]]]:
                                 {**fgbg(lam), "finetune.seed": first}))
     if "sweep" in parts:
         for change in SWEEP:
-            (key, value), = change.items()
-            name = f"{lambda_name(PAPER_LAMBDA)}-{key.split('.')[1].replace('_', '')}{value:g}"
-            planned.append((f"{name}-seed{first}".replace(".", ""),
+            planned.append((sweep_name(change, first),
                             {**fgbg(PAPER_LAMBDA), **change, "finetune.seed": first}))
     return planned
 
@@ -125,9 +130,9 @@ def committed(path: str) -> str:
                           capture_output=True, text=True).stdout
 
 
-def set_value(text: object) -> str:
+def set_value(value: object) -> str:
     """A value in `-S key=value` form (YAML: lists as [a, b])."""
-    return yaml.safe_dump(text, default_flow_style=True).strip().removesuffix("\n...")
+    return yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("\n...")
 
 
 def run_experiment(name: str, overrides: dict[str, object], profile: str) -> None:

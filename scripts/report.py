@@ -4,7 +4,7 @@
 
 Reads results/ablation/<profile>/ as scripts/ablation.py writes it: one folder per experiment
 with evaluate.json (the metrics of `lrstereo evaluate` / the evaluate stage), run.json (the
-params it ran with, its cost) and finetune_loss.tsv; pretrained/ for the shared pretrained
+params it ran with, its cost) and finetune_disp_per_epoch.tsv; pretrained/ for the shared pretrained
 model; sgbm/ for the classical baseline. Every number in the report is computed here from those
 files; the paper's numbers are the ones of its tables (PAPER below). Experiments not run yet
 show as "-", so the report can be made from a study run in parts.
@@ -25,9 +25,11 @@ matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt
 import yaml
 
+from pipeline.datasets.splits import read_split
+
 PROJECT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(PROJECT / "scripts"))
-from ablation import LAMBDA_GRID, PAPER_LAMBDA, SWEEP, lambda_name
+from ablation import LAMBDA_GRID, PAPER_LAMBDA, SWEEP, lambda_name, sweep_name
 
 BINS = ("0-10", "10-20", "20-30", "30-40", "40-50", "50-60", "60-70", "70-80")
 BEYOND = "80-inf"
@@ -69,9 +71,6 @@ def read_study(folder: Path) -> dict[str, dict]:
         run_file = path.parent / "run.json"
         if run_file.is_file():
             entry["run"] = json.loads(run_file.read_text())
-        for name in ("finetune_loss.tsv", "pretrain_loss.tsv"):
-            if (path.parent / name).is_file():
-                entry[name] = read_loss(path.parent / name)
         for name in ("finetune_disp_per_epoch.tsv", "pretrain_disp_per_epoch.tsv"):
             if (path.parent / name).is_file():
                 entry[name] = read_loss(path.parent / name, "disp")
@@ -82,7 +81,7 @@ def read_study(folder: Path) -> dict[str, dict]:
     return study
 
 
-def read_loss(path: Path, column: str = "loss") -> list[tuple[int, float]]:
+def read_loss(path: Path, column: str) -> list[tuple[int, float]]:
     """(step, value) rows of a DVCLive .tsv log."""
     with path.open() as handle:
         return [(int(row["step"]), float(row[column]))
@@ -97,9 +96,9 @@ def seeds_of(study: dict, variant: str) -> dict[int, dict]:
 
 
 def pooled(metrics: dict, key: str, bins) -> float | None:
-    """A per-bin mean pooled over several bins, weighted by their pixel counts."""
-    suffix = key[len("depth_epe"):] if key.startswith("depth_epe") else ""
-    counts = metrics.get(f"depth_pixels{suffix}", metrics["depth_pixels"])
+    """A per-bin mean of all pixels (`key`: depth_epe, depth_bias, ...) pooled over several
+    bins, weighted by their pixel counts."""
+    counts = metrics["depth_pixels"]
     total = sum(counts[b] for b in bins)
     if total == 0 or any(metrics[key][b] is None for b in bins):
         return None
@@ -170,6 +169,7 @@ def section_setup(profile: str, study: dict) -> str:
     pretrain_seconds = pretrained.get("pretrain.json", {}).get("seconds")
     finetune_seconds = [e["finetune.json"]["seconds"] for e in study.values() if "finetune.json" in e]
     val_images = pretrained.get("metrics", {}).get("images", "-")
+    train_pairs = len(read_split(PROJECT / params["data"]["finetune"]["train_split"]))
     lines = [
         "## Setup",
         "",
@@ -181,7 +181,7 @@ def section_setup(profile: str, study: dict) -> str:
         "",
         (f"Data: the embedded synthetic benchmark, {synth['height']} x {synth['width']} px, "
         f"f = {synth['focal']:g} px, B = {synth['baseline']:g} m (f * B as KITTI's); pretraining on "
-        f"{synth['pretrain']['images']} pairs, finetuning on the 160-pair train split, every number "
+        f"{synth['pretrain']['images']} pairs, finetuning on the {train_pairs}-pair train split, every number "
         f"below on the {val_images} validation images (dense ground truth, all pixels). Model: "
         f"PSMNet of width {model['width']}, {model['num_hourglasses']} hourglass(es), maxdisp "
         f"{model['maxdisp']}. Every experiment finetunes the one shared L_disp-pretrained model "
@@ -384,13 +384,10 @@ def section_lambda(study: dict, figure: Path, out: Path) -> str:
 
 def section_sweep(study: dict) -> str:
     rows = []
-    for change in ({}, *SWEEP):
-        if change:
-            (key, value), = change.items()
-            name = f"{lambda_name(PAPER_LAMBDA)}-{key.split('.')[1].replace('_', '')}{value:g}"
-            name, label = f"{name}-seed0".replace(".", ""), f"{key} = {value:g}"
-        else:
-            name, label = f"{lambda_name(PAPER_LAMBDA)}-seed0", "beta 1, depth 1-80 m (default)"
+    settings = [(f"{lambda_name(PAPER_LAMBDA)}-seed0", "beta 1, depth 1-80 m (default)")]
+    settings += [(sweep_name(change, 0), " ".join(f"{k} = {v:g}" for k, v in change.items()))
+                 for change in SWEEP]
+    for name, label in settings:
         m = study.get(name, {}).get("metrics")
         rows.append([label, *([fmt(m["d1"]["all"]), fmt(pooled(m, "depth_epe", NEAR)),
                                fmt(pooled(m, "depth_epe", FAR)), fmt(pooled(m, "depth_bias", FAR)),

@@ -1,6 +1,6 @@
 """The paper's ablations as DVC experiments on a profile, run one after another in this workspace.
 
-    python scripts/ablation.py [--profile benchmark] [--parts variants depth lambda sweep sgbm]
+    python scripts/ablation.py [--profile benchmark-long] [--parts variants depth lambda sweep sgbm]
                                [--seeds 0 1 2] [--list]
 
 Parts (the paper's tables; docs/RESULTS.md is made from them by scripts/report.py):
@@ -38,6 +38,8 @@ import yaml
 
 PROJECT = Path(__file__).resolve().parents[1]
 RESULTS = PROJECT / "results" / "ablation"
+# the profile of the study of record (docs/RESULTS.md)
+DEFAULT_PROFILE = "benchmark-long"
 PARTS = ("variants", "depth", "lambda", "sweep", "sgbm")
 LAMBDA_GRID = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 PAPER_LAMBDA = 0.6
@@ -185,7 +187,7 @@ def run_sgbm(profile: str) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--profile", default="benchmark", help="profiles/<name>.yaml")
+    parser.add_argument("--profile", default=DEFAULT_PROFILE, help="profiles/<name>.yaml")
     parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                         help="finetuning seeds of the variants part (the first for the others)")

@@ -1,6 +1,6 @@
 """Write docs/RESULTS.md (and its lambda-curve plot) from the ablation study's metrics files.
 
-    python scripts/report.py [--profile benchmark] [--out docs/RESULTS.md]
+    python scripts/report.py [--profile benchmark-long] [--compare benchmark] [--out docs/RESULTS.md]
 
 Reads results/ablation/<profile>/ as scripts/ablation.py writes it: one folder per experiment
 with evaluate.json (the metrics of `lrstereo evaluate` / the evaluate stage), run.json (the
@@ -29,7 +29,8 @@ from pipeline.datasets.splits import read_split
 
 PROJECT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(PROJECT / "scripts"))
-from ablation import LAMBDA_GRID, PAPER_LAMBDA, SWEEP, lambda_name, sweep_name
+from ablation import (DEFAULT_PROFILE, LAMBDA_GRID, PAPER_LAMBDA, RESULTS, SWEEP,
+                      lambda_name, sweep_name)
 
 BINS = ("0-10", "10-20", "20-30", "30-40", "40-50", "50-60", "60-70", "70-80")
 BEYOND = "80-inf"
@@ -189,17 +190,10 @@ def section_setup(profile: str, study: dict) -> str:
         "with it too); a seed changes finetuning's crops and order, and the variants of one seed "
         "share them (paired runs)."),
         "",
-        "Commands that produced this report:",
-        "",
-        "```bash",
-        f"python scripts/ablation.py --profile {profile} --parts variants sgbm --seeds 0",
-        f"python scripts/ablation.py --profile {profile} --parts depth lambda --seeds 0",
-        f"python scripts/ablation.py --profile {profile} --parts variants --seeds 0 1 2",
-        f"python scripts/ablation.py --profile {profile} --parts sweep --seeds 0",
-        f"python scripts/report.py --profile {profile}",
-        "```",
-        "",
-        "(`python scripts/ablation.py --profile benchmark` runs all of it in one go.)",
+        ("Commands: `python scripts/ablation.py --profile "
+         f"{profile}` runs every part (or `--parts ...` one part at a time; finished experiments "
+         "are skipped, so it may run in parts), then this report's command above. How this "
+         "study was actually run: the discussion at the end."),
         "",
         ("Cost on the 2-core CPU (AMD EPYC, no GPU): the shared pretraining "
         f"{fmt(pretrain_seconds and pretrain_seconds / 60, 1)} min once; an experiment (finetune "
@@ -210,28 +204,50 @@ def section_setup(profile: str, study: dict) -> str:
     return "\n".join(lines)
 
 
+# epochs of the convergence check: the last ones against as many before them
+CONVERGENCE_EPOCHS = 5
+
+
+def late_change(epochs: list[tuple[int, float]]) -> float | None:
+    """Mean L_disp of the last CONVERGENCE_EPOCHS epochs against the same number before them (%),
+    or of the second half against the first for shorter runs."""
+    losses = [loss for _, loss in epochs]
+    window = min(CONVERGENCE_EPOCHS, len(losses) // 2)
+    if window == 0:
+        return None
+    return relative(statistics.fmean(losses[-window:]),
+                    statistics.fmean(losses[-2 * window:-window]))
+
+
+def pretraining_of(run_params: dict) -> str:
+    recipe = run_params["pretrain"]
+    drops = ", ".join(map(str, recipe["milestones"])) or "none"
+    return f"{recipe['epochs']} epochs, lr {recipe['lr']:g}, lr drops after epoch(s) {drops}"
+
+
 def section_convergence(study: dict) -> str:
     pretrained = study.get("pretrained")
     if not pretrained or "pretrain_disp_per_epoch.tsv" not in pretrained:
         return "## Convergence\n\nNo pretraining log yet."
 
     def row(label, epochs):
-        losses = [loss for _, loss in epochs]
-        quarter = max(len(losses) // 4, 1)
-        before, last = statistics.fmean(losses[-2 * quarter:-quarter]), statistics.fmean(losses[-quarter:])
-        shown = ", ".join(f"{loss:.2f}" for loss in losses)
-        return [label, str(len(losses)), shown, f"{fmt(relative(last, before), 1)} %"]
+        shown = ", ".join(f"{loss:.2f}" for _, loss in epochs)
+        return [label, str(len(epochs)), shown, f"{fmt(late_change(epochs), 1)} %"]
 
     rows = [row("pretraining", pretrained["pretrain_disp_per_epoch.tsv"])]
     rows += [row(f"finetuning {name}", entry["finetune_disp_per_epoch.tsv"])
              for name, entry in study.items()
              if name.startswith("disp-seed") and "finetune_disp_per_epoch.tsv" in entry]
+    runs = [e["run"] for e in study.values() if "run" in e]
+    recipe = f" Pretraining: {pretraining_of(runs[0]['params'])}." if runs else ""
     lines = ["## Convergence of the L_disp baseline", "",
              ("Training L_disp (px, smooth-L1 summed over PSMNet's weighted outputs), mean over "
-              "each epoch; the last column compares the last quarter of the epochs with the "
-              "quarter before. Finetuning's loss is on other data (the 160 KITTI-like pairs)."),
-             "", table(["run", "epochs", "L_disp per epoch", "last quarter vs the one before"],
-                       rows)]
+              f"each epoch; the last column compares the mean of the last {CONVERGENCE_EPOCHS} "
+              "epochs with the mean of the ones before them (for finetuning's 10 epochs: the "
+              "second half against the first, across its lr drop). Finetuning's loss is on other "
+              f"data (the 160 KITTI-like pairs).{recipe}"),
+             "", table(["run", "epochs", "L_disp per epoch",
+                        f"last {CONVERGENCE_EPOCHS} epochs vs the ones before"], rows)]
     base = mean_metrics(seeds_of(study, "disp"))
     if base:
         lines += ["", "The pretrained model against L_disp finetuned from it (seed mean):", "",
@@ -243,6 +259,60 @@ def section_convergence(study: dict) -> str:
                          for name, m in (("pretrained (L_disp)", pretrained["metrics"]),
                                          ("finetuned L_disp", base))])]
     return "\n".join(lines)
+
+
+# the measures the profile comparison shows: L_disp's level, then what the depth loss changes
+COMPARED = ("D1 all (%)", "D1 fg (%)", "EPE all (px)", "depth EPE 0-20 m (m)",
+            "depth EPE 50-80 m (m)", "depth bias 50-80 m (m)", "depth EPE > 80 m (m)")
+
+
+def section_profiles(studies: dict[str, dict]) -> str:
+    """The same runs under each profile: what a longer pretraining changes in the L_disp
+    baseline and in the depth-loss variants' paired differences."""
+    def mean_sd(runs, measure):
+        values = [measure(m) for m in runs.values()]
+        if not values or None in values:
+            return "-"
+        spread = f" +- {statistics.stdev(values):.2f}" if len(values) > 1 else ""
+        return f"{statistics.fmean(values):.2f}{spread}"
+
+    setup_rows, level_rows, change_rows = [], [], []
+    for profile, study in studies.items():
+        runs = [e["run"] for e in study.values() if "run" in e]
+        pretrained = study.get("pretrained", {})
+        epochs = pretrained.get("pretrain_disp_per_epoch.tsv")
+        m = pretrained.get("metrics")
+        setup_rows.append([profile, pretraining_of(runs[0]["params"]) if runs else "-",
+                           f"{fmt(late_change(epochs) if epochs else None, 1)} %",
+                           fmt(m and m["d1"]["all"]), fmt(m and pooled(m, "depth_epe", FAR))])
+        base = seeds_of(study, "disp")
+        level_rows.append([f"{profile} ({len(base)} seed(s))",
+                           *[mean_sd(base, MEASURES[label]) for label in COMPARED]])
+    for variant in ("disp-depth", lambda_name(PAPER_LAMBDA)):
+        for profile, study in studies.items():
+            cells = []
+            for label in COMPARED:
+                p = paired(study, variant, MEASURES[label])
+                if p is None:
+                    cells.append("-")
+                elif "bias" in label or "%" in label or p["relative"] is None:
+                    cells.append(f"{p['mean']:+.2f}")  # points of D1, metres of bias
+                else:
+                    cells.append(f"{p['relative']:+.1f} %")
+            change_rows.append([f"{VARIANTS[variant]}, {profile}", *cells])
+    return "\n".join([
+        "## Pretraining length: the profiles compared", "",
+        ("The same experiments under each profile (the profiles differ in pretraining only). If "
+         "a longer pretraining leaves the L_disp baseline and the depth loss's effect where they "
+         "were, the study's findings do not hang on training length."), "",
+        table(["profile", "pretraining",
+               f"pretraining L_disp, last {CONVERGENCE_EPOCHS} epochs vs the ones before",
+               "pretrained D1 all %", "pretrained depth EPE 50-80 m"], setup_rows), "",
+        "L_disp finetuned, mean +- sd over seeds:", "",
+        table(["profile", *COMPARED], level_rows), "",
+        ("Paired change against L_disp of the same profile and seed (seed mean): relative for "
+         "errors in px and m, a difference for D1 (points) and bias (m)."), "",
+        table(["variant, profile", *COMPARED], change_rows)])
 
 
 def section_table3(study: dict) -> str:
@@ -294,33 +364,45 @@ def section_table5(study: dict) -> str:
                             rows)])
 
 
+def paired(study: dict, variant: str, measure) -> dict | None:
+    """`variant` minus L_disp, seed by seed (runs of one seed share the pretrained model and the
+    finetuning crops): the per-seed differences, their mean and spread, L_disp's mean and the
+    relative change of the mean. None when no seed has both runs."""
+    base, runs = seeds_of(study, "disp"), seeds_of(study, variant)
+    common = [s for s in sorted(set(runs) & set(base))
+              if measure(runs[s]) is not None and measure(base[s]) is not None]
+    if not common:
+        return None
+    diffs = [measure(runs[s]) - measure(base[s]) for s in common]
+    base_mean = statistics.fmean(measure(base[s]) for s in common)
+    mean = statistics.fmean(diffs)
+    return {"seeds": common, "diffs": diffs, "base": base_mean, "mean": mean,
+            "sd": statistics.stdev(diffs) if len(diffs) > 1 else None,
+            "relative": relative(base_mean + mean, base_mean)}
+
+
 def section_paired(study: dict) -> str:
-    base = seeds_of(study, "disp")
     lines = ["## Paired differences against L_disp", "",
              ("Each seed's run minus the L_disp run of the same seed (same pretrained model, same "
              "finetuning crops); mean +- sample standard deviation over seeds, then each seed's "
              "difference. Negative is better for errors; for a bias, nearer to 0 is better.")]
     for variant in ("disp-depth", lambda_name(PAPER_LAMBDA), "depth"):
-        runs = seeds_of(study, variant)
-        common = sorted(set(runs) & set(base))
-        if not common:
-            continue
-        rows = []
+        rows, seeds = [], None
         for label, measure in MEASURES.items():
-            diffs = [measure(runs[s]) - measure(base[s]) for s in common
-                     if measure(runs[s]) is not None and measure(base[s]) is not None]
-            base_mean = mean_over_seeds({s: base[s] for s in common}, measure)
-            spread = f" +- {statistics.stdev(diffs):.2f}" if len(diffs) > 1 else ""
-            mean_diff = statistics.fmean(diffs) if diffs else None
+            p = paired(study, variant, measure)
+            if p is None:
+                continue
+            seeds = seeds or p["seeds"]
+            spread = "" if p["sd"] is None else f" +- {p['sd']:.2f}"
             # a relative change of a signed bias means nothing
-            change = (relative(base_mean + mean_diff, base_mean)
-                      if diffs and "bias" not in label else None)
-            rows.append([label, fmt(base_mean), f"{fmt(mean_diff)}{spread}",
-                         "-" if change is None else f"{change:+.1f} %",
-                         ", ".join(f"{d:+.2f}" for d in diffs)])
-        lines += ["", (f"### {VARIANTS[variant]} - L_disp ({len(common)} seed(s): "
-                      f"{', '.join(map(str, common))})"), "",
-                  table(["measure", "L_disp (mean)", "difference", "relative", "per seed"], rows)]
+            change = "-" if "bias" in label or p["relative"] is None else f"{p['relative']:+.1f} %"
+            rows.append([label, fmt(p["base"]), f"{fmt(p['mean'])}{spread}", change,
+                         ", ".join(f"{d:+.2f}" for d in p["diffs"])])
+        if rows:
+            lines += ["", (f"### {VARIANTS[variant]} - L_disp ({len(seeds)} seed(s): "
+                          f"{', '.join(map(str, seeds))})"), "",
+                      table(["measure", "L_disp (mean)", "difference", "relative", "per seed"],
+                            rows)]
     return "\n".join(lines)
 
 
@@ -403,24 +485,17 @@ def section_expectations(study: dict) -> str:
     """The issue's expected directions, each checked against the paired seed means."""
     base = seeds_of(study, "disp")
     checks = []
-
-    def paired_relative(variant, measure):
-        runs = seeds_of(study, variant)
-        common = sorted(set(runs) & set(base))
-        if not common:
-            return None, 0
-        new = mean_over_seeds({s: runs[s] for s in common}, measure)
-        old = mean_over_seeds({s: base[s] for s in common}, measure)
-        return relative(new, old), len(common)
-
     for variant in ("disp-depth", lambda_name(PAPER_LAMBDA)):
-        far, n = paired_relative(variant, MEASURES["depth EPE 50-80 m (m)"])
-        near, _ = paired_relative(variant, MEASURES["depth EPE 0-20 m (m)"])
+        far = paired(study, variant, MEASURES["depth EPE 50-80 m (m)"])
+        near = paired(study, variant, MEASURES["depth EPE 0-20 m (m)"])
         if far is not None:
+            n = len(far["seeds"])
             checks.append([f"{VARIANTS[variant]}: 50-80 m depth EPE -15 % or better",
-                           f"{far:+.1f} % ({n} seed(s))", "yes" if far <= -15 else "no"])
+                           f"{far['relative']:+.1f} % ({n} seed(s))",
+                           "yes" if far["relative"] <= -15 else "no"])
             checks.append([f"{VARIANTS[variant]}: 0-20 m depth EPE within +5 %",
-                           f"{near:+.1f} % ({n} seed(s))", "yes" if near <= 5 else "no"])
+                           f"{near['relative']:+.1f} % ({n} seed(s))",
+                           "yes" if near["relative"] <= 5 else "no"])
     fgbg, plain = seeds_of(study, lambda_name(PAPER_LAMBDA)), seeds_of(study, "disp-depth")
     for other, label in ((plain, "L_disp + L_depth"), (base, "L_disp")):
         common = sorted(set(fgbg) & set(other))
@@ -443,18 +518,31 @@ def section_expectations(study: dict) -> str:
                       table(["expectation", "measured", "holds"], checks)])
 
 
-def report(profile: str, out: Path, folder: Path | None = None) -> str:
+def report(profile: str, out: Path, folder: Path | None = None,
+           compare: dict[str, Path] | None = None) -> str:
     """The report's Markdown; writes the lambda-curve figure next to `out` (figures/).
-    `folder`: the study's metrics (default results/ablation/<profile>)."""
-    folder = folder or PROJECT / "results" / "ablation" / profile
+    `folder`: the study's metrics (default results/ablation/<profile>); `compare`: other
+    profiles' metrics folders, shown next to this one's in a section of their own."""
+    folder = folder or RESULTS / profile
     study = read_study(folder)
     if not study:
         raise SystemExit(f"report: no experiment in {folder}; run scripts/ablation.py first")
+    others = {}
+    for name, other in (compare or {}).items():
+        others[name] = read_study(other)
+        if not others[name]:
+            raise SystemExit(f"report: no experiment in {other} (--compare {name}); run "
+                             f"scripts/ablation.py --profile {name} first, or leave it out")
     figure = out.parent / "figures" / f"{profile}_lambda_curve.png"
     discussion = PROJECT / "docs" / f"{profile}_discussion.md"
+    command = " ".join(["python scripts/report.py --profile", profile,
+                        *(["--compare", *others] if others else []),
+                        *([] if out == PROJECT / "docs" / "RESULTS.md"
+                          else ["--out", out.relative_to(PROJECT).as_posix()
+                                if out.is_relative_to(PROJECT) else str(out)])])
     parts = [
         (f"# Results: the {profile} profile\n\n"
-        f"Generated by `python scripts/report.py --profile {profile}` from the metrics files in "
+        f"Generated by `{command}` from the metrics files in "
         f"`results/ablation/{profile}/` (do not edit by hand). Paper numbers: KITTI 2015 "
         "validation, the paper's Tables 3-5. Ours: the embedded synthetic benchmark, so compare "
         "directions and relative changes, not absolute values."),
@@ -469,6 +557,8 @@ def report(profile: str, out: Path, folder: Path | None = None) -> str:
         section_sweep(study),
         section_convergence(study),
     ]
+    if others:
+        parts.append(section_profiles({profile: study, **others}))
     if discussion.is_file():
         parts.append(discussion.read_text().strip())
     return "\n\n".join(parts) + "\n"
@@ -476,12 +566,15 @@ def report(profile: str, out: Path, folder: Path | None = None) -> str:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--profile", default="benchmark")
+    parser.add_argument("--profile", default=DEFAULT_PROFILE)
+    parser.add_argument("--compare", nargs="*", default=[], metavar="PROFILE",
+                        help="other profiles whose studies to set beside this one")
     parser.add_argument("--out", type=Path, default=PROJECT / "docs" / "RESULTS.md")
     args = parser.parse_args()
-    text = report(args.profile, args.out.resolve())
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    out = args.out.resolve()
+    text = report(args.profile, out, compare={name: RESULTS / name for name in args.compare})
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
     print(f"wrote {args.out}")
     return 0
 

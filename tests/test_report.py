@@ -64,10 +64,29 @@ def test_report_has_every_table_and_the_paper_numbers(study, tmp_path):
     assert (tmp_path / "figures" / "benchmark_lambda_curve.png").stat().st_size > 1000
 
 
-def test_convergence_compares_the_last_quarter_of_epochs_with_the_one_before(study, tmp_path):
+def test_convergence_compares_the_last_epochs_with_as_many_before(study, tmp_path):
     text = report.report("benchmark", tmp_path / "RESULTS.md", folder=study)
     row = next(line for line in text.splitlines() if line.startswith("| pretraining |"))
-    assert "3.00, 2.00, 1.50, 1.20" in row and "-20.0 %" in row  # 1.2 against 1.5
+    # 4 epochs: the last 2 (1.5, 1.2) against the 2 before (3, 2)
+    assert "3.00, 2.00, 1.50, 1.20" in row and "-46.0 %" in row
+    epochs = list(enumerate([9.0, *[1.0] * 9, *[0.5] * 5], start=1))
+    assert report.late_change(epochs) == pytest.approx(-50.0)  # 5 against 5, the 9 left out
+
+
+def test_profiles_compared_side_by_side(study, tmp_path):
+    text = report.report("benchmark-long", tmp_path / "RESULTS.md", folder=study,
+                         compare={"benchmark": study})
+    section = text.split("## Pretraining length")[1]
+    assert "--compare benchmark" in text.splitlines()[2]
+    far = report.MEASURES["depth EPE 50-80 m (m)"]
+    change = report.paired(report.read_study(study), "disp-depth", far)["relative"]
+    rows = [line for line in section.splitlines() if line.startswith("| L_disp + L_depth, ")]
+    assert [row.split(" | ")[0] for row in rows] == ["| L_disp + L_depth, benchmark-long",
+                                                      "| L_disp + L_depth, benchmark"]
+    assert all(f"| {change:+.1f} % |" in row for row in rows)
+    with pytest.raises(SystemExit, match="--compare nothing"):
+        report.report("benchmark-long", tmp_path / "RESULTS.md", folder=study,
+                      compare={"nothing": tmp_path / "empty"})
 
 
 def test_paired_difference_is_the_mean_of_per_seed_differences(study, tmp_path):

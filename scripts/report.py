@@ -204,19 +204,20 @@ def section_setup(profile: str, study: dict) -> str:
     return "\n".join(lines)
 
 
-# epochs of the convergence check: the last ones against as many before them
+# epochs of the convergence check: is L_disp still falling over the last ones?
 CONVERGENCE_EPOCHS = 5
 
 
-def late_change(epochs: list[tuple[int, float]]) -> float | None:
-    """Mean L_disp of the last CONVERGENCE_EPOCHS epochs against the same number before them (%),
-    or of the second half against the first for shorter runs."""
-    losses = [loss for _, loss in epochs]
-    window = min(CONVERGENCE_EPOCHS, len(losses) // 2)
-    if window == 0:
+def late_trend(epochs: list[tuple[int, float]]) -> float | None:
+    """How much L_disp changes over the last CONVERGENCE_EPOCHS epochs (%): the least-squares
+    line through their per-epoch means, its change from the first to the last of them, against
+    their mean. A fit, as one epoch's mean is noisy (random crops); the last epochs only, so
+    that the drop an lr step causes before them does not count as 'still improving'."""
+    losses = [loss for _, loss in epochs][-CONVERGENCE_EPOCHS:]
+    if len(losses) < 3:
         return None
-    return relative(statistics.fmean(losses[-window:]),
-                    statistics.fmean(losses[-2 * window:-window]))
+    slope, _ = statistics.linear_regression(range(len(losses)), losses)
+    return 100.0 * slope * (len(losses) - 1) / statistics.fmean(losses)
 
 
 def pretraining_of(run_params: dict) -> str:
@@ -232,7 +233,7 @@ def section_convergence(study: dict) -> str:
 
     def row(label, epochs):
         shown = ", ".join(f"{loss:.2f}" for _, loss in epochs)
-        return [label, str(len(epochs)), shown, f"{fmt(late_change(epochs), 1)} %"]
+        return [label, str(len(epochs)), shown, f"{fmt(late_trend(epochs), 1)} %"]
 
     rows = [row("pretraining", pretrained["pretrain_disp_per_epoch.tsv"])]
     rows += [row(f"finetuning {name}", entry["finetune_disp_per_epoch.tsv"])
@@ -242,12 +243,13 @@ def section_convergence(study: dict) -> str:
     recipe = f" Pretraining: {pretraining_of(runs[0]['params'])}." if runs else ""
     lines = ["## Convergence of the L_disp baseline", "",
              ("Training L_disp (px, smooth-L1 summed over PSMNet's weighted outputs), mean over "
-              f"each epoch; the last column compares the mean of the last {CONVERGENCE_EPOCHS} "
-              "epochs with the mean of the ones before them (for finetuning's 10 epochs: the "
-              "second half against the first, across its lr drop). Finetuning's loss is on other "
-              f"data (the 160 KITTI-like pairs).{recipe}"),
+              "each epoch; the last column is the trend over the last "
+              f"{CONVERGENCE_EPOCHS} epochs: the change along a least-squares line through them, "
+              "against their mean (near 0: no longer improving; for finetuning's 10 epochs the "
+              "window holds its lr drop). Finetuning's loss is on other data (the 160 KITTI-like "
+              f"pairs).{recipe}"),
              "", table(["run", "epochs", "L_disp per epoch",
-                        f"last {CONVERGENCE_EPOCHS} epochs vs the ones before"], rows)]
+                        f"trend over the last {CONVERGENCE_EPOCHS} epochs"], rows)]
     base = mean_metrics(seeds_of(study, "disp"))
     if base:
         lines += ["", "The pretrained model against L_disp finetuned from it (seed mean):", "",
@@ -283,7 +285,7 @@ def section_profiles(studies: dict[str, dict]) -> str:
         epochs = pretrained.get("pretrain_disp_per_epoch.tsv")
         m = pretrained.get("metrics")
         setup_rows.append([profile, pretraining_of(runs[0]["params"]) if runs else "-",
-                           f"{fmt(late_change(epochs) if epochs else None, 1)} %",
+                           f"{fmt(late_trend(epochs) if epochs else None, 1)} %",
                            fmt(m and m["d1"]["all"]), fmt(m and pooled(m, "depth_epe", FAR))])
         base = seeds_of(study, "disp")
         level_rows.append([f"{profile} ({len(base)} seed(s))",
@@ -306,7 +308,7 @@ def section_profiles(studies: dict[str, dict]) -> str:
          "a longer pretraining leaves the L_disp baseline and the depth loss's effect where they "
          "were, the study's findings do not hang on training length."), "",
         table(["profile", "pretraining",
-               f"pretraining L_disp, last {CONVERGENCE_EPOCHS} epochs vs the ones before",
+               f"pretraining L_disp, trend over the last {CONVERGENCE_EPOCHS} epochs",
                "pretrained D1 all %", "pretrained depth EPE 50-80 m"], setup_rows), "",
         "L_disp finetuned, mean +- sd over seeds:", "",
         table(["profile", *COMPARED], level_rows), "",

@@ -64,13 +64,15 @@ def test_report_has_every_table_and_the_paper_numbers(study, tmp_path):
     assert (tmp_path / "figures" / "benchmark_lambda_curve.png").stat().st_size > 1000
 
 
-def test_convergence_compares_the_last_epochs_with_as_many_before(study, tmp_path):
+def test_convergence_is_the_trend_of_the_last_epochs(study, tmp_path):
     text = report.report("benchmark", tmp_path / "RESULTS.md", folder=study)
     row = next(line for line in text.splitlines() if line.startswith("| pretraining |"))
-    # 4 epochs: the last 2 (1.5, 1.2) against the 2 before (3, 2)
-    assert "3.00, 2.00, 1.50, 1.20" in row and "-46.0 %" in row
-    epochs = list(enumerate([9.0, *[1.0] * 9, *[0.5] * 5], start=1))
-    assert report.late_change(epochs) == pytest.approx(-50.0)  # 5 against 5, the 9 left out
+    # 3, 2, 1.5, 1.2: a line of slope -0.59 per epoch, -1.77 over the 4, mean 1.925
+    assert "3.00, 2.00, 1.50, 1.20" in row and "-91.9 %" in row
+    falling = list(enumerate([9.0, 1.0, 0.9, 0.8, 0.7, 0.6], start=1))
+    assert report.late_trend(falling) == pytest.approx(-50.0)  # -0.4 against 0.8; the 9 left out
+    flat_after_a_drop = list(enumerate([2.0, 2.0, 1.0, 1.1, 0.9, 1.1, 1.0], start=1))
+    assert report.late_trend(flat_after_a_drop) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_profiles_compared_side_by_side(study, tmp_path):

@@ -1,7 +1,7 @@
 """The paper's ablations as DVC experiments on a profile, run one after another in this workspace.
 
     python scripts/ablation.py [--profile benchmark-long] [--parts variants depth lambda sweep sgbm]
-                               [--seeds 0 1 2] [--list]
+                               [--seeds 0 1 2] [--only NAME ...] [--list]
 
 Parts (the paper's tables; docs/RESULTS.md is made from them by scripts/report.py):
   variants  L_disp, L_disp + L_depth, L_disp + lambda fg/bg (lambda 0.6), once per seed
@@ -191,12 +191,20 @@ def main() -> int:
     parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                         help="finetuning seeds of the variants part (the first for the others)")
+    parser.add_argument("--only", nargs="+", metavar="NAME",
+                        help="of the parts' experiments, run these only (names as --list prints)")
     parser.add_argument("--list", action="store_true", help="print the experiments, run nothing")
     args = parser.parse_args()
 
     profile = load_profile(args.profile)
     planned = [(name, {**profile, **overrides})
                for name, overrides in experiments(args.parts, args.seeds)]
+    if args.only:
+        unknown = sorted(set(args.only) - {name for name, _ in planned})
+        if unknown:
+            raise SystemExit(f"ablation: --only {' '.join(unknown)}: not an experiment of parts "
+                             f"{' '.join(args.parts)} (see --list)")
+        planned = [(name, overrides) for name, overrides in planned if name in args.only]
     if args.list:
         for name, overrides in planned:
             print(name, " ".join(f"{k}={set_value(v)}" for k, v in overrides.items()))

@@ -3,6 +3,7 @@ rendered pairs, scored by `lrstereo evaluate`, stand in for the experiments' eva
 
 import json
 import statistics
+import subprocess
 import sys
 from pathlib import Path
 
@@ -139,3 +140,15 @@ def test_profile_overrides_flatten_to_set_keys():
         "pretrain.loss.variant": "disp", "pretrain.epochs": 20, "finetune.milestones": [8]}
     assert ablation.set_value([8]) == "[8]" and ablation.set_value(0.6) == "0.6"
     assert ablation.set_value("disp+fgbg") == "disp+fgbg"
+
+
+def test_ablation_only_runs_the_named_experiments():
+    def plan(*args):
+        return subprocess.run([sys.executable, "scripts/ablation.py", "--profile", "benchmark",
+                               "--list", *args], cwd=PROJECT, capture_output=True, text=True)
+    listed = plan("--parts", "sweep", "--only", "fgbg-l06-depthmax200-seed0")
+    assert listed.returncode == 0
+    assert [line.split()[0] for line in listed.stdout.splitlines()] == ["fgbg-l06-depthmax200-seed0"]
+    assert "loss.depth_max=200.0" in listed.stdout and "pretrain.epochs=20" in listed.stdout
+    wrong = plan("--parts", "sweep", "--only", "disp-seed0")
+    assert wrong.returncode != 0 and "--only disp-seed0" in wrong.stderr

@@ -4,7 +4,7 @@
 #
 # - one shared pretraining with L_disp only, 40 epochs of the 400 pretraining pairs (4000 steps
 #   of batch 4), lr 1e-3 then 1e-4 after epoch 30: at constant lr the benchmark profile's
-#   pretraining loss still fell 10 % over its last quarter;
+#   pretraining loss was still falling at its end (docs/RESULTS-benchmark.md, "Convergence");
 # - finetuning as in the benchmark profile (10 epochs, lr drop after 8), so the two profiles
 #   differ in pretraining only and their L_disp runs show what the longer pretraining changed.
 pretrain:

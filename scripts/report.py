@@ -89,6 +89,11 @@ def read_loss(path: Path, column: str) -> list[tuple[int, float]]:
                 for row in csv.DictReader(handle, delimiter="\t")]
 
 
+def runs_of(study: dict) -> list[dict]:
+    """The run.json records of a study's experiments (pretrained/ and sgbm/ have none)."""
+    return [entry["run"] for entry in study.values() if "run" in entry]
+
+
 def seeds_of(study: dict, variant: str) -> dict[int, dict]:
     """seed -> metrics of `variant`'s runs named <variant>-seed<N>."""
     prefix = f"{variant}-seed"
@@ -119,11 +124,6 @@ MEASURES = {
     "depth EPE > 80 m (m)": lambda m: m["depth_epe"][BEYOND],
     "depth bias > 80 m (m)": lambda m: m["depth_bias"][BEYOND],
 }
-
-
-def mean_over_seeds(runs: dict[int, dict], measure) -> float | None:
-    values = [measure(m) for m in runs.values()]
-    return statistics.fmean(values) if values and None not in values else None
 
 
 def mean_metrics(runs: dict[int, dict]) -> dict | None:
@@ -162,7 +162,7 @@ def relative(new: float | None, old: float | None) -> float | None:
 
 def section_setup(profile: str, study: dict) -> str:
     overrides = yaml.safe_load((PROJECT / "profiles" / f"{profile}.yaml").read_text())
-    runs = [e["run"] for e in study.values() if "run" in e]
+    runs = runs_of(study)
     params = runs[0]["params"] if runs else yaml.safe_load((PROJECT / "params.yaml").read_text())
     model, synth = params["model"], params["synth"]
     pretrained = study.get("pretrained", {})
@@ -239,7 +239,7 @@ def section_convergence(study: dict) -> str:
     rows += [row(f"finetuning {name}", entry["finetune_disp_per_epoch.tsv"])
              for name, entry in study.items()
              if name.startswith("disp-seed") and "finetune_disp_per_epoch.tsv" in entry]
-    runs = [e["run"] for e in study.values() if "run" in e]
+    runs = runs_of(study)
     recipe = f" Pretraining: {pretraining_of(runs[0]['params'])}." if runs else ""
     lines = ["## Convergence of the L_disp baseline", "",
              ("Training L_disp (px, smooth-L1 summed over PSMNet's weighted outputs), mean over "
@@ -280,7 +280,7 @@ def section_profiles(studies: dict[str, dict]) -> str:
 
     setup_rows, level_rows, change_rows = [], [], []
     for profile, study in studies.items():
-        runs = [e["run"] for e in study.values() if "run" in e]
+        runs = runs_of(study)
         pretrained = study.get("pretrained", {})
         epochs = pretrained.get("pretrain_disp_per_epoch.tsv")
         m = pretrained.get("metrics")

@@ -8,7 +8,7 @@ stages:
       - stages/params.py
       - pipeline/__init__.py
       - pipeline/classes.py
-      - pipeline/configs.py
+      - pipeline/config_dicts.py
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
@@ -26,7 +26,7 @@ stages:
       - stages/params.py
       - pipeline/__init__.py
       - pipeline/classes.py
-      - pipeline/configs.py
+      - pipeline/config_dicts.py
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
@@ -54,7 +54,7 @@ stages:
         - stages/params.py
         - pipeline/__init__.py
         - pipeline/classes.py
-        - pipeline/configs.py
+        - pipeline/config_dicts.py
         - pipeline/errors.py
         - pipeline/geometry.py
         - pipeline/io.py
@@ -82,11 +82,11 @@ stages:
       - stages/stats.py
       - stages/params.py
       - pipeline/__init__.py
-      - pipeline/configs.py
+      - pipeline/config_dicts.py
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
-      - pipeline/stats.py
+      - pipeline/pixel_statistics.py
       - pipeline/datasets
       - ${data.pretrain.root}
       - ${data.finetune.root}
@@ -102,7 +102,7 @@ stages:
       - stages/train.py
       - stages/params.py
       - pipeline/__init__.py
-      - pipeline/configs.py
+      - pipeline/config_dicts.py
       - pipeline/errors.py
       - pipeline/fingerprint.py
       - pipeline/geometry.py
@@ -143,7 +143,7 @@ stages:
       - stages/train.py
       - stages/params.py
       - pipeline/__init__.py
-      - pipeline/configs.py
+      - pipeline/config_dicts.py
       - pipeline/errors.py
       - pipeline/fingerprint.py
       - pipeline/geometry.py
@@ -185,9 +185,9 @@ stages:
       - stages/evaluate.py
       - stages/params.py
       - pipeline/__init__.py
-      - pipeline/configs.py
+      - pipeline/config_dicts.py
       - pipeline/errors.py
-      - pipeline/evaluation.py
+      - pipeline/prediction_scoring.py
       - pipeline/fingerprint.py
       - pipeline/geometry.py
       - pipeline/io.py

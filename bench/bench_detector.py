@@ -46,9 +46,9 @@ def measure_detector(arch: str, checkpoint: str | None, root: str, images: int, 
                      repeats: int, device_name: str, threads: int, mask_settings: dict) -> dict:
     """Images per second of one detector (run in a fresh process by the caller)."""
     from pipeline.datasets import make_reader
-    from pipeline.masks.classes import NUM_CLASSES, foreground_labels, label_space_of
     from pipeline.masks.detector import build_detector, load_detector
-    from pipeline.masks.predict import predict_masks
+    from pipeline.masks.label_spaces import NUM_CLASSES, foreground_labels, label_space_of
+    from pipeline.masks.mask_cache_writer import predict_masks
 
     if threads > 0:
         torch.set_num_threads(threads)

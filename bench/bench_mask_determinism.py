@@ -76,8 +76,8 @@ def in_fresh_process(function, *args):
 
 def build(detector_spec: dict, image_shape):
     """The detector of `detector_spec` at the images' own size, as stages/masks.py builds it."""
-    from pipeline.masks.classes import VEHICLE_NUM_CLASSES
     from pipeline.masks.detector import build_detector, load_detector
+    from pipeline.masks.label_spaces import VEHICLE_NUM_CLASSES
 
     height, width = image_shape[:2]
     size = {"min_size": min(height, width), "max_size": max(height, width),
@@ -92,7 +92,7 @@ def build(detector_spec: dict, image_shape):
 
 def train(root: str, ids: list[str], steps: int, out_path: str) -> float:
     """Train the light detector briefly; the seconds it took."""
-    from pipeline.masks.train import DetectorTrainConfig, train_detector
+    from pipeline.masks.detector_training import DetectorTrainConfig, train_detector
 
     start = time.perf_counter()
     config = DetectorTrainConfig(steps=steps, warmup_steps=min(10, steps))
@@ -104,9 +104,9 @@ def run_condition(detector_spec: dict, root: str, threads: int, batch_size: int,
                   repeats: int, time_it: bool) -> dict:
     """The masks stage under one condition into `out`; optionally the detector's speed."""
     from pipeline.datasets import make_reader
-    from pipeline.masks.classes import foreground_labels
     from pipeline.masks.detector import weights_fingerprint
-    from pipeline.masks.predict import predict_masks, write_mask_cache
+    from pipeline.masks.label_spaces import foreground_labels
+    from pipeline.masks.mask_cache_writer import predict_masks, write_mask_cache
     from pipeline.masks.store import cache_attrs
 
     torch.set_num_threads(threads)
@@ -140,7 +140,7 @@ def run_condition(detector_spec: dict, root: str, threads: int, batch_size: int,
 def backbone_probe(detector_spec: dict, root: str, threads: int, batch_size: int) -> dict:
     """FPN features of the first `batch_size` images: one at a time against in one batch."""
     from pipeline.datasets import make_reader
-    from pipeline.masks.predict import image_to_tensor
+    from pipeline.masks.mask_cache_writer import image_to_tensor
 
     torch.set_num_threads(threads)
     reader = make_reader("kitti2015", root)

@@ -61,8 +61,8 @@ def case_settings(name: str, params: dict) -> dict:
 
 def load_case_model(settings: dict, checkpoint: Path | None):
     """(model in eval mode on the CPU, description of its weights)."""
-    from pipeline.engine.config import ModelConfig, build_model
-    from pipeline.engine.predict import load_model
+    from pipeline.engine.stereo_prediction import load_model
+    from pipeline.engine.training_config import ModelConfig, build_model
 
     if checkpoint is not None and checkpoint.is_file():
         model, config = load_model(checkpoint, "cpu")

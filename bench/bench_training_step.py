@@ -381,7 +381,7 @@ def measure_bf16_accuracy(args_dict: dict) -> dict:
     """fp32 against bf16: predictions of the same trained weights, and N training steps."""
     from pipeline.datasets import make_reader
     from pipeline.datasets.training import StereoTrainingDataset
-    from pipeline.engine.predict import load_model
+    from pipeline.engine.stereo_prediction import load_model
     from pipeline.models.inference import predict_full_image
 
     threads, device = args_dict["threads"], torch.device(args_dict["device"])

@@ -24,7 +24,7 @@ rewritten after every section, so a failure or a timeout loses nothing already m
    DistributedDataParallel model, two steps and an all_reduce.
 4. masks: the masks stage's detector, R50-FPN Mask R-CNN (COCO weights when they are in torch's
    checkpoint cache, random otherwise, then at score threshold 0: 100 detections per image,
-   the worst case for the mask head), through pipeline.masks.predict.write_mask_cache over
+   the worst case for the mask head), through pipeline.masks.mask_cache_writer.write_mask_cache over
    KITTI-size rendered images, batch size of params.yaml's masks section: images/s.
 5. parity: one trained tiny model (trained here on the CPU for a few steps, or --checkpoint),
    predict_full_image on the CPU and on CUDA (default TF32 settings, and TF32 off): the largest
@@ -400,8 +400,8 @@ def ddp_worker(args) -> None:
     from torch.nn.parallel import DistributedDataParallel
     from torch.utils.data import DataLoader
 
-    from pipeline.engine.config import build_model as build_engine_model
     from pipeline.engine.trainer import read_train_summary, train
+    from pipeline.engine.training_config import build_model as build_engine_model
     from pipeline.losses import stereo_loss
 
     result = {"ok": False, "world_size_env": os.environ.get("WORLD_SIZE"),
@@ -467,9 +467,9 @@ def ddp_worker(args) -> None:
 def section_masks(sizes: Sizes, device: torch.device, args) -> dict:
     from pipeline.datasets import make_reader
     from pipeline.io import read_image
-    from pipeline.masks.classes import COCO_NUM_CLASSES, foreground_labels
     from pipeline.masks.detector import build_detector, coco_weights_path, weights_fingerprint
-    from pipeline.masks.predict import predict_masks, write_mask_cache
+    from pipeline.masks.label_spaces import COCO_NUM_CLASSES, foreground_labels
+    from pipeline.masks.mask_cache_writer import predict_masks, write_mask_cache
     from pipeline.masks.store import MaskStore, cache_attrs
 
     arch = "resnet50_fpn"
@@ -549,7 +549,7 @@ def cpu_threads(count: int):
 def section_parity(sizes: Sizes, device: torch.device, args) -> dict:
     from pipeline.datasets import make_reader
     from pipeline.datasets.training import StereoTrainingDataset
-    from pipeline.engine.predict import load_model
+    from pipeline.engine.stereo_prediction import load_model
     from pipeline.engine.trainer import train
     from pipeline.models import predict_full_image
 

@@ -29,8 +29,15 @@ from pipeline.datasets.splits import read_split
 
 PROJECT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(PROJECT / "scripts"))
-from ablation import (DEFAULT_PROFILE, LAMBDA_GRID, PAPER_LAMBDA, RESULTS, SWEEP,
-                      lambda_name, sweep_name)
+from ablation import (
+    DEFAULT_PROFILE,
+    LAMBDA_GRID,
+    PAPER_LAMBDA,
+    RESULTS,
+    SWEEP,
+    lambda_name,
+    sweep_name,
+)
 
 BINS = ("0-10", "10-20", "20-30", "30-40", "40-50", "50-60", "60-70", "70-80")
 BEYOND = "80-inf"

@@ -4,7 +4,7 @@ detector.weights = train: train a light Mask R-CNN from scratch on the pretraini
 instance annotations (the synthetic benchmark writes them; the finetuning set stays unseen, so
 the masks stage's quality on it is a held-out figure). coco, or a path: wrap those weights
 (torchvision's COCO Mask R-CNN; nothing is downloaded) in the same checkpoint format.
-Reads params `detector` (weights, and pipeline.masks.train.DetectorTrainConfig's fields),
+Reads params `detector` (weights, and pipeline.masks.detector_training.DetectorTrainConfig's fields),
 `data.pretrain` and `runtime.device`.
 """
 
@@ -15,11 +15,11 @@ from pathlib import Path
 
 from params import dataset_reader, load_params, runtime_settings
 
-from pipeline.configs import ConfigError, config_from_dict
+from pipeline.config_dicts import ConfigError, config_from_dict
 from pipeline.errors import exit_code_of
-from pipeline.masks.classes import COCO_NUM_CLASSES
 from pipeline.masks.detector import build_detector, save_detector
-from pipeline.masks.train import DetectorTrainConfig, train_detector
+from pipeline.masks.detector_training import DetectorTrainConfig, train_detector
+from pipeline.masks.label_spaces import COCO_NUM_CLASSES
 from pipeline.runtime import resolve_device
 
 OUT = Path("models/detector/model.pt")

@@ -11,8 +11,8 @@ from pathlib import Path
 
 from params import dataset_reader, eval_settings, load_params, runtime_settings
 
-from pipeline.engine.evaluate import depth_bin_rows, evaluate_model
-from pipeline.engine.predict import load_model
+from pipeline.engine.model_evaluation import depth_bin_rows, evaluate_model
+from pipeline.engine.stereo_prediction import load_model
 from pipeline.errors import exit_code_of
 from pipeline.runtime import resolve_device
 

@@ -12,9 +12,9 @@ import torch
 from params import dataset_reader, load_params, mask_settings, runtime_settings
 
 from pipeline.errors import exit_code_of
-from pipeline.masks.classes import foreground_labels, label_space_of
 from pipeline.masks.detector import load_detector, weights_fingerprint
-from pipeline.masks.predict import write_mask_cache
+from pipeline.masks.label_spaces import foreground_labels, label_space_of
+from pipeline.masks.mask_cache_writer import write_mask_cache
 from pipeline.masks.quality import mask_quality
 from pipeline.masks.store import MaskStore, cache_attrs
 from pipeline.runtime import resolve_device

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import yaml
 
-from pipeline.configs import ConfigError, config_from_dict, reject_unknown_keys
+from pipeline.config_dicts import ConfigError, config_from_dict, reject_unknown_keys
 from pipeline.datasets import make_reader
 
 PARAMS_FILE = Path("params.yaml")

@@ -7,7 +7,7 @@ from pathlib import Path
 from params import dataset_reader, load_params
 
 from pipeline.errors import exit_code_of
-from pipeline.stats import pixel_statistics
+from pipeline.pixel_statistics import pixel_statistics
 
 OUT = Path("results/stats/metrics.json")
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from params import load_params
 
-from pipeline.configs import (
+from pipeline.config_dicts import (
     ConfigError,
     checked_value,
     config_from_dict,

@@ -24,10 +24,10 @@ from params import (
     runtime_settings,
 )
 
-from pipeline.configs import ConfigError, checked_value, config_from_dict
-from pipeline.engine.config import ModelConfig, TrainConfig
+from pipeline.config_dicts import ConfigError, checked_value, config_from_dict
 from pipeline.engine.phase import run_training_phase
 from pipeline.engine.trainer import read_train_summary
+from pipeline.engine.training_config import ModelConfig, TrainConfig
 from pipeline.errors import exit_code_of
 from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig
 

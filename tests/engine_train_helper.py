@@ -28,8 +28,8 @@ import torch
 from pipeline.datasets import make_reader
 from pipeline.datasets.training import StereoTrainingDataset
 from pipeline.engine import distributed
-from pipeline.engine.config import ModelConfig, TrainConfig, build_model
 from pipeline.engine.trainer import train
+from pipeline.engine.training_config import ModelConfig, TrainConfig, build_model
 from pipeline.losses import LossConfig
 from pipeline.models import load_psmnet_checkpoint
 

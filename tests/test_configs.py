@@ -5,8 +5,8 @@ from dataclasses import dataclass
 
 import pytest
 
-from pipeline.configs import ConfigError, config_from_dict
-from pipeline.engine.config import TrainConfig
+from pipeline.config_dicts import ConfigError, config_from_dict
+from pipeline.engine.training_config import TrainConfig
 from pipeline.errors import UserError
 
 

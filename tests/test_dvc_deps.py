@@ -115,7 +115,7 @@ def test_the_closure_finds_imports_inside_functions_and_relative_ones(tmp_path):
 
 
 def test_every_written_output_of_the_training_stages_is_declared():
-    from pipeline.engine.checkpoint import CHECKPOINT_NAME, MODEL_NAME, SUMMARY_NAME
+    from pipeline.engine.training_checkpoint import CHECKPOINT_NAME, MODEL_NAME, SUMMARY_NAME
 
     stages = stages_of(PROJECT / "dvc.yaml")
     for phase in ("pretrain", "finetune"):

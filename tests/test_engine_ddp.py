@@ -14,8 +14,8 @@ import torch
 from engine_train_helper import TINY_MODEL, TINY_TRAIN
 
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
-from pipeline.engine.config import build_model
 from pipeline.engine.trainer import read_train_summary, seed_everything
+from pipeline.engine.training_config import build_model
 from pipeline.models import load_psmnet_checkpoint
 
 HELPER = Path(__file__).with_name("engine_train_helper.py")

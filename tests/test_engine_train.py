@@ -22,14 +22,14 @@ from engine_train_helper import TINY_LOSS, TINY_MODEL, TINY_TRAIN
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
 from pipeline.datasets.training import StereoTrainingDataset
-from pipeline.engine.checkpoint import CheckpointMismatchError, load_training_checkpoint
-from pipeline.engine.config import build_model
 from pipeline.engine.trainer import (
     TrainingDivergedError,
     read_train_summary,
     seed_everything,
     train,
 )
+from pipeline.engine.training_checkpoint import CheckpointMismatchError, load_training_checkpoint
+from pipeline.engine.training_config import build_model
 from pipeline.models import load_psmnet_checkpoint, read_state_dict
 
 HELPER = Path(__file__).with_name("engine_train_helper.py")

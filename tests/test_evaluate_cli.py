@@ -19,7 +19,6 @@ import pytest
 
 from pipeline.commands import evaluate
 from pipeline.datasets import make_reader
-from pipeline.evaluation import evaluate_prediction_folder
 from pipeline.geometry import StereoCalibration
 from pipeline.io import (
     CALIB_KEYS,
@@ -28,6 +27,7 @@ from pipeline.io import (
     write_image,
     write_label_png,
 )
+from pipeline.prediction_scoring import evaluate_prediction_folder
 
 GROUND_TRUTH = {
     "000000_10": {

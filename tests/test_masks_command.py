@@ -20,11 +20,11 @@ from pipeline.commands.masks import image_paths_in
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
 from pipeline.io import write_image
-from pipeline.masks.classes import COCO_NUM_CLASSES
 from pipeline.masks.detector import build_detector, coco_weights_path, load_detector
-from pipeline.masks.predict import write_mask_cache
+from pipeline.masks.detector_training import DetectorTrainConfig, train_detector
+from pipeline.masks.label_spaces import COCO_NUM_CLASSES
+from pipeline.masks.mask_cache_writer import write_mask_cache
 from pipeline.masks.store import MaskStore, cache_attrs
-from pipeline.masks.train import DetectorTrainConfig, train_detector
 
 HEIGHT, WIDTH = 64, 160
 IDS = ["000000_10", "000001_10", "000002_10"]

@@ -20,12 +20,6 @@ from pipeline.masks.annotations import (
     load_detection_example,
     read_annotation,
 )
-from pipeline.masks.classes import (
-    COCO_VEHICLE_LABELS,
-    foreground_labels,
-    label_names,
-    vehicle_label_map,
-)
 from pipeline.masks.detector import (
     MissingWeightsError,
     build_detector,
@@ -34,10 +28,20 @@ from pipeline.masks.detector import (
     save_detector,
     weights_fingerprint,
 )
-from pipeline.masks.predict import write_mask_cache
+from pipeline.masks.detector_training import (
+    DetectorTrainConfig,
+    drop_small_instances,
+    train_detector,
+)
+from pipeline.masks.label_spaces import (
+    COCO_VEHICLE_LABELS,
+    foreground_labels,
+    label_names,
+    vehicle_label_map,
+)
+from pipeline.masks.mask_cache_writer import write_mask_cache
 from pipeline.masks.quality import mask_quality
 from pipeline.masks.store import MaskStore, cache_attrs
-from pipeline.masks.train import DetectorTrainConfig, drop_small_instances, train_detector
 
 TINY = {"height": 64, "width": 160}
 

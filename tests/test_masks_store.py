@@ -26,9 +26,9 @@ from pipeline.io import (
     write_image,
     write_label_png,
 )
-from pipeline.masks.classes import VEHICLE_LABELS
 from pipeline.masks.detector import build_detector, weights_fingerprint
-from pipeline.masks.predict import (
+from pipeline.masks.label_spaces import VEHICLE_LABELS
+from pipeline.masks.mask_cache_writer import (
     merge_partials,
     partial_path,
     predict_masks,
@@ -330,7 +330,7 @@ def _free_port() -> int:
 # Every run of the stage in this test happens in its own process with one thread and batch
 # size 1. Other thread counts or batch sizes change the detector's boxes and scores in their
 # last bits on some CPUs (an Intel Xeon with AMX here: scores by ~1e-7, boxes by ~1e-5 px; see
-# pipeline/masks/predict.py), and a byte comparison sees that. Holding both fixed leaves
+# pipeline/masks/mask_cache_writer.py), and a byte comparison sees that. Holding both fixed leaves
 # sharding and merging as the only difference between the files.
 MASK_RUN_OPTIONS = {"batch_size": 1, "score_threshold": 0.0, "foreground_labels": FOREGROUND,
                     "progress": False}

@@ -20,7 +20,7 @@ import params
 import synth as synth_stage
 import train as train_stage
 
-from pipeline.configs import ConfigError
+from pipeline.config_dicts import ConfigError
 
 COMMITTED = params.load_params(PROJECT / "params.yaml")
 

@@ -12,11 +12,11 @@ from engine_train_helper import TINY_MODEL
 from pipeline.cli import main
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
-from pipeline.engine.checkpoint import save_model
-from pipeline.engine.config import build_model
-from pipeline.engine.evaluate import depth_bin_rows, evaluate_model
-from pipeline.engine.predict import load_model
+from pipeline.engine.model_evaluation import depth_bin_rows, evaluate_model
+from pipeline.engine.stereo_prediction import load_model
 from pipeline.engine.trainer import seed_everything
+from pipeline.engine.training_checkpoint import save_model
+from pipeline.engine.training_config import build_model
 from pipeline.geometry import MIN_DISPARITY
 from pipeline.io import read_disparity_png, read_image, read_label_png, read_pfm, write_image
 from pipeline.viz import colorize_disparity, disparity_error_map, read_ply

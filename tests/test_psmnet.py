@@ -17,8 +17,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pipeline.engine.checkpoint import save_model
-from pipeline.engine.config import ModelConfig, build_model
+from pipeline.engine.training_checkpoint import save_model
+from pipeline.engine.training_config import ModelConfig, build_model
 from pipeline.models import (
     CheckpointError,
     PSMNet,

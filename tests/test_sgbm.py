@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.baselines.sgbm import SGBMConfig, fill_invalid_disparities, sgbm_disparity
+from pipeline.baselines.opencv_sgbm import SGBMConfig, fill_invalid_disparities, sgbm_disparity
 from pipeline.cli import main as lrstereo
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset

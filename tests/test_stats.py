@@ -9,7 +9,7 @@ from pipeline.cli import main as lrstereo
 from pipeline.datasets import StereoSample, make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
 from pipeline.io import read_disparity_png, read_label_png
-from pipeline.stats import pixel_statistics
+from pipeline.pixel_statistics import pixel_statistics
 
 FOCAL, BASELINE = 100.0, 0.5  # f * B = 50 px*m: 20 m is 2.5 px
 

@@ -126,8 +126,8 @@ def test_the_checkpoint_records_the_input_fingerprints(phase):
 def test_zero_epochs_keep_the_init_weights(phase, tmp_path):
     import torch
 
-    from pipeline.engine.checkpoint import save_model
-    from pipeline.engine.config import build_model
+    from pipeline.engine.training_checkpoint import save_model
+    from pipeline.engine.training_config import build_model
 
     _, root = phase
     published = build_model(TINY_MODEL).state_dict()

@@ -6,7 +6,7 @@
 PRED_DIR holds <image_id>.png in KITTI's format (uint16, disparity * 256), one per image of the
 ground-truth set (every *_10 frame of KITTI_TRAINING_DIR, or the ids of the split list).
 A PNG value of 0 (no prediction) is scored as disparity 0, not interpolated as KITTI's devkit
-does; how many scored pixels had one is reported (see pipeline.evaluation).
+does; how many scored pixels had one is reported (see pipeline.prediction_scoring).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from pathlib import Path
 
 from pipeline.datasets import make_reader
 from pipeline.errors import UserError
-from pipeline.evaluation import INVALID_PREDICTION_POLICY, evaluate_prediction_folder
 from pipeline.metrics import DEFAULT_DEPTH_EDGES
+from pipeline.prediction_scoring import INVALID_PREDICTION_POLICY, evaluate_prediction_folder
 
 
 def _depth_edges(text: str) -> tuple[float, ...]:

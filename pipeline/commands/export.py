@@ -36,7 +36,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pipeline.engine.predict import load_model
+from pipeline.engine.stereo_prediction import load_model
 from pipeline.errors import UserError
 from pipeline.io import read_image
 from pipeline.onnx_export import (

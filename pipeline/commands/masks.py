@@ -6,7 +6,7 @@
                    [--device auto] [--quiet]
 
 Every .png, .jpg and .jpeg directly in DIR is one image, its id the file name without the
-extension. The cache is the masks stage's, written by the same code (pipeline.masks.predict):
+extension. The cache is the masks stage's, written by the same code (pipeline.masks.mask_cache_writer):
 per image the union mask of the kept vehicle instances and their boxes, scores and labels, and
 the detector settings as attributes (pipeline.masks.store; read it with MaskStore). Like the
 stage, a run is resumable (OUT.partial.h5) and an existing OUT is replaced atomically.
@@ -18,7 +18,7 @@ stage, a run is resumable (OUT.partial.h5) and an existing OUT is replaced atomi
 - a file: a detector checkpoint of the detector stage (models/detector/model.pt, written by
   `save_detector`; it records its own arch, so --arch may be left out), or a torchvision Mask
   R-CNN state_dict of --arch (bare or under "state_dict") with COCO's 91 classes or the 7 of
-  the detector trained here (pipeline.masks.classes).
+  the detector trained here (pipeline.masks.label_spaces).
 
 Detection runs at the size of the first image, as in the masks stage (torchvision's default
 resize would blow small images up); images of another size are scaled into those bounds by the
@@ -34,12 +34,6 @@ from pathlib import Path
 from pipeline.classes import VEHICLE_CLASSES
 from pipeline.errors import UserError
 from pipeline.io import read_image
-from pipeline.masks.classes import (
-    COCO_NUM_CLASSES,
-    foreground_labels,
-    label_space_of,
-    vehicle_label_map,
-)
 from pipeline.masks.detector import (
     ARCHS,
     COCO_WEIGHTS,
@@ -48,9 +42,15 @@ from pipeline.masks.detector import (
     load_detector,
     weights_fingerprint,
 )
-from pipeline.masks.predict import write_mask_cache_of_images
+from pipeline.masks.label_spaces import (
+    COCO_NUM_CLASSES,
+    foreground_labels,
+    label_space_of,
+    vehicle_label_map,
+)
+from pipeline.masks.mask_cache_writer import write_mask_cache_of_images
 from pipeline.masks.store import MaskStore, cache_attrs
-from pipeline.models.checkpoint import read_checkpoint_file
+from pipeline.models.weights import read_checkpoint_file
 from pipeline.runtime import DEVICE_CHOICES, resolve_device
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")

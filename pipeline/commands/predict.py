@@ -9,7 +9,7 @@ writes DIR/disparity.png (KITTI uint16, disparity * 256) and DIR/disparity_color
 --focal (px) and --baseline (m) also DIR/depth.npy (float32 metres), DIR/depth.png (uint16,
 metres * 256, KITTI's depth format), DIR/depth_color.png and DIR/points.ply (coloured point
 cloud, binary PLY). Every argument is checked before the model runs, and the outputs are
-written all or none (pipeline.engine.predict): a failure leaves no new file in DIR.
+written all or none (pipeline.engine.stereo_prediction): a failure leaves no new file in DIR.
 
 Many pairs, one of three ways:
 
@@ -20,7 +20,7 @@ Many pairs, one of three ways:
 
 write, for each pair, the --format outputs under DIR (default kitti: DIR/disp_0/<name>.png, the
 KITTI 2015 submission layout; middlebury: DIR/middlebury/<name>/disp0<METHOD>.pfm and
-time<METHOD>.txt; the file list is in pipeline.engine.predict). <name> is the KITTI image id,
+time<METHOD>.txt; the file list is in pipeline.engine.stereo_prediction). <name> is the KITTI image id,
 else the left file's stem (the left file's folder name when stems repeat, as with Middlebury's
 <scene>/im0.png). depth and ply need --focal/--baseline, or a KITTI root's calib_cam_to_cam/.
 A pair whose outputs all exist is skipped (--overwrite predicts it again), so an interrupted run
@@ -34,7 +34,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from pipeline.engine.predict import (
+from pipeline.engine.stereo_prediction import (
     DEFAULT_METHOD_NAME,
     DEFAULT_OUTPUT_FORMATS,
     DEFAULT_POINT_CLOUD_MAX_DEPTH,

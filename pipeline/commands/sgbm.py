@@ -4,7 +4,7 @@
                   [--maxdisp 128] [--block-size 5]
 
 Writes PRED_DIR/<image_id>.png (KITTI uint16, disparity * 256), dense: SGBM's holes are filled
-as the KITTI devkit fills sparse results (see pipeline.baselines.sgbm), and prints the share of
+as the KITTI devkit fills sparse results (see pipeline.baselines.opencv_sgbm), and prints the share of
 pixels SGBM matched itself. Then: `lrstereo evaluate --pred PRED_DIR --gt KITTI_TRAINING_DIR`.
 """
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.baselines.sgbm import SGBMConfig, sgbm_disparity
+from pipeline.baselines.opencv_sgbm import SGBMConfig, sgbm_disparity
 from pipeline.datasets import make_reader
 from pipeline.io import DataFormatError, write_disparity_png
 

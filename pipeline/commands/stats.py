@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 
 from pipeline.datasets import READERS, make_reader
-from pipeline.stats import GROUPS, pixel_statistics
+from pipeline.pixel_statistics import GROUPS, pixel_statistics
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

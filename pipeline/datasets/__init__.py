@@ -6,7 +6,7 @@ folder layout it expects and the options it takes.
 
 import inspect
 
-from pipeline.configs import ConfigError
+from pipeline.config_dicts import ConfigError
 from pipeline.datasets.base import StereoReader
 from pipeline.datasets.drivingstereo import DrivingStereoReader
 from pipeline.datasets.kitti import Kitti2012Reader, Kitti2015Reader

@@ -35,7 +35,7 @@ the right camera to each left point. obj_map holds one value 1..255 per visible 
 Scene statistics (horizon row, vehicle count and distances, building offsets, trees on the
 sidewalks) are chosen so that the pixel distribution is close to KITTI 2015's (paper Table 1:
 fg 14.9 % <= 20 m, 1.9 % > 20 m; bg 64.8 % <= 20 m, 18.4 % > 20 m);
-`pipeline.stats.pixel_statistics` measures it (about 14.8 / 2.0 / 64.1 / 19.2 % over 100
+`pipeline.pixel_statistics.pixel_statistics` measures it (about 14.8 / 2.0 / 64.1 / 19.2 % over 100
 default images each of seeds 7 and 2021).
 
 Deterministic: image i of a config is drawn from numpy's Generator seeded with (seed, i), so the

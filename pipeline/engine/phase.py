@@ -13,9 +13,9 @@ import time
 from pathlib import Path
 
 from pipeline.datasets.training import StereoTrainingDataset
-from pipeline.engine.checkpoint import CHECKPOINT_NAME, CheckpointMismatchError
-from pipeline.engine.config import ModelConfig, TrainConfig
 from pipeline.engine.trainer import train
+from pipeline.engine.training_checkpoint import CHECKPOINT_NAME, CheckpointMismatchError
+from pipeline.engine.training_config import ModelConfig, TrainConfig
 from pipeline.fingerprint import dataset_manifest, file_sha256
 from pipeline.losses import LossConfig
 from pipeline.masks.store import MaskStore

@@ -3,7 +3,7 @@
     train(model_config, train_config, loss_config, dataset, work_dir) -> work_dir/model.pt
 
 Files in work_dir:
-- checkpoint.pt after every epoch (see pipeline.engine.checkpoint), written atomically. A run
+- checkpoint.pt after every epoch (see pipeline.engine.training_checkpoint), written atomically. A run
   started again with a checkpoint.pt in its work dir resumes after the last finished epoch; on
   the CPU with the same settings it ends with bitwise the same weights as a run never stopped
   (every random draw comes from the seed and the epoch: the shuffling generator is re-seeded
@@ -36,7 +36,7 @@ from torch.utils.data.distributed import DistributedSampler
 from tqdm import tqdm
 
 from pipeline.engine import distributed
-from pipeline.engine.checkpoint import (
+from pipeline.engine.training_checkpoint import (
     CHECKPOINT_NAME,
     MODEL_NAME,
     SUMMARY_NAME,
@@ -48,7 +48,7 @@ from pipeline.engine.checkpoint import (
     run_settings,
     save_model,
 )
-from pipeline.engine.config import ModelConfig, TrainConfig, build_model
+from pipeline.engine.training_config import ModelConfig, TrainConfig, build_model
 from pipeline.errors import UserError
 from pipeline.losses import LossConfig, stereo_loss
 from pipeline.models import load_psmnet_checkpoint

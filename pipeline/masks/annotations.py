@@ -3,7 +3,7 @@
 The renderer writes, under its KITTI 2015 layout root, `annotations/<image_id>.json`
 (`{"image_id", "height", "width", "instances": [{"id": k, "class": name, "box": [...]}]}`)
 and `obj_map/<image_id>.png`, where instance k's mask is `obj_map == k`. Labels follow the
-"vehicles" label space of `pipeline.masks.classes` (1..K in VEHICLE_CLASSES order).
+"vehicles" label space of `pipeline.masks.label_spaces` (1..K in VEHICLE_CLASSES order).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.io import DataFormatError, read_image, read_label_png
-from pipeline.masks.classes import VEHICLE_LABELS
+from pipeline.masks.label_spaces import VEHICLE_LABELS
 
 LABEL_OF_CLASS = {name: label for label, name in VEHICLE_LABELS.items()}
 

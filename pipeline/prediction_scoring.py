@@ -8,7 +8,7 @@ pixels from their neighbours before scoring; this project does not. They are sco
 as disparity 0, so each one counts against the method with an error of the full true disparity
 (a D1 outlier wherever the true disparity exceeds 3 px; in depth, the prediction is f * B /
 MIN_DISPARITY). A method with gaps must fill them itself before writing its PNGs (as the SGBM
-baseline does, pipeline.baselines.sgbm). How many there were is reported next to the metrics,
+baseline does, pipeline.baselines.opencv_sgbm). How many there were is reported next to the metrics,
 under "invalid_predictions", counted over the pixels that are scored (valid ground truth).
 """
 

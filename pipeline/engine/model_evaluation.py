@@ -3,7 +3,7 @@
     out_dir/disp_0/<image_id>.png      predictions, KITTI format (uint16, disparity * 256)
     out_dir/images/<image_id>_*.png    colour disparity, ground truth and error maps (first few)
 
-Scoring goes through pipeline.evaluation.evaluate_prediction_folder on the written PNGs, so the
+Scoring goes through pipeline.prediction_scoring.evaluate_prediction_folder on the written PNGs, so the
 metrics equal those of `lrstereo evaluate` on the same folder (including the 1/256 px
 quantisation of the PNG format).
 """
@@ -17,10 +17,10 @@ import torch
 from tqdm import tqdm
 
 from pipeline.datasets.training import normalize_image
-from pipeline.evaluation import evaluate_prediction_folder
 from pipeline.io import write_disparity_png, write_image
 from pipeline.metrics import DEFAULT_DEPTH_EDGES
 from pipeline.models import predict_full_image
+from pipeline.prediction_scoring import evaluate_prediction_folder
 from pipeline.viz import colorize_disparity, disparity_error_map
 
 PREDICTIONS_FOLDER = "disp_0"

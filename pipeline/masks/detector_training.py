@@ -16,9 +16,9 @@ import torch
 from tqdm import tqdm
 
 from pipeline.masks.annotations import DetectionExample, boxes_from_masks, load_detection_example
-from pipeline.masks.classes import VEHICLE_NUM_CLASSES
 from pipeline.masks.detector import LIGHT_ANCHOR_SIZES, build_detector, save_detector
-from pipeline.masks.predict import image_to_tensor
+from pipeline.masks.label_spaces import VEHICLE_NUM_CLASSES
+from pipeline.masks.mask_cache_writer import image_to_tensor
 from pipeline.runtime import use_deterministic_algorithms
 
 

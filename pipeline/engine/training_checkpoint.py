@@ -7,7 +7,7 @@ settings. A checkpoint whose fingerprint differs from the current settings is re
 the settings that differ, rather than silently resumed.
 
 `model.pt` (written once, at the end) holds {"state_dict", "model_config"}: the format
-pipeline.models.checkpoint.load_psmnet_checkpoint reads, plus what is needed to rebuild the model.
+pipeline.models.weights.load_psmnet_checkpoint reads, plus what is needed to rebuild the model.
 
 Both load with torch.load(weights_only=True): only tensors and plain Python values are stored.
 """
@@ -170,12 +170,12 @@ def read_model_config(path) -> dict:
     without a model_config.
     """
     # imported here, not at the top: this module stays free of the network code
-    from pipeline.models.checkpoint import CheckpointError, read_checkpoint_file
+    from pipeline.models.weights import CheckpointError, read_checkpoint_file
 
     saved = read_checkpoint_file(path, "train one, or fix the path")
     if not isinstance(saved, dict) or not isinstance(saved.get("model_config"), dict):
         raise CheckpointError(
             path, "holds no 'model_config': it is not a model.pt written by the trainer. "
-                  "Give the model settings explicitly (pipeline.engine.config.ModelConfig) instead."
+                  "Give the model settings explicitly (pipeline.engine.training_config.ModelConfig) instead."
         )
     return saved["model_config"]

@@ -45,7 +45,7 @@ OPTIONAL_KEY_SUFFIX = "num_batches_tracked"
 KEYS_SHOWN = 5
 
 
-# The model settings a model.pt stores as "model_config" (pipeline.engine.config.ModelConfig),
+# The model settings a model.pt stores as "model_config" (pipeline.engine.training_config.ModelConfig),
 # in the order an error message lists them.
 MODEL_SETTINGS = ("variant", "width", "num_hourglasses", "maxdisp", "align_corners",
                   "negate_cost")

@@ -52,9 +52,9 @@ import torch
 from tqdm import tqdm
 
 from pipeline.datasets.kitti import GROUND_TRUTH_FRAME_SUFFIX, KITTI2015_LAYOUT
-from pipeline.engine.checkpoint import read_model_config
-from pipeline.engine.config import ModelConfig, build_model
-from pipeline.engine.evaluate import PREDICTIONS_FOLDER, predict_disparity
+from pipeline.engine.model_evaluation import PREDICTIONS_FOLDER, predict_disparity
+from pipeline.engine.training_checkpoint import read_model_config
+from pipeline.engine.training_config import ModelConfig, build_model
 from pipeline.errors import UserError
 from pipeline.geometry import MIN_DISPARITY, depth_from_disparity
 from pipeline.io import (

@@ -4,7 +4,7 @@ The graph is the network's forward pass alone (PSMNet.forward in eval mode), at 
 
     inputs  left, right  float32 (1, 3, H, W): RGB scaled to [0, 1], then normalised per channel
                          with the ImageNet mean (0.485, 0.456, 0.406) and std (0.229, 0.224,
-                         0.225), as pipeline.datasets.training.normalize_image does; H and W
+                         0.225), as pipeline.models.inference.normalize_image does; H and W
                          are the export size, multiples of 16
     output  disparity    float32 (1, H, W): the left image's disparity in px, 0 .. maxdisp - 1
 
@@ -44,8 +44,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.datasets.training import normalize_image
 from pipeline.errors import UserError
+from pipeline.models.inference import normalize_image
 from pipeline.models.psmnet import STACKHOURGLASS_SIZE_MULTIPLE
 
 INPUT_NAMES = ("left", "right")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from params import dataset_reader, eval_settings, load_params, runtime_settings
 
-from pipeline.engine.model_evaluation import depth_bin_rows, evaluate_model
+from pipeline.engine.model_evaluation import evaluate_model
 from pipeline.engine.stereo_prediction import load_model
 from pipeline.errors import exit_code_of
 from pipeline.runtime import resolve_device
@@ -19,6 +19,26 @@ from pipeline.runtime import resolve_device
 RESULTS = Path("results/evaluate")
 MODELS = {"finetuned": (Path("models/finetune/model.pt"), RESULTS),
           "pretrained": (Path("models/pretrain/model.pt"), RESULTS / "pretrained")}
+
+
+def depth_bin_rows(metrics: dict, include_open_bin: bool = False) -> list[dict]:
+    """Depth EPE (m) per bin as rows {"bin": "0-10", "all": .., "fg": .., "bg": ..}: the
+    depth_bins plot of dvc.yaml.
+
+    The open last bin ("80-inf") is left out unless include_open_bin: the paper's tables stop
+    at 80 m. A value is None where a bin holds no pixel of that group.
+    """
+    rows = []
+    for name, value in metrics["depth_epe"].items():
+        if name.endswith("-inf") and not include_open_bin:
+            continue
+        rows.append({
+            "bin": name,
+            "all": value,
+            "fg": metrics["depth_epe_fg"][name],
+            "bg": metrics["depth_epe_bg"][name],
+        })
+    return rows
 
 
 def write_json(path: Path, value) -> None:

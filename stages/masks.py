@@ -8,11 +8,15 @@ import json
 import sys
 from pathlib import Path
 
-import torch
 from params import dataset_reader, load_params, mask_settings, runtime_settings
 
 from pipeline.errors import exit_code_of
-from pipeline.masks.detector import load_detector, weights_fingerprint
+from pipeline.masks.detector import (
+    MissingWeightsError,
+    detector_build_options,
+    load_detector,
+    weights_fingerprint,
+)
 from pipeline.masks.label_spaces import foreground_labels, label_space_of
 from pipeline.masks.mask_cache_writer import write_mask_cache
 from pipeline.masks.quality import mask_quality
@@ -20,13 +24,14 @@ from pipeline.masks.store import MaskStore, cache_attrs
 from pipeline.runtime import resolve_device
 
 DETECTOR = Path("models/detector/model.pt")
+HINTS = {MissingWeightsError: "`dvc repro detector` trains the detector this stage uses"}
 
 
 def main(name: str) -> int:
     params = load_params()
     settings = mask_settings(params)
     reader = dataset_reader(params["data"], name)
-    build_options = torch.load(DETECTOR, map_location="cpu", weights_only=True)["build_options"]
+    build_options = detector_build_options(DETECTOR)
     label_space = label_space_of(build_options["num_classes"])
     height, width = reader[0].left.shape[:2]
     # Detect at the images' own size: torchvision's default resize makes small images huge.
@@ -53,4 +58,4 @@ def main(name: str) -> int:
 if __name__ == "__main__":
     if len(sys.argv) != 2:
         sys.exit("usage: python stages/masks.py DATASET   (a key of params.yaml's data section)")
-    sys.exit(exit_code_of(lambda: main(sys.argv[1]), f"stage masks@{sys.argv[1]}"))
+    sys.exit(exit_code_of(lambda: main(sys.argv[1]), f"stage masks@{sys.argv[1]}", HINTS))

@@ -15,11 +15,11 @@ from torch import nn
 from pipeline.cli import main
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
-from pipeline.engine.model_evaluation import predict_disparity
 from pipeline.engine.stereo_prediction import load_model
 from pipeline.engine.training_checkpoint import save_model
 from pipeline.engine.training_config import ModelConfig, build_model
 from pipeline.io import write_image
+from pipeline.models.inference import predict_disparity
 from pipeline.onnx_export import INSTALL_HINT, onnx_disparity, onnx_session, prepare_pair
 
 pytest.importorskip("onnxruntime")  # CI installs the onnx extra (scripts/env.sh)

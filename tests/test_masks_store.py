@@ -164,7 +164,7 @@ def test_stale_cache_is_rejected_with_the_fix(tmp_path):
         MaskStore(path).check(example_attrs(score_threshold=0.7))
     message = str(error.value)
     assert "score_threshold=0.5" in message and "0.7" in message
-    assert str(path) in message and "dvc repro masks" in message
+    assert str(path) in message and "rerun the masks stage" in message
     assert isinstance(error.value, ValueError)
 
 
@@ -179,7 +179,7 @@ def test_incomplete_cache_names_missing_ids(tmp_path):
 
 
 def test_missing_or_broken_cache_file_is_a_mask_cache_error(tmp_path):
-    with pytest.raises(MaskCacheError, match="not found.*dvc repro masks"):
+    with pytest.raises(MaskCacheError, match="not found.*rerun the masks stage"):
         MaskStore(tmp_path / "absent.h5")
     broken = tmp_path / "broken.h5"
     broken.write_bytes(b"not hdf5")
@@ -209,7 +209,7 @@ def test_corrupt_mask_chunk_names_the_file_the_image_and_the_fix(tmp_path):
             read("000001_10")
         message = str(error.value)
         assert "corrupt" in message and str(path) in message and "'000001_10'" in message
-        assert f"delete {path} and rerun the masks stage" in message
+        assert f"delete {path}, then rerun the masks stage" in message
         assert isinstance(error.value.__cause__, OSError)  # h5py's "filter returned failure"
     # The other entries, and the undamaged instance arrays of the damaged one, still read.
     np.testing.assert_array_equal(store.mask("000002_10"), entries["000002_10"].mask)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +14,7 @@ from engine_train_helper import TINY_MODEL
 from pipeline.cli import main
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
-from pipeline.engine.model_evaluation import depth_bin_rows, evaluate_model
+from pipeline.engine.model_evaluation import evaluate_model
 from pipeline.engine.stereo_prediction import load_model
 from pipeline.engine.trainer import seed_everything
 from pipeline.engine.training_checkpoint import save_model
@@ -20,6 +22,9 @@ from pipeline.engine.training_config import build_model
 from pipeline.geometry import MIN_DISPARITY
 from pipeline.io import read_disparity_png, read_image, read_label_png, read_pfm, write_image
 from pipeline.viz import colorize_disparity, disparity_error_map, read_ply
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stages"))
+from evaluate import depth_bin_rows  # the evaluate stage's plot rows
 
 SYNTH = SynthConfig(num_images=2, seed=5, height=48, width=128)
 

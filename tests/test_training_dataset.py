@@ -6,12 +6,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from pipeline.datasets import make_reader
-from pipeline.datasets.training import (
-    IMAGENET_MEAN,
-    IMAGENET_STD,
-    StereoTrainingDataset,
-    normalize_image,
-)
+from pipeline.datasets.training import StereoTrainingDataset
 from pipeline.geometry import StereoCalibration
 from pipeline.io import (
     CALIB_KEYS,
@@ -21,6 +16,7 @@ from pipeline.io import (
     write_label_png,
 )
 from pipeline.masks.store import MaskEntry, MaskStore, write_mask_store
+from pipeline.models.inference import IMAGENET_MEAN, IMAGENET_STD, normalize_image
 
 HEIGHT, WIDTH = 20, 30
 CROP = (8, 12)

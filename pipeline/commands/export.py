@@ -9,7 +9,7 @@ fails on the cost volume's `unfold`; opset 20; the weights inside the one file):
 
     inputs  "left", "right"  float32 (1, 3, H, W): RGB / 255, then per channel (x - mean) / std
                              with the ImageNet mean (0.485, 0.456, 0.406) and std (0.229, 0.224,
-                             0.225), as pipeline.datasets.training.normalize_image
+                             0.225), as pipeline.models.inference.normalize_image
     output  "disparity"      float32 (1, H, W): disparity of the left image in px
 
 H x W is the export size: --height/--width, multiples of 16 (the network's coarsest stride);

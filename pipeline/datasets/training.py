@@ -17,18 +17,7 @@ import torch
 from torch.utils.data import Dataset
 
 from pipeline.datasets.sample import StereoSample
-
-# ImageNet statistics of RGB images scaled to [0, 1]: PSMNet's input normalisation.
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-
-
-def normalize_image(rgb: np.ndarray) -> torch.Tensor:
-    """H x W x 3 uint8 RGB -> (3, H, W) float32, ImageNet mean/std normalised."""
-    image = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float() / 255.0
-    mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(3, 1, 1)
-    std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(3, 1, 1)
-    return (image - mean) / std
+from pipeline.models.inference import normalize_image
 
 
 def pad_to(tensor: torch.Tensor, height: int, width: int, fill=0) -> torch.Tensor:

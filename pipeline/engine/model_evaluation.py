@@ -16,24 +16,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from pipeline.datasets.training import normalize_image
 from pipeline.io import write_disparity_png, write_image
 from pipeline.metrics import DEFAULT_DEPTH_EDGES
-from pipeline.models import predict_full_image
+from pipeline.models.inference import predict_disparity
 from pipeline.prediction_scoring import evaluate_prediction_folder
 from pipeline.viz import colorize_disparity, disparity_error_map
 
 PREDICTIONS_FOLDER = "disp_0"
 IMAGES_FOLDER = "images"
-
-
-def predict_disparity(model: torch.nn.Module, left_rgb: np.ndarray, right_rgb: np.ndarray,
-                      device: torch.device) -> np.ndarray:
-    """Disparity (px) of one H x W x 3 uint8 RGB pair as H x W float32 numpy, any image size."""
-    left = normalize_image(left_rgb).unsqueeze(0).to(device)
-    right = normalize_image(right_rgb).unsqueeze(0).to(device)
-    disparity = predict_full_image(model, left, right)
-    return disparity[0].float().cpu().numpy()
 
 
 def write_visualisations(images_dir, image_id: str, prediction: np.ndarray, sample) -> None:
@@ -73,21 +63,3 @@ def evaluate_model(model: torch.nn.Module, reader, out_dir, depth_edges=DEFAULT_
             write_visualisations(images_dir, sample.image_id, prediction, sample)
     return evaluate_prediction_folder(predictions_dir, reader, depth_edges, progress=progress)
 
-
-def depth_bin_rows(metrics: dict, include_open_bin: bool = False) -> list[dict]:
-    """Depth EPE (m) per bin as rows {"bin": "0-10", "all": .., "fg": .., "bg": ..} for a DVC plot.
-
-    The open last bin ("80-inf") is left out unless include_open_bin: the paper's tables stop
-    at 80 m. A value is None where a bin holds no pixel of that group.
-    """
-    rows = []
-    for name, value in metrics["depth_epe"].items():
-        if name.endswith("-inf") and not include_open_bin:
-            continue
-        rows.append({
-            "bin": name,
-            "all": value,
-            "fg": metrics["depth_epe_fg"][name],
-            "bg": metrics["depth_epe_bg"][name],
-        })
-    return rows

@@ -52,7 +52,7 @@ import torch
 from tqdm import tqdm
 
 from pipeline.datasets.kitti import GROUND_TRUTH_FRAME_SUFFIX, KITTI2015_LAYOUT
-from pipeline.engine.model_evaluation import PREDICTIONS_FOLDER, predict_disparity
+from pipeline.engine.model_evaluation import PREDICTIONS_FOLDER
 from pipeline.engine.training_checkpoint import read_model_config
 from pipeline.engine.training_config import ModelConfig, build_model
 from pipeline.errors import UserError
@@ -69,6 +69,7 @@ from pipeline.io import (
     write_pfm,
 )
 from pipeline.models import CheckpointError, load_psmnet_checkpoint
+from pipeline.models.inference import predict_disparity
 from pipeline.runtime import resolve_device
 from pipeline.viz import colorize_depth, colorize_disparity, points_from_depth, write_ply
 

@@ -41,6 +41,7 @@ from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from pipeline.errors import UserError
+from pipeline.fingerprint import file_sha256
 
 ARCHS = ("resnet50_fpn", "resnet50_fpn_v2", "resnet18_fpn_light")
 
@@ -91,8 +92,8 @@ def resolve_weights_path(arch: str, weights) -> Path | None:
     path = Path(weights)
     if not path.is_file():
         raise MissingWeightsError(
-            f"detector checkpoint {path} not found: train one (`dvc repro` the detector stage) "
-            f"or give the path of an existing checkpoint"
+            f"detector checkpoint {path} not found: train one (the detector stage) or give "
+            f"the path of an existing checkpoint"
         )
     return path
 
@@ -258,9 +259,10 @@ def save_detector(path, model: MaskRCNN, build_options: dict, metadata: dict | N
     return path
 
 
-def load_detector(path, **overrides) -> MaskRCNN:
-    """Rebuild a detector saved by `save_detector`; `overrides` replace saved build options
-    (e.g. min_size/max_size for another image size, box_score_thresh)."""
+def read_detector_checkpoint(path) -> dict:
+    """A `save_detector` file as its dict: format_version, build_options, metadata, state_dict.
+
+    MissingWeightsError when the file is missing; ValueError when it is not one of ours."""
     path = Path(path)
     if not path.is_file():
         raise MissingWeightsError(
@@ -272,6 +274,18 @@ def load_detector(path, **overrides) -> MaskRCNN:
             f"{path}: not a checkpoint written by save_detector (no build options); "
             f"build it with build_detector(arch, num_classes, weights='{path}') instead"
         )
+    return checkpoint
+
+
+def detector_build_options(path) -> dict:
+    """The `build_detector` arguments a `save_detector` file was saved with (arch, num_classes, ...)."""
+    return dict(read_detector_checkpoint(path)["build_options"])
+
+
+def load_detector(path, **overrides) -> MaskRCNN:
+    """Rebuild a detector saved by `save_detector`; `overrides` replace saved build options
+    (e.g. min_size/max_size for another image size, box_score_thresh)."""
+    checkpoint = read_detector_checkpoint(path)
     options = {**checkpoint["build_options"], **overrides}
     model = build_detector(weights=path, **options)
     if checkpoint.get("metadata", {}).get("weights") == "coco":  # the detector stage's wrap
@@ -294,7 +308,4 @@ def weights_fingerprint(source) -> str:
     path = Path(source)
     if not path.is_file():
         raise MissingWeightsError(f"cannot fingerprint {path}: file not found")
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    return file_sha256(path)

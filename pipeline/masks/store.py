@@ -41,7 +41,7 @@ COMPRESSION_LEVEL = 1
 # Pinned HDF5 file-format range so the same library writes the same bytes on every machine.
 HDF5_LIBVER = ("v110", "v110")
 
-FIX_HINT = "run `dvc repro masks` (or delete {path} and rerun the masks stage)"
+FIX_HINT = "make the cache again (delete {path}, then rerun the masks stage or `lrstereo masks`)"
 
 
 class MaskCacheError(UserError, ValueError):
@@ -237,8 +237,8 @@ class MaskStore:
                 self.ids = sorted(h5file["images"].keys()) if "images" in h5file else []
         except (OSError, json.JSONDecodeError) as error:
             raise MaskCacheError(
-                f"{self.path} is not a readable mask cache ({error}): delete {self.path} "
-                f"and run `dvc repro masks`"
+                f"{self.path} is not a readable mask cache ({error}): "
+                + FIX_HINT.format(path=self.path)
             ) from error
         self._id_set = set(self.ids)
         self._h5file = None

@@ -1,4 +1,9 @@
-"""Full-image inference: pad to the network's size multiple, predict, crop back.
+"""The network's input convention and full-image inference.
+
+`normalize_image` is PSMNet's input normalisation (ImageNet mean/std), shared by training
+(pipeline.datasets.training), evaluation, prediction and export. `predict_full_image` pads to
+the network's size multiple, predicts and crops back; `predict_disparity` does it for one RGB
+pair as numpy.
 
 Padding follows the original KITTI submission code (JiaRenChang/PSMNet, submission.py): zeros
 added at the top and on the right of the normalised images, then cut off the prediction. The
@@ -8,9 +13,22 @@ columns added on the right never stand in for a real match; top rows change noth
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+# ImageNet statistics of RGB images scaled to [0, 1]: PSMNet's input normalisation.
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def normalize_image(rgb: np.ndarray) -> torch.Tensor:
+    """H x W x 3 uint8 RGB -> (3, H, W) float32, ImageNet mean/std normalised."""
+    image = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float() / 255.0
+    mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(3, 1, 1)
+    return (image - mean) / std
 
 
 def pad_to_multiple(images: torch.Tensor, multiple: int) -> tuple[torch.Tensor, int, int]:
@@ -50,3 +68,12 @@ def predict_full_image(model: nn.Module, left: torch.Tensor, right: torch.Tensor
     finally:
         model.train(was_training)
     return disparity[:, top:top + height, :width]
+
+
+def predict_disparity(model: nn.Module, left_rgb: np.ndarray, right_rgb: np.ndarray,
+                      device: torch.device) -> np.ndarray:
+    """Disparity (px) of one H x W x 3 uint8 RGB pair as H x W float32 numpy, any image size."""
+    left = normalize_image(left_rgb).unsqueeze(0).to(device)
+    right = normalize_image(right_rgb).unsqueeze(0).to(device)
+    disparity = predict_full_image(model, left, right)
+    return disparity[0].float().cpu().numpy()

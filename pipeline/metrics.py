@@ -57,24 +57,6 @@ def d1_outliers(error: np.ndarray, true_disparity: np.ndarray) -> np.ndarray:
     return (error > D1_ABSOLUTE_THRESHOLD_PX) & (error > D1_RELATIVE_THRESHOLD * true_disparity)
 
 
-def end_point_error(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> float | None:
-    """Mean |pred - gt| (px) over the valid pixels of one image; None without a valid pixel."""
-    error = np.abs(pred[valid] - gt[valid])
-    return float(error.mean()) if error.size else None
-
-
-def d1_rate(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> float | None:
-    """D1 (%) over the valid pixels of one image; None without a valid pixel."""
-    outliers = d1_outliers(pred[valid] - gt[valid], gt[valid])
-    return 100.0 * float(outliers.mean()) if outliers.size else None
-
-
-def bad_pixel_rate(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray, threshold_px: float):
-    """% of valid pixels with |pred - gt| > threshold_px; None without a valid pixel."""
-    bad = np.abs(pred[valid] - gt[valid]) > threshold_px
-    return 100.0 * float(bad.mean()) if bad.size else None
-
-
 def depth_bin_names(edges) -> list[str]:
     """Names of the depth bins: "0-10", ..., "70-80" for [lo, hi), then "80-inf"."""
     edges = [float(edge) for edge in edges]

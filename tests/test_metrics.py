@@ -12,11 +12,8 @@ from pipeline.geometry import MIN_DISPARITY
 from pipeline.metrics import (
     DEFAULT_DEPTH_EDGES,
     MetricsAccumulator,
-    bad_pixel_rate,
     d1_outliers,
-    d1_rate,
     depth_bin_names,
-    end_point_error,
 )
 
 FB = 100.0
@@ -42,18 +39,16 @@ def test_single_image_disparity_metrics():
     gt = row(100, 100, 10, 10, 50)
     pred = row(104, 106, 13.5, 10.5, 51.5)  # errors 4, 6, 3.5, 0.5, 1.5
     valid = all_valid(gt)
-    assert d1_rate(pred, gt, valid) == pytest.approx(40.0)  # 6 and 3.5 are outliers
-    assert end_point_error(pred, gt, valid) == pytest.approx(15.5 / 5)
-    assert bad_pixel_rate(pred, gt, valid, 1.0) == pytest.approx(80.0)
-    assert bad_pixel_rate(pred, gt, valid, 2.0) == pytest.approx(60.0)
     accumulator = MetricsAccumulator()
     accumulator.update(pred, gt, valid, None, FB)
     result = accumulator.result()
-    assert result["d1"]["all"] == pytest.approx(40.0)
-    assert result["epe"]["all"] == pytest.approx(3.1)
+    assert result["d1"]["all"] == pytest.approx(40.0)  # 6 and 3.5 are outliers
+    assert result["epe"]["all"] == pytest.approx(15.5 / 5)
     assert result["bad1"]["all"] == pytest.approx(80.0)
     assert result["bad2"]["all"] == pytest.approx(60.0)
-    assert end_point_error(pred, gt, np.zeros_like(valid)) is None
+    nothing_valid = MetricsAccumulator()
+    nothing_valid.update(pred, gt, np.zeros_like(valid), None, FB)
+    assert nothing_valid.result()["epe"]["all"] is None
 
 
 def test_accumulator_pools_pixels_not_per_image_ratios():
@@ -65,10 +60,7 @@ def test_accumulator_pools_pixels_not_per_image_ratios():
     accumulator.update(pred_a, gt_a, all_valid(gt_a), None, FB)
     accumulator.update(pred_b, gt_b, all_valid(gt_b), None, FB)
     result = accumulator.result()
-    ratio_a = d1_rate(pred_a, gt_a, all_valid(gt_a))
-    ratio_b = d1_rate(pred_b, gt_b, all_valid(gt_b))
-    mean_of_ratios = (ratio_a + ratio_b) / 2
-    assert mean_of_ratios == pytest.approx(50.0)
+    # per image: A's D1 is 100 % and B's 0 %, so a mean of ratios would say 50 %
     assert result["d1"]["all"] == pytest.approx(25.0)  # 1 outlier of 4 pixels
     assert result["epe"]["all"] == pytest.approx((6 + 3) / 4)  # not (6 + 1) / 2
     assert result["images"] == 2 and result["pixels"]["all"] == 4

@@ -13,7 +13,6 @@ from pipeline.datasets import (
     make_reader,
 )
 from pipeline.datasets.splits import (
-    kitti2015_split_ids,
     read_split,
     split_path,
     write_split,
@@ -412,7 +411,8 @@ def test_shipped_kitti2015_split_files():
     assert train_ids[0] == "000000_10" and train_ids[-1] == "000159_10"
     assert val_ids[0] == "000160_10" and val_ids[-1] == "000199_10"
     assert not set(train_ids) & set(val_ids)
-    assert (train_ids, val_ids) == kitti2015_split_ids()
+    frames = [f"{frame:06d}_10" for frame in range(200)]  # the rule the headers state
+    assert (train_ids, val_ids) == (frames[:160], frames[160:])
     assert split_path("kitti2015_val").read_text().startswith("# ")  # documented header
 
 

@@ -17,10 +17,6 @@ from pipeline.io import DataFormatError
 # The package is installed editable, so this resolves inside the checkout.
 SPLITS_DIR = Path(__file__).resolve().parents[2] / "data" / "splits"
 
-# The KITTI 2015 hold-out, by frame number: train 000000..000159, validation 000160..000199.
-KITTI2015_NUM_TRAIN = 160
-KITTI2015_NUM_IMAGES = 200
-
 
 def split_path(name: str) -> Path:
     """Repository path of a shipped split list, e.g. `split_path("kitti2015_val")`."""
@@ -61,27 +57,3 @@ def write_split(path, ids: Sequence[str], header: str = "") -> None:
     comment = "".join(f"# {line}".rstrip() + "\n" for line in header.splitlines())
     path.write_text(comment + "".join(f"{image_id}\n" for image_id in ids))
 
-
-def kitti2015_split_ids() -> tuple[list[str], list[str]]:
-    """The KITTI 2015 hold-out as (train ids, validation ids), built from frame numbers."""
-    ids = [f"{frame:06d}_10" for frame in range(KITTI2015_NUM_IMAGES)]
-    return ids[:KITTI2015_NUM_TRAIN], ids[KITTI2015_NUM_TRAIN:]
-
-
-KITTI2015_SPLIT_HEADER = """\
-KITTI 2015 stereo training set (200 image pairs, frames *_10), {part} part of a 160/40 hold-out.
-How it was chosen: a fixed rule, not a random draw. Frames 000000_10..000159_10 are training,
-000160_10..000199_10 are validation (sorted by frame number, the last 40 held out).
-PSMNet's own split sliced an unsorted directory listing and cannot be reproduced.
-Written by pipeline.datasets.splits.kitti2015_split_ids / write_split; do not edit by hand."""
-
-
-def write_kitti2015_splits(directory=SPLITS_DIR) -> tuple[Path, Path]:
-    """(Re)write kitti2015_train.txt and kitti2015_val.txt; returns their paths."""
-    directory = Path(directory)
-    train_ids, val_ids = kitti2015_split_ids()
-    train_path = directory / "kitti2015_train.txt"
-    val_path = directory / "kitti2015_val.txt"
-    write_split(train_path, train_ids, KITTI2015_SPLIT_HEADER.format(part="training"))
-    write_split(val_path, val_ids, KITTI2015_SPLIT_HEADER.format(part="validation"))
-    return train_path, val_path

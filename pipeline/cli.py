@@ -1,4 +1,4 @@
-"""`lrstereo`: the library's jobs from the command line, without DVC.
+"""`lrstereo`: the library's jobs from the command line.
 
 Each subcommand lives in its own module under `pipeline/commands/` with two functions:
 `add_arguments(parser)` and `run(args)`. This file only lists them.

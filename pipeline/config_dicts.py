@@ -1,7 +1,7 @@
-"""Building the library's dataclass configs from plain dicts (e.g. one params.yaml section).
+"""Building the library's dataclass configs from plain dicts (e.g. one section of a YAML file).
 
-The library never reads params.yaml itself; a caller hands it a section, and this turns the
-section into the config the library takes. It refuses what would otherwise be misread later:
+The library reads no configuration file itself; a caller hands it a section, and this turns
+the section into the config the library takes. It refuses what would otherwise be misread later:
 a key the config does not know (a typo should fail loudly, naming the key and the known ones),
 a value of the wrong type (`"1e-3"` as a string, a fractional epoch count, a NaN or infinite
 number), and whatever the config's own checks refuse; every message names the section and key.

@@ -40,7 +40,7 @@ def evaluate_prediction_folder(pred_dir, reader, depth_edges=DEFAULT_DEPTH_EDGES
     ground truth: disparity, valid, foreground (None: counted in "all" only) and f * B.
     Besides the metrics of pipeline.metrics, the dict holds "invalid_predictions": {"pixels":
     scored pixels whose prediction is 0, "share": their fraction of the scored pixels (None
-    without any)}: numbers only, as DVC metrics are; INVALID_PREDICTION_POLICY says how they
+    without any)}: numbers only (a metrics file); INVALID_PREDICTION_POLICY says how they
     were scored (see the module docstring).
     Raises DataFormatError naming the file when a prediction is missing or its size differs
     from the ground truth's. Images of different sizes in one set are fine.

@@ -13,7 +13,7 @@ from pipeline.datasets.kitti import Kitti2012Reader, Kitti2015Reader
 from pipeline.datasets.sample import StereoSample
 from pipeline.datasets.sceneflow import SceneFlowReader
 
-# kind (as params.yaml and the CLI name it) -> reader class
+# kind (the name callers give, e.g. a config or a CLI flag) -> reader class
 READERS = {
     "kitti2015": Kitti2015Reader,
     "kitti2012": Kitti2012Reader,

@@ -34,20 +34,20 @@ import statistics
 import sys
 from pathlib import Path
 
-from pipeline.engine.stereo_prediction import (
-    DEFAULT_METHOD_NAME,
-    DEFAULT_OUTPUT_FORMATS,
-    DEFAULT_POINT_CLOUD_MAX_DEPTH,
-    OUTPUT_FORMATS,
-    BatchResult,
+from pipeline.engine.prediction_inputs import (
     PairCalibration,
     is_single_pair,
     pairs_from_folders,
     pairs_from_kitti_root,
     pairs_from_patterns,
-    predict_files,
-    predict_pairs,
 )
+from pipeline.engine.prediction_outputs import (
+    DEFAULT_METHOD_NAME,
+    DEFAULT_OUTPUT_FORMATS,
+    DEFAULT_POINT_CLOUD_MAX_DEPTH,
+    OUTPUT_FORMATS,
+)
+from pipeline.engine.stereo_prediction import BatchResult, predict_files, predict_pairs
 from pipeline.errors import UserError
 from pipeline.runtime import DEVICE_CHOICES
 

@@ -100,6 +100,7 @@ stages:
     cmd: python stages/train.py pretrain
     deps:
       - stages/train.py
+      - stages/live_logger.py
       - stages/params.py
       - pipeline/__init__.py
       - pipeline/config_dicts.py
@@ -127,7 +128,6 @@ stages:
       - masks.mask_threshold
     outs:
       - models/pretrain/model.pt
-      - models/pretrain/train_summary.json
       - models/pretrain/checkpoint.pt:
           persist: true
       - results/pretrain/live:
@@ -141,6 +141,7 @@ stages:
     cmd: python stages/train.py finetune
     deps:
       - stages/train.py
+      - stages/live_logger.py
       - stages/params.py
       - pipeline/__init__.py
       - pipeline/config_dicts.py
@@ -169,7 +170,6 @@ stages:
       - masks.mask_threshold
     outs:
       - models/finetune/model.pt
-      - models/finetune/train_summary.json
       - models/finetune/checkpoint.pt:
           persist: true
       - results/finetune/live:

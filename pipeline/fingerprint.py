@@ -8,7 +8,9 @@ from. Params are compared as values; files are compared by content:
   (which images, in which order: a new split changes it) and `files` (the name relative to the
   root, the size and the sha256 of every file the samples are read from: another dataset at the
   same path, or one changed image, changes it). Reading every byte once costs about a second per
-  few hundred MB (bench/bench_manifest.py measures it on the pretraining set).
+  few hundred MB (bench/bench_manifest.py measures it on the pretraining set);
+- `training_inputs(reader, masks_path)`: both of a training set and its mask cache, keyed as
+  a training checkpoint records them.
 """
 
 from __future__ import annotations
@@ -40,3 +42,11 @@ def dataset_manifest(reader) -> dict[str, str]:
             line = f"{name.as_posix()}\t{path.stat().st_size}\t{file_sha256(path)}\n"
             files_digest.update(line.encode())
     return {"image_ids": ids_digest, "files": files_digest.hexdigest()}
+
+
+def training_inputs(reader, masks_path) -> dict[str, str]:
+    """Content fingerprints of a training run's inputs: which images (the split), their files,
+    and the mask cache. Keys name the input in a checkpoint-mismatch message."""
+    manifest = dataset_manifest(reader)
+    return {"input.image_ids": manifest["image_ids"], "input.image_files": manifest["files"],
+            "input.mask_cache": file_sha256(masks_path)}

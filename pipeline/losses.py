@@ -46,7 +46,7 @@ class LossConfig:
     maxdisp: float = 192
 
     def __post_init__(self):
-        # a frozen dataclass: store the weights as a tuple even when given a list (params.yaml)
+        # a frozen dataclass: store the weights as a tuple even when given a list (from YAML)
         object.__setattr__(self, "output_weights", tuple(float(w) for w in self.output_weights))
         if self.variant not in LOSS_VARIANTS:
             raise ValueError(

@@ -9,12 +9,18 @@ Each reads params: data.<phase>, model, runtime, the masks settings the cache mu
 made with, and its own section (pretrain or finetune). Finetuning trains with the loss
 section; pretraining with its own pretrain.loss, so that an experiment on the loss
 (`dvc exp run -S loss.lambda=...`) can reuse one pretrained model.
+
+models/<phase>/checkpoint.pt is a DVC `persist` output: it outlives a change of params, code
+or data. A checkpoint of the same settings and inputs is resumed; one of others is deleted and
+the phase starts over (`run_training_phase`).
 """
 
 import json
 import sys
+import time
 from pathlib import Path
 
+from live_logger import DVCLiveLogger
 from params import (
     RuntimeSettings,
     dataset_reader,
@@ -25,11 +31,14 @@ from params import (
 )
 
 from pipeline.config_dicts import ConfigError, checked_value, config_from_dict
-from pipeline.engine.phase import run_training_phase
-from pipeline.engine.trainer import read_train_summary
+from pipeline.datasets.training import StereoTrainingDataset
+from pipeline.engine.trainer import TrainingLogger, TrainingResult, train
+from pipeline.engine.training_checkpoint import CHECKPOINT_NAME, CheckpointMismatchError
 from pipeline.engine.training_config import ModelConfig, TrainConfig
 from pipeline.errors import exit_code_of
+from pipeline.fingerprint import training_inputs
 from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig
+from pipeline.masks.store import MaskStore
 
 PHASES = ("pretrain", "finetune")
 PRETRAINED = Path("models/pretrain/model.pt")
@@ -80,6 +89,35 @@ def init_weights(params: dict, phase: str, recipe: TrainConfig) -> Path | None:
     return None if path is None else Path(path)
 
 
+def run_training_phase(reader, masks_path, model_config: ModelConfig, train_config: TrainConfig,
+                       loss_config: LossConfig, work_dir, logger: TrainingLogger | None = None,
+                       init_weights=None, mask_settings=None) -> TrainingResult:
+    """Train on `reader` with the vehicle masks cached at `masks_path`.
+
+    mask_settings: attributes the cache must have been made with (e.g. score_threshold,
+    mask_threshold, classes); a cache of other settings is refused (MaskCacheError). The
+    content fingerprints of the images and the cache join the checkpoint's settings: a
+    checkpoint in work_dir of the same settings and inputs is resumed; one of other settings
+    or inputs is deleted and training starts over.
+    """
+    masks = MaskStore(masks_path).check(mask_settings, ids=reader.ids)
+    started = time.perf_counter()
+    inputs = training_inputs(reader, masks_path)
+    print(f"fingerprinted {len(reader)} samples and the mask cache in "
+          f"{time.perf_counter() - started:.1f} s")
+    dataset = StereoTrainingDataset(reader, crop_size=train_config.crop, masks=masks,
+                                    train=True, seed=train_config.seed)
+    try:
+        return train(model_config, train_config, loss_config, dataset, work_dir,
+                     init_weights=init_weights, logger=logger, inputs=inputs)
+    except CheckpointMismatchError as error:
+        print(f"{error}\nStarting this phase over: its settings or inputs changed since the "
+              "checkpoint.")
+        (Path(work_dir) / CHECKPOINT_NAME).unlink()
+        return train(model_config, train_config, loss_config, dataset, work_dir,
+                     init_weights=init_weights, logger=logger, inputs=inputs)
+
+
 def main(phase: str) -> int:
     params = load_params()
     reader = dataset_reader(params["data"], phase, "train_split")
@@ -90,11 +128,11 @@ def main(phase: str) -> int:
     expected_masks = {"score_threshold": masks.score_threshold,
                       "mask_threshold": masks.mask_threshold, "classes": list(masks.classes)}
     work_dir, results = Path("models") / phase, Path("results") / phase
-    run_training_phase(reader, f"data/masks/{phase}.h5", model_config, train_config_,
-                       loss_config_, work_dir, live_dir=results / "live",
-                       init_weights=start_from, mask_settings=expected_masks)
+    result = run_training_phase(reader, f"data/masks/{phase}.h5", model_config, train_config_,
+                                loss_config_, work_dir, logger=DVCLiveLogger(results / "live"),
+                                init_weights=start_from, mask_settings=expected_masks)
     results.mkdir(parents=True, exist_ok=True)
-    (results / "metrics.json").write_text(json.dumps(read_train_summary(work_dir), indent=2) + "\n")
+    (results / "metrics.json").write_text(json.dumps(result.summary(), indent=2) + "\n")
     return 0
 
 

@@ -1,7 +1,8 @@
 """A tiny training run in its own process, for the resume-after-kill and DDP tests.
 
     python tests/engine_train_helper.py DATA_ROOT WORK_DIR [--epochs N] [--batch-size B] [--lr LR]
-                                        [--live-dir DIR] [--stall-epoch E --stall-marker FILE]
+                                        [--live-dir DIR] [--summary-json FILE]
+                                        [--stall-epoch E --stall-marker FILE]
     torchrun --standalone --nproc_per_node 2 tests/engine_train_helper.py DATA_ROOT WORK_DIR
 
 --stall-epoch E: in epoch E (0-based) the dataset creates FILE and then blocks on the first
@@ -9,16 +10,21 @@ item of the second batch, so the process sits mid-epoch, after one optimizer ste
 epoch, until it is killed. The stall only delays; it changes no data, so a run without it
 trains on exactly the same batches.
 
+--live-dir DIR: log with the stages' DVCLive logger (stages/live_logger.py) into DIR.
+--summary-json FILE: rank 0 writes the run's summary (TrainingResult.summary()) to FILE.
+
 --replica-check-dir DIR (under torchrun): the helper joins the process group itself (so train()
 leaves it open), and after training checks pipeline.engine.distributed.max_replica_difference
 on the saved weights, unchanged and with rank 1's copy perturbed; each rank writes its two
-figures to DIR/rank<R>.json.
+figures and the summary its train() returned to DIR/rank<R>.json.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -32,6 +38,8 @@ from pipeline.engine.trainer import train
 from pipeline.engine.training_config import ModelConfig, TrainConfig, build_model
 from pipeline.losses import LossConfig
 from pipeline.models import load_psmnet_checkpoint
+
+STAGES = Path(__file__).resolve().parents[1] / "stages"
 
 # The tiny settings every engine test trains with (tests import them from here).
 TINY_MODEL = ModelConfig(maxdisp=32, width=8, num_hourglasses=1)
@@ -64,6 +72,16 @@ class StallingDataset(StereoTrainingDataset):
         return super().__getitem__(index)
 
 
+def live_logger(live_dir):
+    """The pretrain/finetune stages' DVCLive logger writing into live_dir (None: none)."""
+    if live_dir is None:
+        return None
+    sys.path.insert(0, str(STAGES))  # as `python stages/train.py` finds its modules
+    from live_logger import DVCLiveLogger
+
+    return DVCLiveLogger(live_dir)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("data_root")
@@ -74,6 +92,7 @@ def main() -> None:
     parser.add_argument("--stall-epoch", type=int, default=None)
     parser.add_argument("--stall-marker", type=Path, default=None)
     parser.add_argument("--live-dir", default=None)
+    parser.add_argument("--summary-json", type=Path, default=None)
     parser.add_argument("--replica-check-dir", type=Path, default=None)
     args = parser.parse_args()
 
@@ -88,21 +107,25 @@ def main() -> None:
                                   batch_size=train_config.batch_size, marker=args.stall_marker,
                                   **dataset_options)
     if args.replica_check_dir is None:
-        train(TINY_MODEL, train_config, TINY_LOSS, dataset, args.work_dir, live_dir=args.live_dir)
+        result = train(TINY_MODEL, train_config, TINY_LOSS, dataset, args.work_dir,
+                       logger=live_logger(args.live_dir))
+        if args.summary_json is not None and os.environ.get("RANK", "0") == "0":
+            args.summary_json.write_text(json.dumps(result.summary(), indent=2) + "\n")
         return
 
     context = distributed.init_distributed(torch.device("cpu"))
-    path = train(TINY_MODEL, train_config, TINY_LOSS, dataset, args.work_dir)
+    result = train(TINY_MODEL, train_config, TINY_LOSS, dataset, args.work_dir)
     model = build_model(TINY_MODEL)
-    load_psmnet_checkpoint(path, model)
+    load_psmnet_checkpoint(result.model_path, model)
     unchanged = distributed.max_replica_difference(model, context)
     if context.rank == 1:
         with torch.no_grad():
             next(model.parameters()).add_(0.25)
     perturbed = distributed.max_replica_difference(model, context)
     args.replica_check_dir.mkdir(parents=True, exist_ok=True)
-    result = {"unchanged": unchanged, "perturbed": perturbed, "world_size": context.world_size}
-    (args.replica_check_dir / f"rank{context.rank}.json").write_text(json.dumps(result))
+    check = {"unchanged": unchanged, "perturbed": perturbed, "world_size": context.world_size,
+             "summary": result.summary()}
+    (args.replica_check_dir / f"rank{context.rank}.json").write_text(json.dumps(check))
     torch.distributed.destroy_process_group()
 
 

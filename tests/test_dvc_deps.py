@@ -115,10 +115,10 @@ def test_the_closure_finds_imports_inside_functions_and_relative_ones(tmp_path):
 
 
 def test_every_written_output_of_the_training_stages_is_declared():
-    from pipeline.engine.training_checkpoint import CHECKPOINT_NAME, MODEL_NAME, SUMMARY_NAME
+    from pipeline.engine.training_checkpoint import CHECKPOINT_NAME, MODEL_NAME
 
     stages = stages_of(PROJECT / "dvc.yaml")
     for phase in ("pretrain", "finetune"):
         outs = {next(iter(out)) if isinstance(out, dict) else out for out in stages[phase]["outs"]}
-        for name in (CHECKPOINT_NAME, MODEL_NAME, SUMMARY_NAME):
+        for name in (CHECKPOINT_NAME, MODEL_NAME):
             assert f"models/{phase}/{name}" in outs

@@ -14,7 +14,7 @@ import torch
 from engine_train_helper import TINY_MODEL, TINY_TRAIN
 
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
-from pipeline.engine.trainer import read_train_summary, seed_everything
+from pipeline.engine.trainer import seed_everything
 from pipeline.engine.training_config import build_model
 from pipeline.models import load_psmnet_checkpoint
 
@@ -36,14 +36,17 @@ def test_two_process_gloo_run_saves_one_model_with_identical_replicas(tmp_path):
                             check=False)
     assert result.returncode == 0, result.stderr[-3000:]
 
-    summary = read_train_summary(work_dir)
+    # each rank's train() returns the summary; all but the time agree
+    checks = [json.loads((tmp_path / "replicas" / f"rank{rank}.json").read_text())
+              for rank in (0, 1)]
+    summary = checks[0]["summary"]
+    assert {**checks[1]["summary"], "seconds": None} == {**summary, "seconds": None}
     assert summary["world_size"] == 2
     assert summary["steps"] == 2 and summary["steps_per_epoch"] == 1
     # all-gathered from both ranks at the end of training: parameters and buffers bitwise equal
     assert summary["replica_max_abs_diff"] == 0.0
     # the same check, run by the helper on the saved weights, sees a change on one rank
-    for rank in (0, 1):
-        check = json.loads((tmp_path / "replicas" / f"rank{rank}.json").read_text())
+    for check in checks:
         assert check["world_size"] == 2 and check["unchanged"] == 0.0
         assert check["perturbed"] == pytest.approx(0.25, rel=1e-5)  # float32 weights
     assert np.isfinite(summary["final_loss"])
@@ -54,6 +57,4 @@ def test_two_process_gloo_run_saves_one_model_with_identical_replicas(tmp_path):
     initial = build_model(TINY_MODEL).state_dict()
     assert any(not torch.equal(initial[k], v) for k, v in model.state_dict().items())
     # rank 0 alone writes files: one checkpoint, no stray temporary files
-    assert sorted(p.name for p in work_dir.iterdir()) == [
-        "checkpoint.pt", "model.pt", "train_summary.json"
-    ]
+    assert sorted(p.name for p in work_dir.iterdir()) == ["checkpoint.pt", "model.pt"]

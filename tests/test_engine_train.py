@@ -1,10 +1,12 @@
 """The training engine: a short run, exact resume after SIGKILL, NaN stop, stale checkpoints,
-starting from other weights. Tiny PSMNet (width 8, one hourglass, D32) on 32x64 crops."""
+starting from other weights, what the logger hears. Tiny PSMNet (width 8, one hourglass, D32)
+on 32x64 crops."""
 
 from __future__ import annotations
 
 import csv
 import hashlib
+import json
 import os
 import shutil
 import signal
@@ -17,17 +19,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from engine_train_helper import TINY_LOSS, TINY_MODEL, TINY_TRAIN
+from engine_train_helper import TINY_LOSS, TINY_MODEL, TINY_TRAIN, live_logger
 
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
 from pipeline.datasets.training import StereoTrainingDataset
-from pipeline.engine.trainer import (
-    TrainingDivergedError,
-    read_train_summary,
-    seed_everything,
-    train,
-)
+from pipeline.engine.trainer import TrainingDivergedError, TrainingResult, seed_everything, train
 from pipeline.engine.training_checkpoint import CheckpointMismatchError, load_training_checkpoint
 from pipeline.engine.training_config import build_model
 from pipeline.models import load_psmnet_checkpoint, read_state_dict
@@ -48,12 +45,17 @@ def make_dataset(root, dataset_class=StereoTrainingDataset, **options):
 
 
 @pytest.fixture(scope="module")
-def finished_run(data_root, tmp_path_factory) -> Path:
-    """An uninterrupted 2-epoch run (2 steps per epoch), logged with DVCLive."""
+def finished(data_root, tmp_path_factory) -> TrainingResult:
+    """An uninterrupted 2-epoch run (2 steps per epoch), logged with the stages' DVCLive logger."""
     work_dir = tmp_path_factory.mktemp("uninterrupted")
-    train(TINY_MODEL, TINY_TRAIN, TINY_LOSS, make_dataset(data_root), work_dir,
-          live_dir=work_dir / "live")
-    return work_dir
+    return train(TINY_MODEL, TINY_TRAIN, TINY_LOSS, make_dataset(data_root), work_dir,
+                 logger=live_logger(work_dir / "live"))
+
+
+@pytest.fixture(scope="module")
+def finished_run(finished) -> Path:
+    """The work dir of `finished`."""
+    return finished.model_path.parent
 
 
 def read_tsv(path) -> list[dict]:
@@ -65,7 +67,9 @@ def sha256(path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def test_short_run_writes_model_checkpoint_summary_and_live_logs(finished_run):
+def test_short_run_writes_model_checkpoint_and_live_logs_and_returns_its_summary(finished,
+                                                                                finished_run):
+    assert finished.model_path == finished_run / "model.pt"
     model = build_model(TINY_MODEL)
     load_psmnet_checkpoint(finished_run / "model.pt", model, strict=True)
     saved = torch.load(finished_run / "model.pt", weights_only=True)
@@ -78,10 +82,15 @@ def test_short_run_writes_model_checkpoint_summary_and_live_logs(finished_run):
 
     checkpoint = load_training_checkpoint(finished_run / "checkpoint.pt")
     assert checkpoint["epoch"] == 2 and checkpoint["step"] == 4
-    summary = read_train_summary(finished_run)
-    assert summary["steps"] == 4 and summary["world_size"] == 1
-    assert np.isfinite(summary["final_loss"]) and summary["final_loss"] > 0
-    assert set(summary["final_parts"]) >= {"disp", "depth_fg", "depth_bg", "total"}
+    assert finished.steps == 4 and finished.world_size == 1 and finished.resumed_from_epoch is None
+    assert np.isfinite(finished.final_loss) and finished.final_loss > 0
+    assert set(finished.final_parts) >= {"disp", "depth_fg", "depth_bg", "total"}
+    assert finished.final_parts == checkpoint["epoch_parts"]
+    summary = finished.summary()
+    assert list(summary) == ["epochs", "steps", "steps_per_epoch", "seconds", "final_loss",
+                             "final_parts", "resumed_from_epoch", "world_size",
+                             "replica_max_abs_diff", "device"]
+    assert json.loads(json.dumps(summary)) == summary
 
     steps = [int(row["step"]) for row in read_tsv(finished_run / "live/plots/metrics/train/loss.tsv")]
     assert steps == [1, 2, 3, 4]
@@ -111,15 +120,15 @@ def test_resume_after_sigkill_gives_bitwise_the_uninterrupted_weights(data_root,
     assert load_training_checkpoint(work_dir / "checkpoint.pt")["epoch"] == 1
     assert not (work_dir / "model.pt").exists()
 
-    train(TINY_MODEL, TINY_TRAIN, TINY_LOSS, make_dataset(data_root), work_dir,
-          live_dir=work_dir / "live")
+    result = train(TINY_MODEL, TINY_TRAIN, TINY_LOSS, make_dataset(data_root), work_dir,
+                   logger=live_logger(work_dir / "live"))
 
     resumed = read_state_dict(work_dir / "model.pt")
     uninterrupted = read_state_dict(finished_run / "model.pt")
     assert resumed.keys() == uninterrupted.keys()
     for key in uninterrupted:
         assert torch.equal(resumed[key], uninterrupted[key]), key
-    assert read_train_summary(work_dir)["resumed_from_epoch"] == 1
+    assert result.resumed_from_epoch == 1
     # the step logged by the killed run after its checkpoint is not logged twice
     resumed_log = read_tsv(work_dir / "live/plots/metrics/train/loss.tsv")
     assert resumed_log == read_tsv(finished_run / "live/plots/metrics/train/loss.tsv")
@@ -172,6 +181,11 @@ def test_checkpoint_of_other_settings_is_refused_naming_them(finished_run, tmp_p
     with pytest.raises(CheckpointMismatchError, match=r"loss\.beta"):
         train(TINY_MODEL, TINY_TRAIN, replace(TINY_LOSS, beta=0.5), make_dataset(data_root),
               tmp_path)
+    # the key as a loss section spells it, not LossConfig's field name
+    with pytest.raises(CheckpointMismatchError, match=r"loss\.lambda: 0\.6 -> 0\.5") as caught:
+        train(TINY_MODEL, TINY_TRAIN, replace(TINY_LOSS, lam=0.5), make_dataset(data_root),
+              tmp_path)
+    assert "loss.lam:" not in str(caught.value)
 
     (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointMismatchError, match="not a training checkpoint") as caught:
@@ -182,11 +196,71 @@ def test_checkpoint_of_other_settings_is_refused_naming_them(finished_run, tmp_p
 def test_init_weights_start_from_another_run(finished_run, data_root, tmp_path):
     # lr 1e-12: Adam moves each weight by about 1e-12, so the result shows the starting point
     finetune = replace(TINY_TRAIN, epochs=1, lr=1e-12, steps_per_epoch=1)
-    path = train(TINY_MODEL, finetune, TINY_LOSS, make_dataset(data_root), tmp_path,
-                 init_weights=finished_run / "model.pt")
+    result = train(TINY_MODEL, finetune, TINY_LOSS, make_dataset(data_root), tmp_path,
+                   init_weights=finished_run / "model.pt")
     start = read_state_dict(finished_run / "model.pt")
-    result = build_model(TINY_MODEL)
-    load_psmnet_checkpoint(path, result)
-    for name, parameter in result.named_parameters():
+    model = build_model(TINY_MODEL)
+    load_psmnet_checkpoint(result.model_path, model)
+    for name, parameter in model.named_parameters():
         assert torch.allclose(parameter, start[name], atol=1e-8), name
-    assert read_train_summary(tmp_path)["steps"] == 1
+    assert result.steps == 1
+
+
+class RecordingLogger:
+    """A TrainingLogger that keeps its calls."""
+
+    def __init__(self):
+        self.calls = []
+
+    def start(self, resume_step):
+        self.calls.append(("start", resume_step))
+
+    def log_step(self, step, parts, lr):
+        self.calls.append(("step", step, lr))
+
+    def log_epoch(self, epoch, step, parts, lr):
+        self.calls.append(("epoch", epoch, step, lr, parts))
+
+    def close(self, ok):
+        self.calls.append(("close", ok))
+
+
+def test_the_logger_hears_every_log_every_steps_and_each_epoch(data_root, finished, tmp_path):
+    logger = RecordingLogger()
+    every_other = replace(TINY_TRAIN, log_every=2)  # not in the fingerprint: the same weights
+    result = train(TINY_MODEL, every_other, TINY_LOSS, make_dataset(data_root), tmp_path,
+                   logger=logger)
+    assert [call[:3] for call in logger.calls] == [
+        ("start", 0), ("step", 2, 1e-3), ("epoch", 1, 2), ("step", 4, pytest.approx(1e-4)),
+        ("epoch", 2, 4), ("close", True)]
+    epochs = [call for call in logger.calls if call[0] == "epoch"]
+    assert [call[3] for call in epochs] == pytest.approx([1e-3, 1e-4])  # milestone (1,)
+    assert epochs[-1][4] == result.final_parts == finished.final_parts
+
+
+def test_a_resumed_run_logs_from_the_step_it_resumes(data_root, finished, tmp_path):
+    train(TINY_MODEL, replace(TINY_TRAIN, epochs=1), TINY_LOSS, make_dataset(data_root), tmp_path)
+    logger = RecordingLogger()
+    train(TINY_MODEL, TINY_TRAIN, TINY_LOSS, make_dataset(data_root), tmp_path, logger=logger)
+    assert [call[:3] for call in logger.calls] == [
+        ("start", 2), ("step", 3, pytest.approx(1e-4)), ("step", 4, pytest.approx(1e-4)),
+        ("epoch", 2, 4), ("close", True)]
+    assert logger.calls[3][4] == finished.final_parts
+
+
+def test_the_logger_is_closed_not_ok_on_an_error_and_untouched_by_a_refused_checkpoint(
+        data_root, finished_run, tmp_path):
+    logger = RecordingLogger()
+    with pytest.raises(TrainingDivergedError):
+        train(TINY_MODEL, TINY_TRAIN, TINY_LOSS, make_dataset(data_root, NaNFromEpoch),
+              tmp_path / "diverging", logger=logger)
+    assert [call[0] for call in logger.calls] == ["start", "step", "step", "epoch", "close"]
+    assert logger.calls[-1] == ("close", False)
+
+    (tmp_path / "refused").mkdir()
+    shutil.copy(finished_run / "checkpoint.pt", tmp_path / "refused" / "checkpoint.pt")
+    logger = RecordingLogger()
+    with pytest.raises(CheckpointMismatchError):
+        train(TINY_MODEL, replace(TINY_TRAIN, lr=5e-4), TINY_LOSS, make_dataset(data_root),
+              tmp_path / "refused", logger=logger)
+    assert logger.calls == []  # so a caller may start over with the same logger

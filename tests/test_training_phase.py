@@ -4,13 +4,18 @@ Real rendered images, real HDF5 mask caches, the tiny PSMNet of the engine tests
 phase run again with the same inputs trains no step; with another mask cache, another split of
 the same size, or another dataset of the same size at the same path, it starts over and says
 which input changed; a cache made with other mask settings is refused.
+
+The phase is the training stages' (stages/train.py: the restart policy is theirs); the stage
+scripts import their modules by name, so the tests put stages/ on sys.path as test_params does.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,9 +23,10 @@ from engine_train_helper import TINY_LOSS, TINY_MODEL, TINY_TRAIN
 
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
-from pipeline.engine.phase import run_training_phase
-from pipeline.engine.trainer import read_train_summary
 from pipeline.masks.store import MaskCacheError, MaskEntry, cache_attrs, write_mask_store
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stages"))
+from train import run_training_phase  # stages/train.py
 
 RECIPE = replace(TINY_TRAIN, epochs=1, steps_per_epoch=1)
 MASK_SETTINGS = {"score_threshold": 0.2, "mask_threshold": 0.5, "classes": ["car"]}
@@ -45,7 +51,7 @@ def render(root, seed: int) -> None:
 
 @pytest.fixture()
 def phase(tmp_path):
-    """Run a phase on tmp_path/data with masks tmp_path/masks.h5; returns its summary."""
+    """Run a phase on tmp_path/data with masks tmp_path/masks.h5; returns its TrainingResult."""
     data = tmp_path / "data"
     render(data, seed=1)
 
@@ -54,9 +60,8 @@ def phase(tmp_path):
         masks = tmp_path / "masks.h5"
         if not masks.exists():
             write_masks(masks, make_reader("kitti2015", data))
-        run_training_phase(reader, masks, TINY_MODEL, RECIPE, TINY_LOSS, tmp_path / "work",
-                           mask_settings=options.get("mask_settings", MASK_SETTINGS))
-        return read_train_summary(tmp_path / "work")
+        return run_training_phase(reader, masks, TINY_MODEL, RECIPE, TINY_LOSS, tmp_path / "work",
+                                  mask_settings=options.get("mask_settings", MASK_SETTINGS))
 
     return run, tmp_path
 
@@ -64,9 +69,9 @@ def phase(tmp_path):
 def test_the_same_inputs_resume_the_finished_run(phase, capsys):
     run, _ = phase
     first = run()
-    assert first["steps"] == 1 and first["resumed_from_epoch"] is None
+    assert first.steps == 1 and first.resumed_from_epoch is None
     again = run()
-    assert again["resumed_from_epoch"] == 1 and again["steps"] == 1  # no step trained
+    assert again.resumed_from_epoch == 1 and again.steps == 1  # no step trained
     assert "Starting this phase over" not in capsys.readouterr().out
 
 
@@ -75,20 +80,20 @@ def test_a_replaced_mask_cache_starts_over_naming_it(phase, capsys):
     run()
     write_masks(root / "masks.h5", make_reader("kitti2015", root / "data"), empty=True)
     capsys.readouterr()
-    summary = run()
+    result = run()
     out = capsys.readouterr().out
     assert "input.mask_cache" in out and "Starting this phase over" in out
-    assert summary["resumed_from_epoch"] is None and summary["steps"] == 1
+    assert result.resumed_from_epoch is None and result.steps == 1
 
 
 def test_another_split_of_the_same_size_starts_over_naming_it(phase, capsys):
     run, _ = phase
     run(ids=("000000_10", "000001_10"))
     capsys.readouterr()
-    summary = run(ids=("000002_10", "000003_10"))
+    result = run(ids=("000002_10", "000003_10"))
     out = capsys.readouterr().out
     assert "input.image_ids" in out and "data.size" not in out
-    assert summary["resumed_from_epoch"] is None
+    assert result.resumed_from_epoch is None
 
 
 def test_another_dataset_at_the_same_path_starts_over_naming_it(phase, capsys):
@@ -98,10 +103,10 @@ def test_another_dataset_at_the_same_path_starts_over_naming_it(phase, capsys):
     render(root / "data", seed=2)  # same names, same size, other images
     write_masks(root / "masks.h5", make_reader("kitti2015", root / "data"))
     capsys.readouterr()
-    summary = run()
+    result = run()
     out = capsys.readouterr().out
     assert "input.image_files" in out and "input.image_ids" not in out
-    assert summary["resumed_from_epoch"] is None
+    assert result.resumed_from_epoch is None
 
 
 def test_a_cache_of_other_mask_settings_is_refused_naming_them(phase):
@@ -134,9 +139,9 @@ def test_zero_epochs_keep_the_init_weights(phase, tmp_path):
     save_model(tmp_path / "published.pt", published, TINY_MODEL)
     data = make_reader("kitti2015", root / "data")
     write_masks(root / "masks.h5", data)
-    run_training_phase(data, root / "masks.h5", TINY_MODEL, replace(RECIPE, epochs=0), TINY_LOSS,
-                       root / "kept", init_weights=tmp_path / "published.pt",
-                       mask_settings=MASK_SETTINGS)
-    kept = torch.load(root / "kept" / "model.pt", weights_only=True)["state_dict"]
+    result = run_training_phase(data, root / "masks.h5", TINY_MODEL, replace(RECIPE, epochs=0),
+                                TINY_LOSS, root / "kept", init_weights=tmp_path / "published.pt",
+                                mask_settings=MASK_SETTINGS)
+    kept = torch.load(result.model_path, weights_only=True)["state_dict"]
     assert all(torch.equal(kept[key], value) for key, value in published.items())
-    assert read_train_summary(root / "kept")["steps"] == 0
+    assert result.steps == 0 and result.final_loss is None

@@ -1,13 +1,13 @@
 """Training and inference engine: the loops that use the models, losses and data.
 
-- config: ModelConfig, TrainConfig, build_model
-- trainer: train() with per-epoch checkpoints, exact resume, NaN stop, AMP, DDP
-- checkpoint: checkpoint/model file formats and the settings fingerprint
+- training_config: ModelConfig, TrainConfig, build_model
+- trainer: train() with per-epoch checkpoints, exact resume, NaN stop, AMP, DDP; progress
+  through the caller's TrainingLogger; returns a TrainingResult
+- training_checkpoint: checkpoint/model file formats and the settings fingerprint
 - distributed: torchrun / DDP helpers
-- phase: one training phase of the pipeline (masks, input fingerprints, restart policy)
-- evaluate: evaluate_model(), depth_bin_rows()
-- predict: one stereo pair -> disparity, depth, point cloud
+- model_evaluation: evaluate_model(), one model over a reader's images
+- stereo_prediction: one stereo pair -> disparity, depth, point cloud
 
 Nothing is imported here, so that importing one module (e.g. the configs) does not load the
-others: a stage's import closure, which its DVC dependencies must cover, stays its own.
+others: a script's import closure (what it must declare it depends on) stays its own.
 """

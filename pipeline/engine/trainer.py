@@ -1,6 +1,10 @@
 """The training loop: Adam + MultiStepLR, a checkpoint every epoch, exact resume, optional DDP.
 
-    train(model_config, train_config, loss_config, dataset, work_dir) -> work_dir/model.pt
+    train(model_config, train_config, loss_config, dataset, work_dir) -> TrainingResult
+
+One run, step by step: `restore_training_state` (a fresh seeded model, the init weights, or
+the checkpoint of an interrupted run), then per epoch `seed_epoch`, `train_one_epoch` and
+`save_checkpoint`, then `finish_training` (equal DDP replicas, model.pt).
 
 Files in work_dir:
 - checkpoint.pt after every epoch (see pipeline.engine.training_checkpoint), written atomically. A run
@@ -11,7 +15,9 @@ Files in work_dir:
   restored too, for anything else that draws). On CUDA the run is seeded the same way but some
   kernels (atomic adds in backward) are not bitwise deterministic.
 - model.pt at the end: {"state_dict", "model_config"}.
-- train_summary.json at the end: final losses, steps, seconds, world size.
+The run's summary (final losses, steps, seconds, world size) is returned, not written.
+
+Progress goes to the caller's TrainingLogger, if any (the main process alone calls it).
 
 A NaN or infinite loss stops the run with TrainingDivergedError before the step is taken; the
 last checkpoint (that of the last finished epoch) is left as it was.
@@ -22,12 +28,13 @@ DDP (pipeline.engine.distributed) and rank 0 alone logs and writes files.
 
 from __future__ import annotations
 
-import csv
-import json
+import dataclasses
 import os
 import random
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -39,7 +46,6 @@ from pipeline.engine import distributed
 from pipeline.engine.training_checkpoint import (
     CHECKPOINT_NAME,
     MODEL_NAME,
-    SUMMARY_NAME,
     atomic_torch_save,
     check_settings,
     load_training_checkpoint,
@@ -50,7 +56,7 @@ from pipeline.engine.training_checkpoint import (
 )
 from pipeline.engine.training_config import ModelConfig, TrainConfig, build_model
 from pipeline.errors import UserError
-from pipeline.losses import LossConfig, stereo_loss
+from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig, stereo_loss
 from pipeline.models import load_psmnet_checkpoint
 from pipeline.runtime import resolve_device, use_deterministic_algorithms
 
@@ -59,6 +65,59 @@ ADAM_BETAS = (0.9, 0.999)  # PSMNet's and the paper's
 
 class TrainingDivergedError(UserError, RuntimeError):
     """The loss became NaN or infinite."""
+
+
+class TrainingLogger(Protocol):
+    """Where a run reports its progress. Loss parts are {"total": ..., <part>: ...}, the mean
+    over processes; the main process alone calls the logger."""
+
+    def start(self, resume_step: int) -> None:
+        """Before the first step; resume_step: the steps an earlier run took (0: a fresh run)."""
+
+    def log_step(self, step: int, parts: dict[str, float], lr: float) -> None:
+        """Every train_config.log_every steps: that step's loss parts."""
+
+    def log_epoch(self, epoch: int, step: int, parts: dict[str, float], lr: float) -> None:
+        """After each epoch: epochs finished, steps taken, the epoch's mean loss parts."""
+
+    def close(self, ok: bool) -> None:
+        """Once, after start: ok is True when model.pt is written, False on an error."""
+
+
+@dataclass(frozen=True)
+class TrainingResult:
+    """What a finished run returns: its final weights and its summary."""
+
+    model_path: Path
+    epochs: int
+    steps: int
+    steps_per_epoch: int
+    seconds: float
+    final_loss: float | None
+    final_parts: dict[str, float]
+    resumed_from_epoch: int | None  # None: a fresh run
+    world_size: int
+    replica_max_abs_diff: float
+    device: str
+
+    def summary(self) -> dict:
+        """Every field but model_path, in order: plain values, ready for JSON."""
+        return {item.name: getattr(self, item.name) for item in dataclasses.fields(self)
+                if item.name != "model_path"}
+
+
+@dataclass
+class TrainingState:
+    """What a checkpoint holds of a run: the model and its optimisation state, the counters."""
+
+    model: torch.nn.Module  # DDP-wrapped once training starts under torchrun
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.MultiStepLR
+    scaler: torch.amp.GradScaler
+    epoch: int = 0  # epochs finished
+    step: int = 0  # optimizer steps taken
+    seconds_before: float = 0.0  # training time of the runs this one resumes
+    epoch_parts: dict[str, float] = field(default_factory=dict)  # of the last finished epoch
 
 
 def seed_everything(seed: int) -> None:
@@ -72,44 +131,14 @@ def epoch_seed(seed: int, epoch: int) -> int:
     return int(np.random.SeedSequence([seed, epoch]).generate_state(1)[0])
 
 
+def uses_amp(train_config: TrainConfig, device: torch.device) -> bool:
+    return train_config.amp and device.type == "cuda"  # the CPU always runs in float32
+
+
 def _to_device(batch: dict, device: torch.device) -> dict:
     non_blocking = device.type == "cuda"
     return {key: value.to(device, non_blocking=non_blocking) if torch.is_tensor(value) else value
             for key, value in batch.items()}
-
-
-def _drop_live_rows_after(live_dir, step: int) -> None:
-    """Remove DVCLive history rows logged after `step` (by a run killed after its last
-    checkpoint), so the resumed run does not log those steps twice."""
-    for tsv in (Path(live_dir) / "plots" / "metrics").rglob("*.tsv"):
-        with open(tsv, newline="", encoding="utf-8") as handle:
-            rows = list(csv.reader(handle, delimiter="\t"))
-        if not rows or "step" not in rows[0]:
-            continue
-        step_column = rows[0].index("step")
-        kept = [rows[0]] + [row for row in rows[1:] if int(row[step_column]) <= step]
-        with open(tsv, "w", newline="", encoding="utf-8") as handle:
-            csv.writer(handle, delimiter="\t", lineterminator=os.linesep).writerows(kept)
-
-
-def _open_live(live_dir, resume: bool, step: int):
-    from dvclive import Live  # here: DVCLive is only needed when logging is asked for
-
-    if resume:
-        _drop_live_rows_after(live_dir, step)
-    # the caller declares metrics and plots in its dvc.yaml: no dvc.yaml rewrite, no experiment
-    live = Live(dir=str(live_dir), dvcyaml=None, save_dvc_exp=False, resume=resume)
-    live.step = step
-    return live
-
-
-def _close_live(live) -> None:
-    """Close the DVC repository DVCLive opened. Left open after an error, the traceback keeps
-    it alive until interpreter shutdown, where its git pack files' finalisers fail with
-    "ImportError: sys.meta_path is None" lines after the real message."""
-    repo = getattr(live, "_dvc_repo", None)
-    if repo is not None:
-        repo.close()
 
 
 def _mean_parts(parts: dict, context, device) -> dict:
@@ -119,14 +148,6 @@ def _mean_parts(parts: dict, context, device) -> dict:
     names = list(parts)
     values = torch.tensor([parts[name] for name in names], dtype=torch.float64, device=device)
     return dict(zip(names, distributed.mean_over_processes(values, context).tolist()))
-
-
-def _log_parts(live, prefix: str, step: int, parts: dict, lr: float) -> None:
-    """DVCLive rows <prefix>/loss (the total), <prefix>/<part>, <prefix>/lr at `step`."""
-    live.step = step
-    for name, value in parts.items():
-        live.log_metric(f"{prefix}/{'loss' if name == 'total' else name}", value)
-    live.log_metric(f"{prefix}/lr", lr)
 
 
 def _make_loader(dataset, train_config: TrainConfig, context, device):
@@ -150,6 +171,12 @@ def _make_loader(dataset, train_config: TrainConfig, context, device):
     return loader, sampler, generator
 
 
+def _steps_per_epoch(loader, train_config: TrainConfig) -> int:
+    if train_config.steps_per_epoch is None:
+        return len(loader)
+    return min(len(loader), train_config.steps_per_epoch)
+
+
 def _check_dataset(dataset, train_config: TrainConfig) -> None:
     crop = getattr(dataset, "crop_size", None)
     if crop is not None and tuple(crop) != tuple(train_config.crop):
@@ -160,34 +187,94 @@ def _check_dataset(dataset, train_config: TrainConfig) -> None:
 
 
 def train(model_config: ModelConfig, train_config: TrainConfig, loss_config: LossConfig,
-          dataset, work_dir, init_weights=None, live_dir=None, inputs=None) -> Path:
-    """Train (or resume training) a PSMNet and return the path of its final weights, model.pt.
+          dataset, work_dir, init_weights=None, logger: TrainingLogger | None = None,
+          inputs=None) -> TrainingResult:
+    """Train (or resume training) a PSMNet; return model.pt's path and the run's summary.
 
     dataset: a torch Dataset of "Training batches" dicts (StereoTrainingDataset), with
     set_epoch(epoch) for per-epoch crops. init_weights: a model.pt or PSMNet checkpoint to start
-    from (pretrain -> finetune); ignored when resuming. live_dir: DVCLive folder (None: no
-    DVCLive logging). inputs: content fingerprints of the data behind `dataset` (see
+    from (pretrain -> finetune); ignored when resuming. logger: where progress goes (None: the
+    progress bar only). inputs: content fingerprints of the data behind `dataset` (see
     pipeline.fingerprint), part of the checkpoint's fingerprint, so that a checkpoint of other
-    data is refused like one of other settings. Raises CheckpointMismatchError for a checkpoint of other settings and
-    TrainingDivergedError for a NaN/inf loss.
+    data is refused like one of other settings. Raises CheckpointMismatchError for a checkpoint
+    of other settings and TrainingDivergedError for a NaN/inf loss.
     """
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     device = resolve_device(train_config.device, local_rank)
     context = distributed.init_distributed(device)
     try:
         return _train(model_config, train_config, loss_config, dataset, Path(work_dir),
-                      init_weights, live_dir, inputs, device, context)
+                      init_weights, logger, inputs, device, context)
     finally:
         distributed.teardown(context)
 
 
-def _train(model_config, train_config, loss_config, dataset, work_dir, init_weights, live_dir,
-           inputs, device, context) -> Path:
+def _train(model_config, train_config, loss_config, dataset, work_dir, init_weights, logger,
+           inputs, device, context) -> TrainingResult:
     _check_dataset(dataset, train_config)
     checkpoint_path = work_dir / CHECKPOINT_NAME
     settings = run_settings(model_config, train_config, loss_config, len(dataset), init_weights,
-                            inputs)
+                            inputs, loss_renames=LOSS_PARAMS_RENAMES)
+    state = restore_training_state(model_config, train_config, checkpoint_path, settings,
+                                   init_weights, device)
+    start_epoch = state.epoch
+    state.model = distributed.wrap_model(state.model, context, device)
+    loader, sampler, generator = _make_loader(dataset, train_config, context, device)
+    steps_per_epoch = _steps_per_epoch(loader, train_config)
 
+    logger = logger if context.is_main else None
+    if logger is not None:
+        logger.start(resume_step=state.step)
+    started = time.perf_counter()
+    try:
+        with tqdm(total=(train_config.epochs - start_epoch) * steps_per_epoch, desc="train",
+                  unit="step", disable=not context.is_main, dynamic_ncols=True) as progress:
+            for epoch in range(start_epoch, train_config.epochs):
+                seed_epoch(dataset, sampler, generator, train_config.seed, epoch)
+                lr = state.optimizer.param_groups[0]["lr"]  # MultiStepLR: fixed within an epoch
+                state.epoch_parts = train_one_epoch(
+                    state, loader, epoch, loss_config, train_config, device, context,
+                    progress=progress, logger=logger, checkpoint_path=checkpoint_path)
+                state.scheduler.step()
+                state.epoch = epoch + 1
+                if logger is not None:
+                    logger.log_epoch(state.epoch, state.step, state.epoch_parts, lr)
+                if context.is_main:
+                    save_checkpoint(state, checkpoint_path, settings,
+                                    seconds=state.seconds_before + time.perf_counter() - started)
+        model_path = work_dir / MODEL_NAME
+        replica_difference = finish_training(state.model, model_config, model_path, context)
+    except BaseException:
+        if logger is not None:
+            logger.close(ok=False)
+        raise
+
+    result = TrainingResult(
+        model_path=model_path,
+        epochs=train_config.epochs,
+        steps=state.step,
+        steps_per_epoch=steps_per_epoch,
+        seconds=round(state.seconds_before + time.perf_counter() - started, 3),
+        final_loss=state.epoch_parts.get("total"),
+        final_parts=state.epoch_parts,
+        resumed_from_epoch=start_epoch if start_epoch > 0 else None,
+        world_size=context.world_size,
+        replica_max_abs_diff=replica_difference,
+        device=str(device),
+    )
+    if logger is not None:
+        logger.close(ok=True)
+    distributed.barrier(context)  # other ranks return once model.pt exists
+    return result
+
+
+def restore_training_state(model_config: ModelConfig, train_config: TrainConfig,
+                           checkpoint_path: Path, settings: dict, init_weights,
+                           device) -> TrainingState:
+    """The seeded model with its optimizer, scheduler and AMP scaler, on `device`; the weights,
+    their optimisation state, counters and RNG states from checkpoint_path when it exists
+    (refused, CheckpointMismatchError, when written with other settings), else the weights of
+    init_weights (when given)."""
     seed_everything(train_config.seed)
     use_deterministic_algorithms()
     model = build_model(model_config)
@@ -204,129 +291,96 @@ def _train(model_config, train_config, loss_config, dataset, work_dir, init_weig
     scheduler = torch.optim.lr_scheduler.MultiStepLR(
         optimizer, milestones=list(train_config.milestones), gamma=train_config.gamma
     )
-    use_amp = train_config.amp and device.type == "cuda"  # the CPU always runs in float32
-    scaler = torch.amp.GradScaler(device.type, enabled=use_amp)
-
-    start_epoch, global_step, seconds_before, epoch_parts = 0, 0, 0.0, {}
+    scaler = torch.amp.GradScaler(device.type, enabled=uses_amp(train_config, device))
+    state = TrainingState(model, optimizer, scheduler, scaler)
     if checkpoint is not None:
         optimizer.load_state_dict(checkpoint["optimizer"])
         scheduler.load_state_dict(checkpoint["scheduler"])
         if checkpoint["scaler"]:  # empty when saved with AMP off
             scaler.load_state_dict(checkpoint["scaler"])
         restore_rng_states(checkpoint["rng"])
-        start_epoch, global_step = checkpoint["epoch"], checkpoint["step"]
-        seconds_before, epoch_parts = checkpoint["seconds"], checkpoint["epoch_parts"]
-        del checkpoint  # the model's copy lives on; free the CPU copy
+        state.epoch, state.step = checkpoint["epoch"], checkpoint["step"]
+        state.seconds_before, state.epoch_parts = checkpoint["seconds"], checkpoint["epoch_parts"]
+    return state
 
-    model = distributed.wrap_model(model, context, device)
-    loader, sampler, generator = _make_loader(dataset, train_config, context, device)
-    steps_per_epoch = len(loader)
-    if train_config.steps_per_epoch is not None:
-        steps_per_epoch = min(steps_per_epoch, train_config.steps_per_epoch)
 
-    live = None
-    if live_dir is not None and context.is_main:
-        live = _open_live(live_dir, resume=start_epoch > 0, step=global_step)
+def seed_epoch(dataset, sampler, generator: torch.Generator, seed: int, epoch: int) -> None:
+    """Make the epoch's crops and order functions of (seed, epoch), so a resumed run repeats them."""
+    if hasattr(dataset, "set_epoch"):
+        dataset.set_epoch(epoch)
+    if isinstance(sampler, DistributedSampler):
+        sampler.set_epoch(epoch)
+    else:
+        generator.manual_seed(epoch_seed(seed, epoch))
 
-    started = time.perf_counter()
-    progress = tqdm(total=(train_config.epochs - start_epoch) * steps_per_epoch, desc="train",
-                    unit="step", disable=not context.is_main, dynamic_ncols=True)
-    try:
-        for epoch in range(start_epoch, train_config.epochs):
-            if hasattr(dataset, "set_epoch"):
-                dataset.set_epoch(epoch)
-            if isinstance(sampler, DistributedSampler):
-                sampler.set_epoch(epoch)
-            else:
-                generator.manual_seed(epoch_seed(train_config.seed, epoch))
-            model.train()
-            lr = optimizer.param_groups[0]["lr"]
-            sums = {}
-            for step_in_epoch, batch in enumerate(loader):
-                if step_in_epoch >= steps_per_epoch:
-                    break
-                batch = _to_device(batch, device)
-                with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
-                    outputs = model(batch["left"], batch["right"])
-                    total, parts = stereo_loss(outputs, batch, loss_config)
-                parts = _mean_parts(parts, context, device)
-                if not all(np.isfinite(list(parts.values()))):  # before the step: weights stay good
-                    raise TrainingDivergedError(_divergence_message(
-                        parts, epoch, step_in_epoch, global_step, train_config, checkpoint_path))
 
-                optimizer.zero_grad(set_to_none=True)
-                scaler.scale(total).backward()
-                scaler.step(optimizer)
-                scaler.update()
-                global_step += 1
-                for name, value in parts.items():
-                    sums[name] = sums.get(name, 0.0) + value
+def train_one_epoch(state: TrainingState, loader, epoch: int, loss_config: LossConfig,
+                    train_config: TrainConfig, device, context, progress, logger,
+                    checkpoint_path: Path) -> dict[str, float]:
+    """One epoch's optimizer steps (at most train_config.steps_per_epoch); return its mean loss
+    parts. Raises TrainingDivergedError, before the step, at a non-finite loss."""
+    steps_per_epoch = _steps_per_epoch(loader, train_config)
+    use_amp = uses_amp(train_config, device)
+    state.model.train()
+    lr = state.optimizer.param_groups[0]["lr"]
+    sums = {}
+    for step_in_epoch, batch in enumerate(loader):
+        if step_in_epoch >= steps_per_epoch:
+            break
+        batch = _to_device(batch, device)
+        with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
+            outputs = state.model(batch["left"], batch["right"])
+            total, parts = stereo_loss(outputs, batch, loss_config)
+        parts = _mean_parts(parts, context, device)
+        if not all(np.isfinite(list(parts.values()))):  # before the step: weights stay good
+            raise TrainingDivergedError(_divergence_message(
+                parts, epoch, step_in_epoch, state.step, train_config, checkpoint_path))
 
-                if global_step % train_config.log_every == 0:
-                    progress.set_postfix(epoch=epoch + 1, loss=f"{parts['total']:.4f}")
-                    if live is not None:
-                        _log_parts(live, "train", global_step, parts, lr)
-                progress.update(1)
+        state.optimizer.zero_grad(set_to_none=True)
+        state.scaler.scale(total).backward()
+        state.scaler.step(state.optimizer)
+        state.scaler.update()
+        state.step += 1
+        for name, value in parts.items():
+            sums[name] = sums.get(name, 0.0) + value
 
-            epoch_parts = {name: value / steps_per_epoch for name, value in sums.items()}
-            scheduler.step()
-            if live is not None:
-                _log_parts(live, "epoch", global_step, epoch_parts, lr)
-                live.log_metric("epoch/epoch", epoch + 1)
-                live.make_summary()
-            if context.is_main:
-                atomic_torch_save({
-                    "model": distributed.unwrap_model(model).state_dict(),
-                    "optimizer": optimizer.state_dict(),
-                    "scheduler": scheduler.state_dict(),
-                    "scaler": scaler.state_dict(),
-                    "rng": rng_states(),
-                    "epoch": epoch + 1,  # epochs finished
-                    "step": global_step,
-                    "seconds": seconds_before + time.perf_counter() - started,
-                    "epoch_parts": epoch_parts,
-                    "settings": settings,
-                }, checkpoint_path)
-    except BaseException:
-        if live is not None:
-            _close_live(live)
-        raise
-    finally:
-        progress.close()
+        if state.step % train_config.log_every == 0:
+            progress.set_postfix(epoch=epoch + 1, loss=f"{parts['total']:.4f}")
+            if logger is not None:
+                logger.log_step(state.step, parts, lr)
+        progress.update(1)
+    return {name: value / steps_per_epoch for name, value in sums.items()}
 
+
+def save_checkpoint(state: TrainingState, path: Path, settings: dict, seconds: float) -> None:
+    """checkpoint.pt of the epochs finished so far (atomic: a kill leaves the previous one)."""
+    atomic_torch_save({
+        "model": distributed.unwrap_model(state.model).state_dict(),
+        "optimizer": state.optimizer.state_dict(),
+        "scheduler": state.scheduler.state_dict(),
+        "scaler": state.scaler.state_dict(),
+        "rng": rng_states(),
+        "epoch": state.epoch,  # epochs finished
+        "step": state.step,
+        "seconds": seconds,
+        "epoch_parts": state.epoch_parts,
+        "settings": settings,
+    }, path)
+
+
+def finish_training(model: torch.nn.Module, model_config: ModelConfig, model_path: Path,
+                    context) -> float:
+    """Make DDP replicas equal, check them, save model.pt (main process); return the replicas'
+    largest weight difference (0.0)."""
     # DDP: BatchNorm statistics differ after each rank's last forward; make replicas equal
     distributed.broadcast_buffers(model, context)
     replica_difference = distributed.max_replica_difference(model, context)
     if replica_difference != 0.0:
         raise RuntimeError(f"DDP replicas ended with different weights (max |diff| "
                            f"{replica_difference}): a rank trained on other settings or data")
-
-    model_path = work_dir / MODEL_NAME
     if context.is_main:
         save_model(model_path, distributed.unwrap_model(model).state_dict(), model_config)
-        summary = {
-            "epochs": train_config.epochs,
-            "steps": global_step,
-            "steps_per_epoch": steps_per_epoch,
-            "seconds": round(seconds_before + time.perf_counter() - started, 3),
-            "final_loss": epoch_parts.get("total"),
-            "final_parts": epoch_parts,
-            "resumed_from_epoch": start_epoch if start_epoch > 0 else None,
-            "world_size": context.world_size,
-            "replica_max_abs_diff": replica_difference,
-            "device": str(device),
-        }
-        (work_dir / SUMMARY_NAME).write_text(json.dumps(summary, indent=2) + "\n")
-        if live is not None:
-            live.end()
-            _close_live(live)
-    distributed.barrier(context)  # other ranks return once model.pt exists
-    return model_path
-
-
-def read_train_summary(work_dir) -> dict:
-    """The train_summary.json a finished run left in work_dir."""
-    return json.loads((Path(work_dir) / SUMMARY_NAME).read_text())
+    return replica_difference
 
 
 def _divergence_message(parts, epoch, step_in_epoch, global_step, train_config,

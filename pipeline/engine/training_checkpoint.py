@@ -29,7 +29,6 @@ from pipeline.fingerprint import file_sha256
 
 CHECKPOINT_NAME = "checkpoint.pt"
 MODEL_NAME = "model.pt"
-SUMMARY_NAME = "train_summary.json"
 
 # TrainConfig fields that do not change the weights a run produces (how fast or where it runs,
 # how often it logs) or that may grow on resume (epochs: continue a finished run for longer).
@@ -46,17 +45,21 @@ def config_dict(config) -> dict:
 
 
 def run_settings(model_config, train_config, loss_config, dataset_size: int,
-                 init_weights=None, inputs: dict | None = None) -> dict:
+                 init_weights=None, inputs: dict | None = None,
+                 loss_renames: dict[str, str] | None = None) -> dict:
     """What determines a run's weights, as a flat {"section.key": value} dict: the configs, the
     dataset size, the init weights' content hash, and `inputs` (content fingerprints of the
-    data the caller feeds, e.g. {"input.images": ..., "input.mask_cache": ...}; see
-    pipeline.fingerprint)."""
+    data the caller feeds, e.g. {"input.image_ids": ..., "input.mask_cache": ...}; see
+    pipeline.fingerprint). loss_renames (a loss section's key -> LossConfig's field, i.e.
+    pipeline.losses.LOSS_PARAMS_RENAMES): loss keys spelled as the user spells them
+    (`loss.lambda`, not the field `lam`), so that a mismatch names the key the user typed."""
     train = config_dict(train_config)
     for name in FINGERPRINT_EXCLUDED_TRAIN_FIELDS:
         train.pop(name, None)
+    loss_keys = {field: key for key, field in (loss_renames or {}).items()}
     settings = {f"model.{k}": v for k, v in config_dict(model_config).items()}
     settings.update({f"train.{k}": v for k, v in train.items()})
-    settings.update({f"loss.{k}": v for k, v in config_dict(loss_config).items()})
+    settings.update({f"loss.{loss_keys.get(k, k)}": v for k, v in config_dict(loss_config).items()})
     settings["data.size"] = int(dataset_size)
     settings["input.init_weights"] = None if init_weights is None else file_sha256(init_weights)
     settings.update(inputs or {})

@@ -48,7 +48,7 @@ class TrainConfig:
     trainer records it in the checkpoint fingerprint. steps_per_epoch: an optional cap of
     optimizer steps per epoch (None: the whole dataset). workers: DataLoader processes.
     device: "auto" (CUDA when available), "cpu" or "cuda". amp: mixed precision, on CUDA only.
-    log_every: DVCLive and progress-bar logging every this many steps.
+    log_every: logging (the caller's logger and the progress bar) every this many steps.
     """
 
     epochs: int = 10
@@ -65,7 +65,7 @@ class TrainConfig:
     log_every: int = 10
 
     def __post_init__(self):
-        # frozen dataclass: normalise lists from params.yaml to tuples
+        # frozen dataclass: normalise lists (as a settings file gives them) to tuples
         object.__setattr__(self, "milestones", tuple(int(m) for m in self.milestones))
         object.__setattr__(self, "crop", tuple(int(c) for c in self.crop))
         if self.epochs < 0:

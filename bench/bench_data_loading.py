@@ -28,13 +28,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from bench_training_step import (
-    DEFAULT_OUTPUT as TRAINING_STEP_RESULTS,
-)
-from bench_training_step import (
+from common import (
     PROJECT,
+    TRAINING_STEP_RESULTS,
     default_device,
-    machine_info,
+    machine_description,
     machine_label,
     peak_memory_mb,
     read_params,
@@ -168,7 +166,7 @@ def main() -> None:
     args = parser.parse_args()
 
     device = torch.device(args.device)
-    report = {"machine": machine_info(device), "results": []}
+    report = {"machine": machine_description(device), "results": []}
     print(f"machine: {machine_label(report['machine'])}")
     report["results"].append(measure(
         "default", args.default_root, args.default_masks, train["crop"], train["batch_size"],

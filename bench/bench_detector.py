@@ -28,10 +28,10 @@ import time
 from pathlib import Path
 
 import torch
-from bench_training_step import (
+from common import (
     PROJECT,
     default_device,
-    machine_info,
+    machine_description,
     machine_label,
     peak_memory_mb,
     read_params,
@@ -124,7 +124,7 @@ def main() -> None:
                          f"(see `{Path(__file__).name} --help`)")
 
     device = torch.device(args.device)
-    report = {"machine": machine_info(device), "root": str(args.root), "results": []}
+    report = {"machine": machine_description(device), "root": str(args.root), "results": []}
     print(f"machine: {machine_label(report['machine'])}")
     runs = [(arch, None) for arch in args.archs]
     if args.trained.is_file():

@@ -1,8 +1,7 @@
 """Benchmark: what fingerprinting a training phase's inputs costs.
 
-A training phase hashes its inputs before it trains (pipeline.engine.phase.training_inputs):
-the image ids, every sample file's name, size and sha256 (pipeline.fingerprint), and the mask
-cache. This times that on a dataset (default: the pretraining set of the default run) and,
+A training phase hashes its inputs before it trains (pipeline.fingerprint.training_inputs):
+the image ids, every sample file's name, size and sha256, and the mask cache. This times that on a dataset (default: the pretraining set of the default run) and,
 for scale, one training epoch's worth of sample loading (reading and decoding the same files).
 Each measure is the median of `--repeats` passes after one warm-up pass (the files are in
 the page cache then, as they are when a stage starts right after the one that wrote them).
@@ -16,27 +15,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 from pathlib import Path
 
 import torch
-from bench_training_step import PROJECT, machine_info, machine_label
+from common import PROJECT, machine_description, machine_label, median_time
 
 from pipeline.datasets import make_reader
-from pipeline.engine.phase import training_inputs
+from pipeline.fingerprint import training_inputs
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "manifest.json"
 
 
 def median_seconds(function, repeats: int) -> float:
-    function()  # warm-up
-    times = []
-    for _ in range(repeats):
-        started = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - started)
-    return statistics.median(times)
+    """Seconds per call of `function` on the CPU: the median of `repeats`, after one warm-up."""
+    return median_time(function, repeats, torch.device("cpu"))["median_s"]
 
 
 def main() -> int:
@@ -53,7 +45,7 @@ def main() -> int:
     fingerprint = median_seconds(lambda: training_inputs(reader, args.masks), args.repeats)
     loading = median_seconds(lambda: [reader.load(image_id) for image_id in reader.ids], 1)
     result = {
-        "machine": machine_info(torch.device("cpu")),
+        "machine": machine_description(torch.device("cpu")),
         "command": "python bench/bench_manifest.py",
         "dataset": str(args.root.relative_to(PROJECT) if args.root.is_relative_to(PROJECT)
                        else args.root),

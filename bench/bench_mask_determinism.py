@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from bench_training_step import PROJECT, cpu_flags, machine_info, machine_label, read_params
+from common import PROJECT, cpu_flags, machine_description, machine_label, read_params
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "mask_determinism.json"
 FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile", "amx_int8")
@@ -259,7 +259,7 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT)
     args = parser.parse_args()
 
-    info = machine_info(torch.device("cpu"))
+    info = machine_description(torch.device("cpu"))
     info["cpu_flags"] = cpu_flags(FLAGS)
     print(f"machine: {machine_label(info)}, flags {info['cpu_flags']}")
     classes = params["masks"]["classes"]

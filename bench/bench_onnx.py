@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from bench_training_step import PROJECT, machine_info, read_params
+from common import PROJECT, machine_description, read_params
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "onnx.json"
 KITTI_SIZE = (384, 1248)
@@ -159,7 +159,7 @@ def main() -> None:
 
     import onnxruntime
 
-    machine = machine_info(torch.device("cpu"))
+    machine = machine_description(torch.device("cpu"))
     machine["onnxruntime"] = onnxruntime.__version__
     del machine["torch_threads"]  # per result: --threads
     print(f"{machine['cpu_model']}, {machine['cpu_count']} cores, torch {machine['torch']}, "

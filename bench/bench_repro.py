@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 import yaml
-from bench_training_step import PROJECT, cpu_flags, cpu_model
+from common import PROJECT, cpu_flags, cpu_model
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "repro.json"
 DEFAULT_EXPERIMENT = ["loss.lambda=0.8"]

@@ -19,149 +19,39 @@ crashed here) is recorded instead of ending the benchmark. Every figure is the m
     .venv/bin/python bench/bench_training_step.py [--repeats 3] [--only steps loss bf16 inference]
     .venv/bin/python bench/bench_training_step.py --tiny   # seconds: a smoke test of every path
 
-The functions `machine_info`, `peak_memory_mb`, `synchronize` and `median_time` are shared by
-the other scripts of bench/.
+What the bench scripts share (the machine record, timing, peak memory, fresh processes, the
+random batch and model of a step case) is in bench/common.py.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
-import os
-import platform
-import resource
 import statistics
-import time
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
+from common import (
+    PROJECT,
+    TRAINING_STEP_RESULTS,
+    StepCase,
+    build_model,
+    default_device,
+    machine_description,
+    machine_label,
+    median_time,
+    peak_memory_mb,
+    random_batch,
+    read_params,
+    run_in_fresh_process,
+)
 
-PROJECT = Path(__file__).resolve().parents[1]
-DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "training_step.json"
-# Synthetic and KITTI f * B (px * m); only the depth terms of the loss use it.
-FOCAL_BASELINE = 389.0
-
-
-# --- shared by the bench scripts ------------------------------------------------------------
-
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo (the platform's processor string elsewhere)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def cpu_flags(wanted=("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")) -> list[str]:
-    """Which of the `wanted` instruction-set flags /proc/cpuinfo lists (bf16 speed hinges on them)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return []
-    flags = set()
-    for line in text.splitlines():
-        if line.startswith("flags"):
-            flags.update(line.split(":", 1)[1].split())
-            break
-    return [flag for flag in wanted if flag in flags]
-
-
-def machine_info(device: torch.device) -> dict:
-    """What the figures were measured on: recorded next to every result."""
-    info = {
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "cpu_model": cpu_model(),
-        "cpu_count": os.cpu_count(),
-        "cpu_flags": cpu_flags(),
-        "torch_threads": torch.get_num_threads(),
-        "device": str(device),
-    }
-    if device.type == "cuda":
-        info["gpu"] = torch.cuda.get_device_name(device)
-    return info
-
-
-def machine_label(info: dict) -> str:
-    """One line naming the machine, for printing next to the figures."""
-    where = info.get("gpu") or f"{info['cpu_model']}, {info['cpu_count']} cores"
-    return f"{where}, torch {info['torch']}, {info['torch_threads']} threads"
-
-
-def synchronize(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
-def peak_memory_mb(device: torch.device) -> float:
-    """Peak memory so far: allocated GPU memory on CUDA, the process's peak RSS on the CPU."""
-    if device.type == "cuda":
-        return torch.cuda.max_memory_allocated(device) / 2**20
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KiB
-
-
-def median_time(function, repeats: int, device: torch.device, warmup: int = 1) -> dict:
-    """Seconds per call of `function`: the median and every repeat, after `warmup` calls."""
-    for _ in range(warmup):
-        function()
-    synchronize(device)
-    seconds = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        synchronize(device)
-        seconds.append(time.perf_counter() - start)
-    return {"median_s": statistics.median(seconds), "all_s": seconds}
-
-
-def default_device() -> str:
-    return "cuda" if torch.cuda.is_available() else "cpu"
-
-
-def read_params() -> dict:
-    """The repository's params.yaml (the default configuration, one place for it)."""
-    return yaml.safe_load((PROJECT / "params.yaml").read_text())
-
-
-def run_in_fresh_process(function, *args):
-    """function(*args) in a new spawned process: its own peak RSS; a crash becomes an error."""
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
-        try:
-            return pool.submit(function, *args).result()
-        except BrokenProcessPool:
-            return {"error": "the process died (crashed or was killed) during this case"}
-        except Exception as error:  # noqa: BLE001 - a failed case is a result to record
-            return {"error": f"{type(error).__name__}: {error}"}
+DEFAULT_OUTPUT = TRAINING_STEP_RESULTS
 
 
 # --- the cases ------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class StepCase:
-    """One training-step configuration to time."""
-
-    name: str
-    width: int
-    num_hourglasses: int
-    maxdisp: int
-    crop: tuple[int, int]
-    batch: int
-    loss_variant: str = "disp+fgbg"
-    cost_volume: str = "vectorised"   # vectorised | loop (the original's in-place writes)
-    precision: str = "fp32"           # fp32 | bf16 (autocast)
-    channels_last: bool = False
-
 
 def paper_case(args, batch: int, **changes) -> StepCase:
     case = StepCase(name=f"paper b{batch}", width=32, num_hourglasses=3, maxdisp=192,
@@ -176,39 +66,6 @@ def default_case(args, **changes) -> StepCase:
                     crop=tuple(train["crop"]), batch=train["batch_size"],
                     loss_variant=args.params["loss"]["variant"])
     return replace(case, **changes)
-
-
-def random_batch(case: StepCase, device: torch.device, seed: int = 0) -> dict:
-    """A training batch of random images, disparities inside (0, maxdisp), 20 % foreground."""
-    generator = torch.Generator().manual_seed(seed)
-    height, width = case.crop
-    shape = (case.batch, height, width)
-    batch = {
-        "left": torch.randn(case.batch, 3, height, width, generator=generator),
-        "right": torch.randn(case.batch, 3, height, width, generator=generator),
-        "disparity": torch.rand(shape, generator=generator) * (case.maxdisp - 2) + 1,
-        "valid": torch.ones(shape, dtype=torch.bool),
-        "foreground": torch.rand(shape, generator=generator) < 0.2,
-        "focal_baseline": torch.full((case.batch,), FOCAL_BASELINE),
-    }
-    return {name: value.to(device) for name, value in batch.items()}
-
-
-def build_model(case: StepCase, device: torch.device, seed: int = 0):
-    from pipeline.models import PSMNet
-
-    torch.manual_seed(seed)
-    model = PSMNet(maxdisp=case.maxdisp, width=case.width, num_hourglasses=case.num_hourglasses)
-    model = model.to(device).train()
-    if case.channels_last:
-        # channels_last for the 2D weights, its 3D form for the Conv3d weights (no one call
-        # converts a model holding both).
-        for parameter in model.parameters():
-            if parameter.dim() == 4:
-                parameter.data = parameter.data.contiguous(memory_format=torch.channels_last)
-            elif parameter.dim() == 5:
-                parameter.data = parameter.data.contiguous(memory_format=torch.channels_last_3d)
-    return model
 
 
 def make_step(model, case: StepCase, device: torch.device):
@@ -558,7 +415,7 @@ def main() -> None:
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
-    report = {"machine": machine_info(device), "tiny": args.tiny}
+    report = {"machine": machine_description(device), "tiny": args.tiny}
     if args.output.exists():  # keep the sections not rerun this time
         previous = json.loads(args.output.read_text())
         report = {**previous, **report}

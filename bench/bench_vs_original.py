@@ -53,10 +53,10 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
-from bench_training_step import (
+from common import (
     PROJECT,
     default_device,
-    machine_info,
+    machine_description,
     machine_label,
     peak_memory_mb,
     run_in_fresh_process,
@@ -377,7 +377,7 @@ def main() -> None:
     device = torch.device(args.device)
     started = time.perf_counter()
     report = {
-        "machine": {**machine_info(device), "load_average_at_start": list(os.getloadavg())},
+        "machine": {**machine_description(device), "load_average_at_start": list(os.getloadavg())},
         "command": command_line(),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "note": args.note,

@@ -57,11 +57,11 @@ from pathlib import Path
 
 import bench_vs_original as vs
 import torch
-from bench_training_step import (
+from common import (
     PROJECT,
     StepCase,
     build_model,
-    machine_info,
+    machine_description,
     machine_label,
     random_batch,
     read_params,
@@ -338,18 +338,18 @@ def run_command(command: list[str], timeout: int, env: dict | None = None) -> di
 
 
 def section_ddp(sizes: Sizes, device: torch.device, args) -> dict:
-    from pipeline.engine.trainer import read_train_summary
-
     data = render(args.work / "ddp-data", sizes.ddp_images, (48, 128), seed=2)
     environment = {**os.environ, "OMP_NUM_THREADS": "1"}
     # (a) the launch as asked for, unchanged
     helper_work = args.work / "ddp-helper"
+    helper_summary = args.work / "ddp-helper-summary.json"
     helper = run_command([*torchrun_command(), "--standalone", "--nproc_per_node", "1",
-                          str(HELPER), str(data), str(helper_work)],
+                          str(HELPER), str(data), str(helper_work),
+                          "--summary-json", str(helper_summary)],
                          sizes.subprocess_timeout_s, environment)
     helper["exit_0"] = helper["returncode"] == 0
     if helper["exit_0"]:
-        summary = read_train_summary(helper_work)
+        summary = json.loads(helper_summary.read_text())
         helper["train_summary"] = {key: summary.get(key) for key in
                                    ("world_size", "device", "steps", "final_loss")}
     helper["note"] = ("WORLD_SIZE=1: the trainer joins no process group (NCCL unused) and the "
@@ -400,7 +400,7 @@ def ddp_worker(args) -> None:
     from torch.nn.parallel import DistributedDataParallel
     from torch.utils.data import DataLoader
 
-    from pipeline.engine.trainer import read_train_summary, train
+    from pipeline.engine.trainer import train
     from pipeline.engine.training_config import build_model as build_engine_model
     from pipeline.losses import stereo_loss
 
@@ -418,12 +418,10 @@ def ddp_worker(args) -> None:
         # the project's trainer on this device (AMP on CUDA); WORLD_SIZE=1: single process
         start = time.perf_counter()
         work = Path(args.ddp_work)
-        train(model_config, replace(train_config, device=args.ddp_device, amp=cuda, epochs=1),
-              loss_config, dataset, work / "trainer")
-        summary = read_train_summary(work / "trainer")
-        result["trainer"] = {"seconds": time.perf_counter() - start,
-                             "device": summary.get("device"), "steps": summary.get("steps"),
-                             "final_loss": summary.get("final_loss")}
+        trained = train(model_config, replace(train_config, device=args.ddp_device, amp=cuda,
+                                              epochs=1), loss_config, dataset, work / "trainer")
+        result["trainer"] = {"seconds": time.perf_counter() - start, "device": trained.device,
+                             "steps": trained.steps, "final_loss": trained.final_loss}
 
         # a process group of this backend, DDP, two steps, an all_reduce of the weights
         start = time.perf_counter()
@@ -563,8 +561,9 @@ def section_parity(sizes: Sizes, device: torch.device, args) -> dict:
         config = replace(train_config, device="cpu", epochs=sizes.parity_epochs, milestones=())
         start = time.perf_counter()
         with open(os.devnull, "w") as quiet, contextlib.redirect_stderr(quiet):  # tqdm's bar
-            checkpoint = train(model_config, config, loss_config,
-                               tiny_dataset(data, config.crop), args.work / "parity-work")
+            trained = train(model_config, config, loss_config,
+                            tiny_dataset(data, config.crop), args.work / "parity-work")
+        checkpoint = trained.model_path
         result["trained"] = (f"tiny model ({model_config}), {config.epochs} epochs on "
                              f"{sizes.parity_train_images} images on the CPU, "
                              f"{time.perf_counter() - start:.1f} s")
@@ -657,7 +656,7 @@ def main(argv=None) -> int:
     args.work = Path(args.work or tempfile.mkdtemp(prefix="device-check-"))
     args.work.mkdir(parents=True, exist_ok=True)
     report = {
-        "machine": {**machine_info(device), **gpu_info(device)},
+        "machine": {**machine_description(device), **gpu_info(device)},
         "mode": "cpu-smoke" if args.cpu_smoke else "cuda",
         "command": vs.command_line(),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),

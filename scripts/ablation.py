@@ -14,13 +14,15 @@ Parts (the paper's tables; docs/RESULTS.md is made from them by scripts/report.p
   sgbm      OpenCV StereoSGBM on the validation images, scored by `lrstereo evaluate`
 
 Each experiment is `dvc exp run -n NAME -S <profile overrides> -S <its own>`, on params.yaml
-as committed. Its metrics are then copied to results/ablation/<profile>/<NAME>/ with the params
-it ran with: commit that folder (`git add results/ablation`), as the DVC experiments live only
-in this clone. An experiment whose folder is complete is skipped, so an interrupted study goes on
-where it stopped. At the end params.yaml is put back as committed; dvc.lock and the outputs stay
-the last experiment's (`git checkout dvc.lock && dvc checkout` returns to the committed run), so
-that the next part finds the shared pretraining up to date (DVC's run cache skips stages with
-persistent outputs, as the training stages have).
+as committed. Its metrics are then copied to results/ablation/<profile>/<NAME>/ with run.json
+(the params it ran with, its time and the machine it ran on): commit that folder (`git add
+results/ablation`), as the DVC experiments live only in this clone. An experiment whose folder
+is complete is skipped, so an interrupted study goes on where it stopped. At the end
+params.yaml is put back as committed; dvc.lock and the outputs stay the last experiment's
+(`git checkout dvc.lock && dvc checkout` returns to the committed run), so that the next part
+finds the shared pretraining up to date (DVC's run cache skips stages with persistent outputs,
+as the training stages have). The plan, the run names and the exported files are
+study.experiments'; this command runs them.
 """
 
 from __future__ import annotations
@@ -36,90 +38,30 @@ from pathlib import Path
 
 import yaml
 
+from pipeline.machine import machine_description
+from study.experiments import (
+    DEFAULT_PROFILE,
+    EXPORTS,
+    PARTS,
+    PRETRAINED_EXPORTS,
+    experiments,
+    flatten,
+    only,
+    results_folder,
+    set_value,
+    with_profile,
+)
+
 PROJECT = Path(__file__).resolve().parents[1]
-RESULTS = PROJECT / "results" / "ablation"
-# the profile of the study of record (docs/RESULTS.md)
-DEFAULT_PROFILE = "benchmark-long"
-PARTS = ("variants", "depth", "lambda", "sweep", "sgbm")
-LAMBDA_GRID = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
-PAPER_LAMBDA = 0.6
-# the sweep of the loss's depth range (m) and weight: does the far-range trade-off flatten?
-SWEEP = ({"loss.beta": 0.3}, {"loss.beta": 3.0}, {"loss.depth_max": 200.0})
-# files of a finished experiment's workspace copied into its results folder
-EXPORTS = {
-    "evaluate.json": "results/evaluate/metrics.json",
-    "finetune.json": "results/finetune/metrics.json",
-    "finetune_loss.tsv": "results/finetune/live/plots/metrics/train/loss.tsv",
-    # L_disp's mean over each epoch: the convergence check of docs/RESULTS.md
-    "finetune_disp_per_epoch.tsv": "results/finetune/live/plots/metrics/epoch/disp.tsv",
-}
-# the pretrained model's, once per profile (every experiment of a profile shares it)
-PRETRAINED_EXPORTS = {
-    "evaluate.json": "results/evaluate/pretrained/metrics.json",
-    "pretrain.json": "results/pretrain/metrics.json",
-    "pretrain_loss.tsv": "results/pretrain/live/plots/metrics/train/loss.tsv",
-    "pretrain_disp_per_epoch.tsv": "results/pretrain/live/plots/metrics/epoch/disp.tsv",
-}
-
-
-def flatten(overrides: dict, prefix: str = "") -> dict[str, object]:
-    """{"a": {"b": 1}} -> {"a.b": 1}: a profile's nested overrides as `dvc exp run -S` keys
-    (dicts merge into params.yaml; any other value, lists included, replaces)."""
-    flat = {}
-    for key, value in overrides.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            flat.update(flatten(value, f"{name}."))
-        else:
-            flat[name] = value
-    return flat
 
 
 def load_profile(name: str) -> dict[str, object]:
+    """profiles/<name>.yaml's overrides as `dvc exp run -S` keys."""
     path = PROJECT / "profiles" / f"{name}.yaml"
     if not path.is_file():
         known = sorted(p.stem for p in (PROJECT / "profiles").glob("*.yaml"))
         raise SystemExit(f"ablation: no profile {path}; profiles: {known}")
     return flatten(yaml.safe_load(path.read_text()) or {})
-
-
-def fgbg(lam: float) -> dict[str, object]:
-    return {"loss.variant": "disp+fgbg", "loss.lambda": lam}
-
-
-def lambda_name(lam: float) -> str:
-    return f"fgbg-l{lam:g}".replace(".", "")
-
-
-def sweep_name(change: dict[str, object], seed: int) -> str:
-    """fgbg-l06-beta03-seed0 for {"loss.beta": 0.3}: the run name of a sweep setting."""
-    (key, value), = change.items()
-    setting = f"{key.split('.')[1].replace('_', '')}{value:g}".replace(".", "")
-    return f"{lambda_name(PAPER_LAMBDA)}-{setting}-seed{seed}"
-
-
-def experiments(parts, seeds) -> list[tuple[str, dict[str, object]]]:
-    """(name, overrides) of every DVC experiment of `parts`, in running order."""
-    first = seeds[0]
-    planned = []
-    if "variants" in parts:
-        for seed in seeds:
-            for name, loss in (("disp", {"loss.variant": "disp"}),
-                               ("disp-depth", {"loss.variant": "disp+depth"}),
-                               (lambda_name(PAPER_LAMBDA), fgbg(PAPER_LAMBDA))):
-                planned.append((f"{name}-seed{seed}", {**loss, "finetune.seed": seed}))
-    if "depth" in parts:
-        planned.append((f"depth-seed{first}", {"loss.variant": "depth", "finetune.seed": first}))
-    if "lambda" in parts:
-        for lam in LAMBDA_GRID:
-            if lam != PAPER_LAMBDA or "variants" not in parts:
-                planned.append((f"{lambda_name(lam)}-seed{first}",
-                                {**fgbg(lam), "finetune.seed": first}))
-    if "sweep" in parts:
-        for change in SWEEP:
-            planned.append((sweep_name(change, first),
-                            {**fgbg(PAPER_LAMBDA), **change, "finetune.seed": first}))
-    return planned
 
 
 def run(args: list[str], **kwargs) -> subprocess.CompletedProcess:
@@ -132,13 +74,8 @@ def committed(path: str) -> str:
                           capture_output=True, text=True).stdout
 
 
-def set_value(value: object) -> str:
-    """A value in `-S key=value` form (YAML: lists as [a, b])."""
-    return yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("\n...")
-
-
 def run_experiment(name: str, overrides: dict[str, object], profile: str) -> None:
-    out = RESULTS / profile / name
+    out = results_folder(PROJECT, profile) / name
     if (out / "run.json").is_file():
         print(f"ablation: {name}: done before ({out.relative_to(PROJECT)}), skipped")
         return
@@ -152,26 +89,41 @@ def run_experiment(name: str, overrides: dict[str, object], profile: str) -> Non
     if run(command).returncode != 0:
         raise SystemExit(f"ablation: experiment {name} failed (see above); fix and run again")
     seconds = time.monotonic() - start
-
-    out.mkdir(parents=True, exist_ok=True)
-    for target, source in EXPORTS.items():
-        shutil.copy(PROJECT / source, out / target)
-    pretrained = RESULTS / profile / "pretrained"
-    if not (pretrained / "evaluate.json").is_file():
-        pretrained.mkdir(parents=True, exist_ok=True)
-        for target, source in PRETRAINED_EXPORTS.items():
-            shutil.copy(PROJECT / source, pretrained / target)
-    record = {"name": name, "profile": profile, "overrides": overrides, "seconds": round(seconds),
-              "commit": subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT, check=True,
-                                       text=True, capture_output=True).stdout.strip(),
-              "params": yaml.safe_load((PROJECT / "params.yaml").read_text())}
+    export(out, profile)
+    record = run_record(name, profile, overrides, seconds,
+                        json.loads((out / "finetune.json").read_text())["device"])
     (out / "run.json").write_text(json.dumps(record, indent=2) + "\n")
     print(f"ablation: {name}: {seconds:.0f} s, metrics in {out.relative_to(PROJECT)}")
 
 
+def export(out: Path, profile: str) -> None:
+    """Copy the finished experiment's metrics into `out`, and the pretrained model's into the
+    profile's pretrained/ the first time."""
+    out.mkdir(parents=True, exist_ok=True)
+    for target, source in EXPORTS.items():
+        shutil.copy(PROJECT / source, out / target)
+    pretrained = results_folder(PROJECT, profile) / "pretrained"
+    if not (pretrained / "evaluate.json").is_file():
+        pretrained.mkdir(parents=True, exist_ok=True)
+        for target, source in PRETRAINED_EXPORTS.items():
+            shutil.copy(PROJECT / source, pretrained / target)
+
+
+def run_record(name: str, profile: str, overrides: dict[str, object], seconds: float,
+               device: str) -> dict:
+    """run.json: what the experiment ran (overrides, commit, params), what it took and where
+    (the machine; `device`: the one the training stage used, from its metrics). torch's
+    threads are this process's: the stages run in its environment (OMP_NUM_THREADS and all)."""
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT, check=True, text=True,
+                            capture_output=True).stdout.strip()
+    return {"name": name, "profile": profile, "overrides": overrides, "seconds": round(seconds),
+            "commit": commit, "params": yaml.safe_load((PROJECT / "params.yaml").read_text()),
+            "machine": machine_description(device)}
+
+
 def run_sgbm(profile: str) -> None:
     """StereoSGBM on the finetuning set's validation split, through `lrstereo evaluate`."""
-    out = RESULTS / profile / "sgbm"
+    out = results_folder(PROJECT, profile) / "sgbm"
     if (out / "evaluate.json").is_file():
         print("ablation: sgbm: done before, skipped")
         return
@@ -197,14 +149,13 @@ def main() -> int:
     args = parser.parse_args()
 
     profile = load_profile(args.profile)
-    planned = [(name, {**profile, **overrides})
-               for name, overrides in experiments(args.parts, args.seeds)]
+    planned = with_profile(experiments(args.parts, args.seeds), profile)
     if args.only:
-        unknown = sorted(set(args.only) - {name for name, _ in planned})
-        if unknown:
-            raise SystemExit(f"ablation: --only {' '.join(unknown)}: not an experiment of parts "
-                             f"{' '.join(args.parts)} (see --list)")
-        planned = [(name, overrides) for name, overrides in planned if name in args.only]
+        try:
+            planned = only(planned, args.only)
+        except ValueError as unknown:
+            raise SystemExit(f"ablation: --only {unknown}: not an experiment of parts "
+                             f"{' '.join(args.parts)} (see --list)") from None
     if args.list:
         for name, overrides in planned:
             print(name, " ".join(f"{k}={set_value(v)}" for k, v in overrides.items()))

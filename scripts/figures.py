@@ -30,10 +30,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import BoundaryNorm, ListedColormap
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 # the error map's colour bands, as pipeline.viz.disparity_error_map draws them
 from pipeline.viz import _ERROR_BAND_COLOURS, _ERROR_BAND_UPPER
+
+ROOT = Path(__file__).resolve().parent.parent
 
 plt.style.use("default")  # no matplotlibrc of the user: the same pixels everywhere
 DPI = 100

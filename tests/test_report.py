@@ -1,7 +1,10 @@
 """scripts/report.py on a small study of real metrics files: SGBM of several block sizes on
-rendered pairs, scored by `lrstereo evaluate`, stand in for the experiments' evaluate.json."""
+rendered pairs, scored by `lrstereo evaluate`, stand in for the experiments' evaluate.json.
+The analysis on hand-made records: tests/test_study_analysis.py."""
 
+import importlib.util
 import json
+import shutil
 import statistics
 import subprocess
 import sys
@@ -11,12 +14,23 @@ import pytest
 import yaml
 
 from pipeline.cli import main as lrstereo
+from pipeline.datasets.splits import read_split
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
+from pipeline.machine import machine_description, machine_label
+from study import analysis, experiments
 
 PROJECT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(PROJECT / "scripts"))
-import ablation
-import report
+
+
+def load_script(name: str):
+    """scripts/<name>.py as a module (scripts/ is a folder of commands, not a package)."""
+    spec = importlib.util.spec_from_file_location(name, PROJECT / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+report = load_script("report")
 
 # experiment -> SGBM block size whose metrics it gets (any distinct real metrics will do)
 BLOCKS = {"disp-seed0": 3, "disp-seed1": 5, "disp-depth-seed0": 7, "disp-depth-seed1": 9,
@@ -71,9 +85,9 @@ def test_convergence_is_the_trend_of_the_last_epochs(study, tmp_path):
     # 3, 2, 1.5, 1.2: a line of slope -0.59 per epoch, -1.77 over the 4, mean 1.925
     assert "3.00, 2.00, 1.50, 1.20" in row and "-91.9 %" in row
     falling = list(enumerate([9.0, 1.0, 0.9, 0.8, 0.7, 0.6], start=1))
-    assert report.late_trend(falling) == pytest.approx(-50.0)  # -0.4 against 0.8; the 9 left out
+    assert analysis.late_trend(falling) == pytest.approx(-50.0)  # -0.4 against 0.8; the 9 left out
     flat_after_a_drop = list(enumerate([2.0, 2.0, 1.0, 1.1, 0.9, 1.1, 1.0], start=1))
-    assert report.late_trend(flat_after_a_drop) == pytest.approx(0.0, abs=1e-9)
+    assert analysis.late_trend(flat_after_a_drop) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_profiles_compared_side_by_side(study, tmp_path):
@@ -81,8 +95,8 @@ def test_profiles_compared_side_by_side(study, tmp_path):
                          compare={"benchmark": study})
     section = text.split("## Pretraining length")[1]
     assert "--compare benchmark" in text.splitlines()[2]
-    far = report.MEASURES["depth EPE 50-80 m (m)"]
-    change = report.paired(report.read_study(study), "disp-depth", far)["relative"]
+    far = analysis.MEASURES["depth EPE 50-80 m (m)"]
+    change = analysis.paired(analysis.read_study(study), "disp-depth", far).relative
     rows = [line for line in section.splitlines() if line.startswith("| L_disp + L_depth, ")]
     assert [row.split(" | ")[0] for row in rows] == ["| L_disp + L_depth, benchmark-long",
                                                       "| L_disp + L_depth, benchmark"]
@@ -113,8 +127,30 @@ def test_expectations_follow_the_numbers(study, tmp_path):
 def test_pooled_depth_error_weights_bins_by_pixels(study):
     m = metrics(study, "disp-seed0")
     counts = m["depth_pixels"]
-    expected = sum(m["depth_epe"][b] * counts[b] for b in report.FAR) / sum(counts[b] for b in report.FAR)
-    assert report.pooled(m, "depth_epe", report.FAR) == pytest.approx(expected)
+    far = analysis.FAR
+    expected = sum(m["depth_epe"][b] * counts[b] for b in far) / sum(counts[b] for b in far)
+    assert analysis.pooled(m, "depth_epe", far) == pytest.approx(expected)
+
+
+def test_setup_names_the_machine_the_runs_recorded(study, tmp_path):
+    text = report.report("benchmark", tmp_path / "RESULTS.md", folder=study)
+    assert "Cost (the run records do not name the machine): " in text  # run.json of old
+    recorded = tmp_path / "recorded"
+    shutil.copytree(study, recorded)
+    machine = machine_description("cpu")
+    for path in recorded.glob("*/run.json"):
+        path.write_text(json.dumps({**json.loads(path.read_text()), "machine": machine}))
+    text = report.report("benchmark", tmp_path / "RESULTS.md", folder=recorded)
+    assert f"Cost on {machine_label(machine)}: " in text
+
+
+def test_convergence_counts_come_from_the_runs_params(study, tmp_path):
+    text = report.report("benchmark", tmp_path / "RESULTS.md", folder=study)
+    params = yaml.safe_load((PROJECT / "params.yaml").read_text())  # what the fixture's runs ran
+    pairs = len(read_split(PROJECT / params["data"]["finetune"]["train_split"]))
+    assert f"for finetuning's {params['finetune']['epochs']} epochs the window" in text
+    assert f"(the {pairs} KITTI-like pairs)" in text
+    assert f"finetuning on the {pairs}-pair train split" in text
 
 
 def test_report_without_runs_says_what_to_run(tmp_path):
@@ -123,32 +159,34 @@ def test_report_without_runs_says_what_to_run(tmp_path):
 
 
 def test_ablation_plan_names_are_unique_and_cover_the_grid():
-    planned = ablation.experiments(ablation.PARTS, [0, 1, 2])
+    planned = experiments.experiments(experiments.PARTS, [0, 1, 2])
     names = [name for name, _ in planned]
     assert len(names) == len(set(names))
     assert sum(name.startswith("disp-seed") for name in names) == 3
     lambdas = {o["loss.lambda"] for _, o in planned if o.get("loss.variant") == "disp+fgbg"
                and set(o) == {"loss.variant", "loss.lambda", "finetune.seed"}}
-    assert lambdas == set(ablation.LAMBDA_GRID)
+    assert lambdas == set(experiments.LAMBDA_GRID)
     # the report finds each run under the name the plan gives it
-    assert report.lambda_name(0.6) + "-seed0" in names
+    assert experiments.run_name(experiments.lambda_name(0.6), 0) in names
 
 
 def test_profile_overrides_flatten_to_set_keys():
-    assert ablation.flatten({"pretrain": {"loss": {"variant": "disp"}, "epochs": 20},
+    assert experiments.flatten({"pretrain": {"loss": {"variant": "disp"}, "epochs": 20},
                              "finetune": {"milestones": [8]}}) == {
         "pretrain.loss.variant": "disp", "pretrain.epochs": 20, "finetune.milestones": [8]}
-    assert ablation.set_value([8]) == "[8]" and ablation.set_value(0.6) == "0.6"
-    assert ablation.set_value("disp+fgbg") == "disp+fgbg"
+    assert experiments.set_value([8]) == "[8]" and experiments.set_value(0.6) == "0.6"
+    assert experiments.set_value("disp+fgbg") == "disp+fgbg"
 
 
 def test_ablation_only_runs_the_named_experiments():
     def plan(*args):
         return subprocess.run([sys.executable, "scripts/ablation.py", "--profile", "benchmark",
-                               "--list", *args], cwd=PROJECT, capture_output=True, text=True)
+                               "--list", *args], cwd=PROJECT, capture_output=True, text=True,
+                              check=False)
     listed = plan("--parts", "sweep", "--only", "fgbg-l06-depthmax200-seed0")
     assert listed.returncode == 0
-    assert [line.split()[0] for line in listed.stdout.splitlines()] == ["fgbg-l06-depthmax200-seed0"]
+    names = [line.split()[0] for line in listed.stdout.splitlines()]
+    assert names == ["fgbg-l06-depthmax200-seed0"]
     assert "loss.depth_max=200.0" in listed.stdout and "pretrain.epochs=20" in listed.stdout
     wrong = plan("--parts", "sweep", "--only", "disp-seed0")
     assert wrong.returncode != 0 and "--only disp-seed0" in wrong.stderr

@@ -1,0 +1,147 @@
+"""The study's experiments: its parts, each run's name and params.yaml overrides, and what a
+finished run's folder under results/ablation/<profile>/ holds.
+
+scripts/ablation.py runs what `experiments` plans; the analysis finds each run under the name
+given here, so a name is made in one place only.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+
+# where the runs' records live, relative to the project: results/ablation/<profile>/<run>/
+RESULTS = Path("results") / "ablation"
+# the profile of the study of record (docs/RESULTS.md)
+DEFAULT_PROFILE = "benchmark-long"
+PARTS = ("variants", "depth", "lambda", "sweep", "sgbm")
+LAMBDA_GRID = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+PAPER_LAMBDA = 0.6
+# the sweep of the loss's depth range (m) and weight: does the far-range trade-off flatten?
+SWEEP = ({"loss.beta": 0.3}, {"loss.beta": 3.0}, {"loss.depth_max": 200.0})
+# the variant every paired difference is taken against
+BASELINE = "disp"
+# files of a finished experiment's workspace copied into its results folder
+EXPORTS = {
+    "evaluate.json": "results/evaluate/metrics.json",
+    "finetune.json": "results/finetune/metrics.json",
+    "finetune_loss.tsv": "results/finetune/live/plots/metrics/train/loss.tsv",
+    # L_disp's mean over each epoch: the convergence check of docs/RESULTS.md
+    "finetune_disp_per_epoch.tsv": "results/finetune/live/plots/metrics/epoch/disp.tsv",
+}
+# the pretrained model's, once per profile (every experiment of a profile shares it)
+PRETRAINED_EXPORTS = {
+    "evaluate.json": "results/evaluate/pretrained/metrics.json",
+    "pretrain.json": "results/pretrain/metrics.json",
+    "pretrain_loss.tsv": "results/pretrain/live/plots/metrics/train/loss.tsv",
+    "pretrain_disp_per_epoch.tsv": "results/pretrain/live/plots/metrics/epoch/disp.tsv",
+}
+
+
+def results_folder(project: Path, profile: str) -> Path:
+    """The folder of a profile's runs in the project at `project`."""
+    return project / RESULTS / profile
+
+
+# --- names -------------------------------------------------------------------------------------
+
+def run_name(variant: str, seed: int) -> str:
+    """disp-seed0: the run of a variant (disp, disp-depth, fgbg-l06, ...) with one seed."""
+    return f"{variant}-seed{seed}"
+
+
+def seed_of(name: str, variant: str) -> int | None:
+    """The seed of `variant`'s run called `name` (None when `name` is no run of `variant`)."""
+    prefix = f"{variant}-seed"  # run_name's, up to the seed
+    rest = name[len(prefix):]
+    return int(rest) if name.startswith(prefix) and rest.isdigit() else None
+
+
+def lambda_name(lam: float) -> str:
+    """fgbg-l06 for 0.6: the variant L_disp + lambda fg/bg at one lambda."""
+    return f"fgbg-l{lam:g}".replace(".", "")
+
+
+def sweep_name(change: dict[str, object], seed: int) -> str:
+    """fgbg-l06-beta03-seed0 for {"loss.beta": 0.3}: the run name of a sweep setting."""
+    (key, value), = change.items()
+    setting = f"{key.split('.')[1].replace('_', '')}{value:g}".replace(".", "")
+    return run_name(f"{lambda_name(PAPER_LAMBDA)}-{setting}", seed)
+
+
+# --- overrides ---------------------------------------------------------------------------------
+
+def flatten(overrides: dict, prefix: str = "") -> dict[str, object]:
+    """{"a": {"b": 1}} -> {"a.b": 1}: a profile's nested overrides as `dvc exp run -S` keys
+    (dicts merge into params.yaml; any other value, lists included, replaces)."""
+    flat = {}
+    for key, value in overrides.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(flatten(value, f"{name}."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def set_value(value: object) -> str:
+    """A value in `-S key=value` form (YAML: lists as [a, b])."""
+    return yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("\n...")
+
+
+def fgbg(lam: float) -> dict[str, object]:
+    """The overrides of L_disp + lambda fg/bg at `lam`."""
+    return {"loss.variant": "disp+fgbg", "loss.lambda": lam}
+
+
+# the variants part: run once per seed, so that each is paired with L_disp of its seed
+PAIRED_VARIANTS = {
+    BASELINE: {"loss.variant": "disp"},
+    "disp-depth": {"loss.variant": "disp+depth"},
+    lambda_name(PAPER_LAMBDA): fgbg(PAPER_LAMBDA),
+}
+
+
+# the variants' names in the paper's terms
+LABELS = {BASELINE: "L_disp", "depth": "L_depth", "disp-depth": "L_disp + L_depth",
+          lambda_name(PAPER_LAMBDA): f"L_disp + lambda fg/bg (lambda {PAPER_LAMBDA:g})"}
+
+
+# --- the plan ----------------------------------------------------------------------------------
+
+def experiments(parts, seeds) -> list[tuple[str, dict[str, object]]]:
+    """(name, overrides) of every DVC experiment of `parts`, in running order; the parts
+    other than variants run with the first seed only."""
+    first = seeds[0]
+    planned = []
+    if "variants" in parts:
+        for seed in seeds:
+            for variant, loss in PAIRED_VARIANTS.items():
+                planned.append((run_name(variant, seed), {**loss, "finetune.seed": seed}))
+    if "depth" in parts:
+        planned.append((run_name("depth", first), {"loss.variant": "depth", "finetune.seed": first}))
+    if "lambda" in parts:
+        for lam in LAMBDA_GRID:
+            # lambda 0.6 is the variants part's run when that part is planned too
+            if lam != PAPER_LAMBDA or "variants" not in parts:
+                planned.append((run_name(lambda_name(lam), first),
+                                {**fgbg(lam), "finetune.seed": first}))
+    if "sweep" in parts:
+        for change in SWEEP:
+            planned.append((sweep_name(change, first),
+                            {**fgbg(PAPER_LAMBDA), **change, "finetune.seed": first}))
+    return planned
+
+
+def with_profile(planned, profile: dict[str, object]) -> list[tuple[str, dict[str, object]]]:
+    """Each planned run's overrides on top of the profile's (flattened) ones."""
+    return [(name, {**profile, **overrides}) for name, overrides in planned]
+
+
+def only(planned, names) -> list[tuple[str, dict[str, object]]]:
+    """The planned runs called one of `names`; ValueError naming those that are not planned."""
+    unknown = sorted(set(names) - {name for name, _ in planned})
+    if unknown:
+        raise ValueError(" ".join(unknown))
+    return [(name, overrides) for name, overrides in planned if name in names]

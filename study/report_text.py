@@ -1,0 +1,417 @@
+"""The Markdown of docs/RESULTS.md: one function a section, from a study (study.analysis) and
+the few things the command line reads beside it (`Context`). Formatting only: every number
+shown is computed in study.analysis; the paper's are the ones of its tables (PAPER below).
+Experiments not run yet show as "-", so the report can be made from a study run in parts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import yaml
+
+from study.analysis import (
+    BEYOND,
+    BINS,
+    CONVERGENCE_EPOCHS,
+    FAR,
+    MEASURES,
+    NEAR,
+    cost_of,
+    expectations,
+    lambda_points,
+    late_trend,
+    lr_drop_in_window,
+    machines_of,
+    mean_metrics,
+    mean_sd,
+    metrics_of,
+    paired,
+    params_of,
+    pooled,
+    seeds_of,
+)
+from study.experiments import (
+    BASELINE,
+    LABELS,
+    PAPER_LAMBDA,
+    SWEEP,
+    lambda_name,
+    run_name,
+    seed_of,
+    sweep_name,
+)
+
+# The paper's KITTI 2015 validation numbers (40 images), Tables 3, 4 and 5.
+PAPER = {
+    "table3_depth_epe": {
+        "L_disp": (0.12, 0.38, 0.89, 1.50, 2.42, 3.69, 5.39, 6.47),
+        "L_depth": (0.12, 0.35, 0.87, 1.51, 2.48, 3.68, 5.12, 5.89),
+        "L_disp + L_depth": (0.13, 0.40, 0.86, 1.46, 2.33, 3.53, 4.61, 5.66),
+    },
+    "table4_d1_fg_bg_all": {
+        "L_disp": (1.89, 1.83, 1.98),
+        "L_depth": (1.66, 1.85, 1.90),
+        "L_disp + L_depth": (1.53, 1.95, 1.95),
+        "L_disp + lambda fg/bg (lambda 0.6)": (1.31, 1.80, 1.78),
+    },
+    # D1 all/fg/bg, EPE all/fg/bg
+    "table5": {
+        "L_disp": (1.98, 1.89, 1.83, 0.65, 1.18, 0.53),
+        "L_disp + L_fg (lambda 1)": (2.03, 1.69, 1.99, 0.68, 1.16, 0.58),
+        "L_disp + L_bg (lambda 0)": (2.06, 2.04, 1.87, 0.65, 1.18, 0.53),
+        "L_disp + L_fg + L_bg (lambda 0.6)": (1.78, 1.31, 1.80, 0.63, 1.11, 0.53),
+    },
+}
+# the measures the profile comparison shows: L_disp's level, then what the depth loss changes
+COMPARED = ("D1 all (%)", "D1 fg (%)", "EPE all (px)", "depth EPE 0-20 m (m)",
+            "depth EPE 50-80 m (m)", "depth bias 50-80 m (m)", "depth EPE > 80 m (m)")
+
+
+@dataclass(frozen=True)
+class Context:
+    """What the report shows beside the study's records, read by the command line."""
+
+    profile: str
+    overrides: dict         # profiles/<profile>.yaml as written
+    params: dict            # the runs' params (params.yaml's while no run has a record)
+    train_pairs: int        # pairs of the finetuning train split the params name
+    command: str            # the command line that makes this report
+    figure: str             # the lambda curve's path relative to the report
+    discussion: str | None  # docs/<profile>_discussion.md, the words of whoever ran the study
+
+
+def render(context: Context, study: dict, others: dict[str, dict]) -> str:
+    """The whole report: the study's sections, then the profiles compared (when `others`
+    holds other profiles' studies) and the discussion."""
+    parts = [
+        section_title(context),
+        section_setup(context, study),
+        section_expectations(study),
+        section_table3(study),
+        section_table4(study),
+        section_table5(study),
+        section_paired(study),
+        section_whole_picture(study),
+        section_lambda(study, context.figure),
+        section_sweep(study),
+        section_convergence(study, context),
+    ]
+    if others:
+        parts.append(section_profiles({context.profile: study, **others}))
+    if context.discussion:
+        parts.append(context.discussion.strip())
+    return "\n\n".join(parts) + "\n"
+
+
+# --- formatting --------------------------------------------------------------------------------
+
+def fmt(value, digits: int = 2) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def pretraining_of(params: dict) -> str:
+    recipe = params["pretrain"]
+    drops = ", ".join(map(str, recipe["milestones"])) or "none"
+    return f"{recipe['epochs']} epochs, lr {recipe['lr']:g}, lr drops after epoch(s) {drops}"
+
+
+def machine_words(study: dict) -> str:
+    """Where the runs ran, from their records: ' on <machine>' or, for records made before the
+    machine was recorded in run.json, a parenthesis saying so."""
+    labels, unrecorded = machines_of(study)
+    if not labels:
+        return " (the run records do not name the machine)"
+    missing = f" ({unrecorded} run(s) without a machine record)" if unrecorded else ""
+    return f" on {'; '.join(labels)}{missing}"
+
+
+# --- sections ----------------------------------------------------------------------------------
+
+def section_title(context: Context) -> str:
+    return (f"# Results: the {context.profile} profile\n\n"
+            f"Generated by `{context.command}` from the metrics files in "
+            f"`results/ablation/{context.profile}/` (do not edit by hand). Paper numbers: KITTI "
+            "2015 validation, the paper's Tables 3-5. Ours: the embedded synthetic benchmark, so "
+            "compare directions and relative changes, not absolute values.")
+
+
+def section_setup(context: Context, study: dict) -> str:
+    profile, params = context.profile, context.params
+    model, synth = params["model"], params["synth"]
+    val_images = study.get("pretrained", {}).get("metrics", {}).get("images", "-")
+    cost = cost_of(study)
+    lines = [
+        "## Setup",
+        "",
+        f"Profile `{profile}` (`profiles/{profile}.yaml`) over `params.yaml`:",
+        "",
+        "```yaml",
+        yaml.safe_dump(context.overrides, sort_keys=False).strip(),
+        "```",
+        "",
+        (f"Data: the embedded synthetic benchmark, {synth['height']} x {synth['width']} px, "
+         f"f = {synth['focal']:g} px, B = {synth['baseline']:g} m (f * B as KITTI's); pretraining "
+         f"on {synth['pretrain']['images']} pairs, finetuning on the {context.train_pairs}-pair "
+         f"train split, every number below on the {val_images} validation images (dense ground "
+         f"truth, all pixels). Model: PSMNet of width {model['width']}, "
+         f"{model['num_hourglasses']} hourglass(es), maxdisp {model['maxdisp']}. Every experiment "
+         "finetunes the one shared L_disp-pretrained model with its own loss, so the paper's loss "
+         "acts in finetuning only (the paper pretrains with it too); a seed changes finetuning's "
+         "crops and order, and the variants of one seed share them (paired runs)."),
+        "",
+        ("Commands: `python scripts/ablation.py --profile "
+         f"{profile}` runs every part (or `--parts ...` one part at a time; finished experiments "
+         "are skipped, so it may run in parts), then this report's command above. How this "
+         "study was actually run: the discussion at the end."),
+        "",
+        (f"Cost{machine_words(study)}: the shared pretraining {fmt(cost.pretrain, 1)} min once; "
+         f"an experiment (finetune + evaluate) median {fmt(cost.experiment, 1)} min (finetuning "
+         f"alone {fmt(cost.finetune, 1)} min); {cost.experiments} experiments done."),
+    ]
+    return "\n".join(lines)
+
+
+def section_expectations(study: dict) -> str:
+    checks = expectations(study)
+    if not checks:
+        return "## Expected directions\n\nNot enough runs yet."
+    rows = [[c.expectation, c.measured, "yes" if c.holds else "no"] for c in checks]
+    return "\n".join(["## Expected directions (from the issue), checked", "",
+                      table(["expectation", "measured", "holds"], rows)])
+
+
+def section_table3(study: dict) -> str:
+    rows = []
+    for variant, label in LABELS.items():
+        runs = seeds_of(study, variant)
+        mean = mean_metrics(runs)
+        cells = [fmt(mean["depth_epe"][b]) if mean else "-" for b in (*BINS, BEYOND)]
+        rows.append([f"{label} (ours, {len(runs)} seed(s))", *cells])
+    if "sgbm" in study:
+        rows.append(["OpenCV StereoSGBM (ours)",
+                     *[fmt(study["sgbm"]["metrics"]["depth_epe"][b]) for b in (*BINS, BEYOND)]])
+    for label, values in PAPER["table3_depth_epe"].items():
+        rows.append([f"{label} (paper)", *[fmt(v) for v in values], "-"])
+    return "\n".join(["## Table 3: depth EPE (m) per bin of true depth", "",
+                      table(["loss", *[f"{b} m" for b in BINS], "> 80 m"], rows)])
+
+
+def section_table4(study: dict) -> str:
+    rows = []
+    for variant, label in LABELS.items():
+        runs = seeds_of(study, variant)
+        mean = mean_metrics(runs)
+        rows.append([f"{label} (ours, {len(runs)} seed(s))",
+                     *[fmt(mean["d1"][k]) if mean else "-" for k in ("fg", "bg", "all")]])
+    if "sgbm" in study:
+        rows.append(["OpenCV StereoSGBM (ours)",
+                     *[fmt(study["sgbm"]["metrics"]["d1"][k]) for k in ("fg", "bg", "all")]])
+    for label, values in PAPER["table4_d1_fg_bg_all"].items():
+        rows.append([f"{label} (paper)", *[fmt(v) for v in values]])
+    return "\n".join(["## Table 4: D1 (%) by loss", "",
+                      table(["loss", "D1 fg", "D1 bg", "D1 all"], rows)])
+
+
+def section_table5(study: dict) -> str:
+    ours = {"L_disp": run_name(BASELINE, 0),
+            "L_disp + L_fg (lambda 1)": run_name(lambda_name(1.0), 0),
+            "L_disp + L_bg (lambda 0)": run_name(lambda_name(0.0), 0),
+            "L_disp + L_fg + L_bg (lambda 0.6)": run_name(lambda_name(PAPER_LAMBDA), 0)}
+    rows = []
+    for label, name in ours.items():
+        m = metrics_of(study, name)
+        rows.append([f"{label} (ours, seed 0)",
+                     *([fmt(m["d1"][k]) for k in ("all", "fg", "bg")]
+                       + [fmt(m["epe"][k]) for k in ("all", "fg", "bg")] if m else ["-"] * 6)])
+    for label, values in PAPER["table5"].items():
+        rows.append([f"{label} (paper)", *[fmt(v) for v in values]])
+    return "\n".join(["## Table 5: the fg and bg depth terms", "",
+                      table(["loss", "D1 all", "D1 fg", "D1 bg", "EPE all", "EPE fg", "EPE bg"],
+                            rows)])
+
+
+def section_paired(study: dict) -> str:
+    lines = ["## Paired differences against L_disp", "",
+             ("Each seed's run minus the L_disp run of the same seed (same pretrained model, same "
+              "finetuning crops); mean +- sample standard deviation over seeds, then each seed's "
+              "difference. Negative is better for errors; for a bias, nearer to 0 is better.")]
+    for variant in ("disp-depth", lambda_name(PAPER_LAMBDA), "depth"):
+        rows, seeds = [], None
+        for label, measure in MEASURES.items():
+            p = paired(study, variant, measure)
+            if p is None:
+                continue
+            seeds = seeds or p.seeds
+            spread = "" if p.sd is None else f" +- {p.sd:.2f}"
+            # a relative change of a signed bias means nothing
+            change = "-" if "bias" in label or p.relative is None else f"{p.relative:+.1f} %"
+            rows.append([label, fmt(p.base), f"{fmt(p.mean)}{spread}", change,
+                         ", ".join(f"{d:+.2f}" for d in p.diffs)])
+        if rows:
+            lines += ["", (f"### {LABELS[variant]} - L_disp ({len(seeds)} seed(s): "
+                           f"{', '.join(map(str, seeds))})"), "",
+                      table(["measure", "L_disp (mean)", "difference", "relative", "per seed"],
+                            rows)]
+    return "\n".join(lines)
+
+
+def section_whole_picture(study: dict) -> str:
+    rows = []
+    entries = [(LABELS[v], mean_metrics(seeds_of(study, v))) for v in LABELS]
+    if "sgbm" in study:
+        entries.append(("OpenCV StereoSGBM", study["sgbm"]["metrics"]))
+    if "pretrained" in study:
+        entries.append(("pretrained (L_disp)", study["pretrained"]["metrics"]))
+    for label, m in entries:
+        if m is None:
+            continue
+        for key, name in (("depth_epe", "mean abs. error"), ("depth_median", "median abs. error"),
+                          ("depth_bias", "bias (pred - true)")):
+            rows.append([label, name, *[fmt(m[key][b]) for b in (*BINS, BEYOND)]])
+    counts = next((m for _, m in entries if m), None)
+    pixel_row = ([["pixels", "(count)",
+                   *[str(round(counts["depth_pixels"][b])) for b in (*BINS, BEYOND)]]]
+                 if counts else [])
+    return "\n".join(["## The whole picture: depth error per bin (m), mean, median and bias", "",
+                      ("Seed means for the loss variants. Bias is the mean signed error: negative "
+                       "means too near (disparity overestimated)."), "",
+                      table(["model", "statistic", *[f"{b} m" for b in BINS], "> 80 m"],
+                            rows + pixel_row)])
+
+
+def lambda_row(label: str, m: dict) -> list[str]:
+    return [label, *[fmt(m["d1"][g]) for g in ("all", "fg", "bg")],
+            fmt(pooled(m, "depth_epe", NEAR)), fmt(pooled(m, "depth_epe", FAR)),
+            fmt(m["depth_epe"][BEYOND])]
+
+
+def section_lambda(study: dict, figure: str) -> str:
+    points = lambda_points(study)
+    if not points:
+        return "## The lambda curve\n\nNo lambda run yet."
+    rows = [lambda_row(f"{lam:g}", m) for lam, m in points]
+    base = metrics_of(study, run_name(BASELINE, 0))
+    if base:
+        rows.append(lambda_row("L_disp", base))
+    return "\n".join(["## The lambda curve (seed 0)", "",
+                      f"![D1 against lambda]({figure})", "",
+                      ("The paper's curves (its Fig. 4) are V-shaped with the minimum near "
+                       "lambda = 0.6, below the L_disp line."), "",
+                      table(["lambda", "D1 all", "D1 fg", "D1 bg", "depth EPE 0-20 m",
+                             "depth EPE 50-80 m", "depth EPE > 80 m"], rows)])
+
+
+def section_sweep(study: dict) -> str:
+    rows = []
+    settings = [(run_name(lambda_name(PAPER_LAMBDA), 0), "beta 1, depth 1-80 m (default)")]
+    settings += [(sweep_name(change, 0), " ".join(f"{k} = {v:g}" for k, v in change.items()))
+                 for change in SWEEP]
+    for name, label in settings:
+        m = metrics_of(study, name)
+        rows.append([label, *([fmt(m["d1"]["all"]), fmt(pooled(m, "depth_epe", NEAR)),
+                               fmt(pooled(m, "depth_epe", FAR)), fmt(pooled(m, "depth_bias", FAR)),
+                               fmt(m["depth_epe"][BEYOND]), fmt(m["depth_bias"][BEYOND])]
+                              if m else ["-"] * 6)])
+    return "\n".join([("## Sweep of the depth loss's range and weight (L_disp + lambda fg/bg, "
+                       "lambda 0.6, seed 0)"), "",
+                      table(["setting", "D1 all", "EPE 0-20 m", "EPE 50-80 m", "bias 50-80 m",
+                             "EPE > 80 m", "bias > 80 m"], rows)])
+
+
+def convergence_row(label: str, epochs: list[tuple[int, float]]) -> list[str]:
+    shown = ", ".join(f"{loss:.2f}" for _, loss in epochs)
+    return [label, str(len(epochs)), shown, f"{fmt(late_trend(epochs), 1)} %"]
+
+
+def section_convergence(study: dict, context: Context) -> str:
+    pretrained = study.get("pretrained")
+    if not pretrained or "pretrain_disp_per_epoch.tsv" not in pretrained:
+        return "## Convergence\n\nNo pretraining log yet."
+    rows = [convergence_row("pretraining", pretrained["pretrain_disp_per_epoch.tsv"])]
+    rows += [convergence_row(f"finetuning {name}", entry["finetune_disp_per_epoch.tsv"])
+             for name, entry in study.items()
+             if seed_of(name, BASELINE) is not None and "finetune_disp_per_epoch.tsv" in entry]
+    params = params_of(study)
+    recipe = f" Pretraining: {pretraining_of(params)}." if params else ""
+    finetune = context.params["finetune"]
+    drop = "holds its lr drop" if lr_drop_in_window(finetune) else "holds no lr drop"
+    lines = ["## Convergence of the L_disp baseline", "",
+             ("Training L_disp (px, smooth-L1 summed over PSMNet's weighted outputs), mean over "
+              "each epoch; the last column is the trend over the last "
+              f"{CONVERGENCE_EPOCHS} epochs: the change along a least-squares line through them, "
+              f"against their mean (near 0: no longer improving; for finetuning's "
+              f"{finetune['epochs']} epochs the window {drop}). Finetuning's loss is on other "
+              f"data (the {context.train_pairs} KITTI-like pairs).{recipe}"),
+             "", table(["run", "epochs", "L_disp per epoch",
+                        f"trend over the last {CONVERGENCE_EPOCHS} epochs"], rows)]
+    base = mean_metrics(seeds_of(study, BASELINE))
+    if base:
+        lines += ["", "The pretrained model against L_disp finetuned from it (seed mean):", "",
+                  table(["model", "D1 all %", "EPE px", "depth EPE 50-80 m", "depth bias 50-80 m",
+                         "depth EPE > 80 m"],
+                        [[name, fmt(m["d1"]["all"]), fmt(m["epe"]["all"]),
+                          fmt(pooled(m, "depth_epe", FAR)), fmt(pooled(m, "depth_bias", FAR)),
+                          fmt(m["depth_epe"][BEYOND])]
+                         for name, m in (("pretrained (L_disp)", pretrained["metrics"]),
+                                         ("finetuned L_disp", base))])]
+    return "\n".join(lines)
+
+
+def mean_sd_cell(runs: dict[int, dict], measure) -> str:
+    value = mean_sd(runs, measure)
+    if value is None:
+        return "-"
+    mean, sd = value
+    return f"{mean:.2f}" + ("" if sd is None else f" +- {sd:.2f}")
+
+
+def change_cell(p, label: str) -> str:
+    """A paired change in the profile comparison: a difference for D1 (points) and bias (m),
+    a relative change for errors in px and m."""
+    if p is None:
+        return "-"
+    if "bias" in label or "%" in label or p.relative is None:
+        return f"{p.mean:+.2f}"
+    return f"{p.relative:+.1f} %"
+
+
+def section_profiles(studies: dict[str, dict]) -> str:
+    """The same runs under each profile: what a longer pretraining changes in the L_disp
+    baseline and in the depth-loss variants' paired differences."""
+    setup_rows, level_rows, change_rows = [], [], []
+    for profile, study in studies.items():
+        params = params_of(study)
+        pretrained = study.get("pretrained", {})
+        epochs = pretrained.get("pretrain_disp_per_epoch.tsv")
+        m = pretrained.get("metrics")
+        setup_rows.append([profile, pretraining_of(params) if params else "-",
+                           f"{fmt(late_trend(epochs) if epochs else None, 1)} %",
+                           fmt(m and m["d1"]["all"]), fmt(m and pooled(m, "depth_epe", FAR))])
+        base = seeds_of(study, BASELINE)
+        level_rows.append([f"{profile} ({len(base)} seed(s))",
+                           *[mean_sd_cell(base, MEASURES[label]) for label in COMPARED]])
+    for variant in ("disp-depth", lambda_name(PAPER_LAMBDA)):
+        for profile, study in studies.items():
+            cells = [change_cell(paired(study, variant, MEASURES[label]), label)
+                     for label in COMPARED]
+            change_rows.append([f"{LABELS[variant]}, {profile}", *cells])
+    return "\n".join([
+        "## Pretraining length: the profiles compared", "",
+        ("The same experiments under each profile (the profiles differ in pretraining only). If "
+         "a longer pretraining leaves the L_disp baseline and the depth loss's effect where they "
+         "were, the study's findings do not hang on training length."), "",
+        table(["profile", "pretraining",
+               f"pretraining L_disp, trend over the last {CONVERGENCE_EPOCHS} epochs",
+               "pretrained D1 all %", "pretrained depth EPE 50-80 m"], setup_rows), "",
+        "L_disp finetuned, mean +- sd over seeds:", "",
+        table(["profile", *COMPARED], level_rows), "",
+        ("Paired change against L_disp of the same profile and seed (seed mean): relative for "
+         "errors in px and m, a difference for D1 (points) and bias (m)."), "",
+        table(["variant, profile", *COMPARED], change_rows)])

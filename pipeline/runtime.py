@@ -1,18 +1,32 @@
-"""Where code runs: the device setting (auto | cpu | cuda) and the GPU of a torchrun process."""
+"""Where code runs: the device setting (auto | cpu | cuda), the processes of a torchrun launch
+(rank, world size, the process group), and deterministic kernels.
+
+torchrun sets WORLD_SIZE, RANK and LOCAL_RANK; with WORLD_SIZE > 1 a job joins the process group
+(NCCL on CUDA, gloo on the CPU) through `init_distributed`, each process on the GPU of its
+LOCAL_RANK. Training (pipeline.engine) and the mask cache writer (pipeline.masks) share this.
+"""
 
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import torch
+import torch.distributed as dist
 
 DEVICE_CHOICES = ("auto", "cpu", "cuda")
 
 
-def resolve_device(name: str, local_rank: int = 0) -> torch.device:
+def torchrun_local_rank() -> int:
+    """This process's GPU index under torchrun (LOCAL_RANK), 0 when not launched by it."""
+    return int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def resolve_device(name: str, local_rank: int | None = None) -> torch.device:
     """The torch device for a device setting: auto = CUDA when available, else the CPU.
 
-    "cuda" without a visible GPU is an error. local_rank picks the GPU of a DDP process.
+    "cuda" without a visible GPU is an error. local_rank picks the GPU (None: this process's,
+    from torchrun's LOCAL_RANK).
     """
     if name not in DEVICE_CHOICES:
         raise ValueError(f"device '{name}' is unknown; use one of {DEVICE_CHOICES}")
@@ -21,7 +35,7 @@ def resolve_device(name: str, local_rank: int = 0) -> torch.device:
     if name == "cuda":
         if not torch.cuda.is_available():
             raise RuntimeError("device 'cuda' was asked for but no GPU is visible: use 'auto' or 'cpu'")
-        return torch.device("cuda", local_rank)
+        return torch.device("cuda", torchrun_local_rank() if local_rank is None else local_rank)
     return torch.device("cpu")
 
 
@@ -38,3 +52,63 @@ def use_deterministic_algorithms() -> None:
     torch.use_deterministic_algorithms(True, warn_only=True)
     torch.backends.cudnn.benchmark = False
     torch.backends.cudnn.deterministic = True
+
+
+@dataclass(frozen=True)
+class DistributedContext:
+    """Where this process stands: rank among world_size processes, its device."""
+
+    rank: int = 0
+    local_rank: int = 0
+    world_size: int = 1
+    owns_process_group: bool = False  # True when this context created the group (and ends it)
+
+    @property
+    def enabled(self) -> bool:
+        return self.world_size > 1
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def launched_with_torchrun() -> bool:
+    """True in a process started by torchrun with more than one process."""
+    return int(os.environ.get("WORLD_SIZE", "1")) > 1
+
+
+def init_distributed(device: torch.device) -> DistributedContext:
+    """Join the torchrun process group (if launched that way); a single-process context otherwise.
+
+    `device` picks the backend: NCCL for CUDA, gloo for the CPU. A group the caller already
+    created is used as it is (and left for the caller to destroy).
+    """
+    if not launched_with_torchrun():
+        return DistributedContext()
+    for name in ("RANK", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
+        if name not in os.environ:
+            raise RuntimeError(
+                f"WORLD_SIZE > 1 but {name} is not set: launch multi-process training with "
+                "torchrun --nproc_per_node N <script>"
+            )
+    rank, local_rank = int(os.environ["RANK"]), int(os.environ["LOCAL_RANK"])
+    world_size = int(os.environ["WORLD_SIZE"])
+    owns_group = not dist.is_initialized()
+    if owns_group:
+        if device.type == "cuda":
+            torch.cuda.set_device(local_rank)
+        backend = "nccl" if device.type == "cuda" else "gloo"
+        dist.init_process_group(backend=backend, rank=rank, world_size=world_size)
+    return DistributedContext(rank=rank, local_rank=local_rank, world_size=world_size,
+                              owns_process_group=owns_group)
+
+
+def barrier(context: DistributedContext) -> None:
+    if context.enabled:
+        dist.barrier()
+
+
+def teardown(context: DistributedContext) -> None:
+    """Leave the process group if this context created it."""
+    if context.enabled and context.owns_process_group and dist.is_initialized():
+        dist.destroy_process_group()

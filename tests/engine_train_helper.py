@@ -38,6 +38,7 @@ from pipeline.engine.trainer import train
 from pipeline.engine.training_config import ModelConfig, TrainConfig, build_model
 from pipeline.losses import LossConfig
 from pipeline.models import load_psmnet_checkpoint
+from pipeline.runtime import init_distributed
 
 STAGES = Path(__file__).resolve().parents[1] / "stages"
 
@@ -113,7 +114,7 @@ def main() -> None:
             args.summary_json.write_text(json.dumps(result.summary(), indent=2) + "\n")
         return
 
-    context = distributed.init_distributed(torch.device("cpu"))
+    context = init_distributed(torch.device("cpu"))
     result = train(TINY_MODEL, train_config, TINY_LOSS, dataset, args.work_dir)
     model = build_model(TINY_MODEL)
     load_psmnet_checkpoint(result.model_path, model)

@@ -341,13 +341,14 @@ def _sharded_worker(rank: int, world_size: int, port: int, root: str, out: str) 
 
     import torch.distributed as dist
 
+    # what torchrun sets for each process
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port),
-                      WORLD_SIZE=str(world_size), RANK=str(rank))
+                      WORLD_SIZE=str(world_size), RANK=str(rank), LOCAL_RANK=str(rank))
     torch.set_num_threads(1)
     detector = tiny_detector()
     reader = make_reader("kitti2015", root)
     write_mask_cache(detector, reader, out, detector_attrs(detector), **MASK_RUN_OPTIONS)
-    dist.destroy_process_group()
+    assert not dist.is_initialized()  # the writer left the process group it joined
 
 
 def _single_process_worker(_index: int, root: str, out: str, direct_out: str) -> None:

@@ -4,9 +4,10 @@
 - trainer: train() with per-epoch checkpoints, exact resume, NaN stop, AMP, DDP; progress
   through the caller's TrainingLogger; returns a TrainingResult
 - training_checkpoint: checkpoint/model file formats and the settings fingerprint
-- distributed: torchrun / DDP helpers
+- distributed: the DDP model, batch share and replica checks (processes: pipeline.runtime)
 - model_evaluation: evaluate_model(), one model over a reader's images
-- stereo_prediction: one stereo pair -> disparity, depth, point cloud
+- stereo_prediction: one stereo pair or many -> disparity, depth, point cloud
+  (prediction_inputs finds and reads the pairs, prediction_outputs writes the files)
 
 Nothing is imported here, so that importing one module (e.g. the configs) does not load the
 others: a script's import closure (what it must declare it depends on) stays its own.

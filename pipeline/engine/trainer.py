@@ -29,7 +29,6 @@ DDP (pipeline.engine.distributed) and rank 0 alone logs and writes files.
 from __future__ import annotations
 
 import dataclasses
-import os
 import random
 import time
 from dataclasses import dataclass, field
@@ -58,7 +57,13 @@ from pipeline.engine.training_config import ModelConfig, TrainConfig, build_mode
 from pipeline.errors import UserError
 from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig, stereo_loss
 from pipeline.models import load_psmnet_checkpoint
-from pipeline.runtime import resolve_device, use_deterministic_algorithms
+from pipeline.runtime import (
+    barrier,
+    init_distributed,
+    resolve_device,
+    teardown,
+    use_deterministic_algorithms,
+)
 
 ADAM_BETAS = (0.9, 0.999)  # PSMNet's and the paper's
 
@@ -199,14 +204,13 @@ def train(model_config: ModelConfig, train_config: TrainConfig, loss_config: Los
     data is refused like one of other settings. Raises CheckpointMismatchError for a checkpoint
     of other settings and TrainingDivergedError for a NaN/inf loss.
     """
-    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-    device = resolve_device(train_config.device, local_rank)
-    context = distributed.init_distributed(device)
+    device = resolve_device(train_config.device)  # under torchrun: this process's GPU
+    context = init_distributed(device)
     try:
         return _train(model_config, train_config, loss_config, dataset, Path(work_dir),
                       init_weights, logger, inputs, device, context)
     finally:
-        distributed.teardown(context)
+        teardown(context)
 
 
 def _train(model_config, train_config, loss_config, dataset, work_dir, init_weights, logger,
@@ -264,7 +268,7 @@ def _train(model_config, train_config, loss_config, dataset, work_dir, init_weig
     )
     if logger is not None:
         logger.close(ok=True)
-    distributed.barrier(context)  # other ranks return once model.pt exists
+    barrier(context)  # other ranks return once model.pt exists
     return result
 
 

@@ -33,7 +33,6 @@ What is reproducible:
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -54,6 +53,7 @@ from pipeline.masks.store import (
     write_entry,
     write_mask_store,
 )
+from pipeline.runtime import barrier, init_distributed, teardown
 
 ENTRY_DATASETS = {"mask", "boxes", "scores", "labels"}
 
@@ -187,26 +187,6 @@ def merge_partials(partial_paths, out_path, ids, attrs: Mapping) -> Path:
 
 # --- the stage's loop -----------------------------------------------------------------------
 
-def distributed_rank_and_world(device: torch.device) -> tuple[int, int]:
-    """(rank, world_size); joins the torchrun process group when WORLD_SIZE > 1."""
-    world_size = int(os.environ.get("WORLD_SIZE", "1"))
-    if world_size <= 1:
-        return 0, 1
-    import torch.distributed as dist
-
-    if not dist.is_initialized():
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    return dist.get_rank(), dist.get_world_size()
-
-
-def _resolve_device(device) -> torch.device:
-    device = torch.device(device)
-    # Under torchrun each rank drives its own GPU.
-    if device.type == "cuda" and device.index is None and "LOCAL_RANK" in os.environ:
-        device = torch.device("cuda", int(os.environ["LOCAL_RANK"]))
-    return device
-
-
 def write_mask_cache(
     detector,
     reader,
@@ -253,7 +233,7 @@ def write_mask_cache_of_images(
     """
     ids = list(image_paths)
     out_path = Path(out_path)
-    device = _resolve_device(device)
+    device = torch.device(device)
     if detector.roi_heads.score_thresh > score_threshold:
         raise ValueError(
             f"the detector drops boxes below {detector.roi_heads.score_thresh} itself, above the "
@@ -271,7 +251,8 @@ def write_mask_cache_of_images(
         if key in attrs and canonical_attrs({key: attrs[key]})[key] != settings[key]:
             raise ValueError(f"attrs[{key!r}]={attrs[key]} disagrees with the argument {settings[key]}")
 
-    rank, world_size = distributed_rank_and_world(device)
+    context = init_distributed(device)
+    rank, world_size = context.rank, context.world_size
     my_partial = partial_path(out_path, rank, world_size)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     finished = open_partial(my_partial, settings)
@@ -292,19 +273,17 @@ def write_mask_cache_of_images(
         bar.update(len(batch_ids))
     bar.close()
 
-    if world_size > 1:
-        import torch.distributed as dist
-
-        dist.barrier()  # every shard's partial file is closed and complete from here on
+    barrier(context)  # every shard's partial file is closed and complete from here on
     result = None
     if rank == 0:
         partials = [partial_path(out_path, shard, world_size) for shard in range(world_size)]
         if not interrupted and _all_present(partials, ids):
             result = merge_partials(partials, out_path, ids, settings)
-    if world_size > 1:
-        dist.barrier()  # the final file exists before any rank moves on
+    if context.enabled:
+        barrier(context)  # the final file exists before any rank moves on
         if result is None and rank != 0 and out_path.exists() and not interrupted:
             result = out_path
+    teardown(context)  # only a group this call created
     return result
 
 

@@ -48,7 +48,7 @@ from pipeline.masks.label_spaces import (
     label_space_of,
     vehicle_label_map,
 )
-from pipeline.masks.mask_cache_writer import write_mask_cache_of_images
+from pipeline.masks.mask_cache_writer import write_mask_cache
 from pipeline.masks.store import MaskStore, cache_attrs
 from pipeline.models.weights import read_checkpoint_file
 from pipeline.runtime import DEVICE_CHOICES, resolve_device
@@ -199,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
 
     attrs = cache_attrs(arch, weights_fingerprint(weights_file), args.score_threshold,
                         args.mask_threshold, classes, label_space)
-    out = write_mask_cache_of_images(
+    out = write_mask_cache(
         detector, image_paths, args.out, attrs, batch_size=args.batch_size, device=device,
         score_threshold=args.score_threshold, mask_threshold=args.mask_threshold,
         foreground_labels=foreground_labels(classes, label_space), progress=not args.quiet)

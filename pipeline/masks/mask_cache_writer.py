@@ -1,6 +1,5 @@
-"""The masks stage's work: run a detector over every left image of a reader into the cache
-(`write_mask_cache`), or over any images named by id (`write_mask_cache_of_images`, which
-`lrstereo masks` uses for a plain folder).
+"""The masks stage's work: run a detector over every left image of a reader, or over any images
+named by id (what `lrstereo masks` does for a plain folder), into the cache (`write_mask_cache`).
 
 Resumable: finished images go to a partial file next to the output (`<out>.partial.h5`, or
 `<out>.partial-<rank>-of-<world>.h5` per rank under torchrun), written after every batch. A rerun
@@ -189,7 +188,7 @@ def merge_partials(partial_paths, out_path, ids, attrs: Mapping) -> Path:
 
 def write_mask_cache(
     detector,
-    reader,
+    images,
     out_path,
     attrs: Mapping,
     batch_size: int = 1,
@@ -200,37 +199,17 @@ def write_mask_cache(
     progress: bool = True,
     max_images: int | None = None,
 ) -> Path | None:
-    """Detect vehicles in every left image of a dataset reader (`reader.ids`,
-    `reader.left_path`) and write the mask cache `out_path`; see `write_mask_cache_of_images`."""
-    image_paths = {image_id: reader.left_path(image_id) for image_id in reader.ids}
-    return write_mask_cache_of_images(
-        detector, image_paths, out_path, attrs, batch_size=batch_size, device=device,
-        score_threshold=score_threshold, mask_threshold=mask_threshold,
-        foreground_labels=foreground_labels, progress=progress, max_images=max_images,
-    )
+    """Detect vehicles in `images` and write the mask cache `out_path`.
 
-
-def write_mask_cache_of_images(
-    detector,
-    image_paths: Mapping[str, Path],
-    out_path,
-    attrs: Mapping,
-    batch_size: int = 1,
-    device="cpu",
-    score_threshold: float = 0.5,
-    mask_threshold: float = 0.5,
-    foreground_labels=(),
-    progress: bool = True,
-    max_images: int | None = None,
-) -> Path | None:
-    """Detect vehicles in the images `image_paths` (image id -> file, in the order to process)
-    and write the mask cache `out_path`.
+    images: a dataset reader (its left images, `reader.ids` / `reader.left_path`) or a mapping
+    image id -> image file, in the order to process.
 
     `attrs` records the detector (see `store.cache_attrs`); the thresholds and foreground
     labels are added. `max_images` stops this run after that many new images (an interruption,
     for tests and time-boxed runs): the partial file stays and None is returned. Returns the
     final path once the cache is complete.
     """
+    image_paths = _image_paths(images)
     ids = list(image_paths)
     out_path = Path(out_path)
     device = torch.device(device)
@@ -285,6 +264,12 @@ def write_mask_cache_of_images(
             result = out_path
     teardown(context)  # only a group this call created
     return result
+
+
+def _image_paths(images) -> dict[str, Path]:
+    if hasattr(images, "left_path"):  # a dataset reader
+        return {image_id: images.left_path(image_id) for image_id in images.ids}
+    return {image_id: Path(path) for image_id, path in images.items()}
 
 
 def _all_present(partials: list[Path], ids) -> bool:

@@ -53,79 +53,23 @@ Submodules, each importing only those above it:
 - `dataset_writer`: ground truth, the KITTI 2015 files, render_dataset.
 """
 
+# What callers use; everything else is reached through its submodule.
 from pipeline.datasets.synthetic.dataset_writer import (
-    RENDERED_FOLDERS,
     OutputFolderError,
-    ground_truth,
     image_id,
     render_dataset,
     scan_line_rows,
-    write_example,
 )
-from pipeline.datasets.synthetic.ray_casting import RayHits, cast_rays, hill_top
-from pipeline.datasets.synthetic.scene import (
-    BACKDROP,
-    BIKE,
-    BODY,
-    BUILDING,
-    FIRST_BOX,
-    FOLIAGE,
-    GLASS,
-    GROUND,
-    SKY,
-    TRUNK,
-    WALL,
-    Scene,
-)
-from pipeline.datasets.synthetic.scene_sampling import BUILDING_COLOURS, make_scene
-from pipeline.datasets.synthetic.shading import shade
-from pipeline.datasets.synthetic.stereo_pair import RenderedPair, render_example, render_scene
+from pipeline.datasets.synthetic.scene_sampling import make_scene
+from pipeline.datasets.synthetic.stereo_pair import render_example
 from pipeline.datasets.synthetic.synth_config import SynthConfig
-from pipeline.datasets.synthetic.texture import (
-    FADE_END,
-    FADE_START,
-    band_limited_noise,
-    filtered_band,
-    filtered_square_wave,
-)
-from pipeline.datasets.synthetic.vehicle_shapes import VEHICLE_PAINTS, VEHICLE_SHAPES, VehicleShape
 
 __all__ = [
-    "BACKDROP",
-    "BIKE",
-    "BODY",
-    "BUILDING",
-    "BUILDING_COLOURS",
-    "FADE_END",
-    "FADE_START",
-    "FIRST_BOX",
-    "FOLIAGE",
-    "GLASS",
-    "GROUND",
-    "RENDERED_FOLDERS",
-    "SKY",
-    "TRUNK",
-    "VEHICLE_PAINTS",
-    "VEHICLE_SHAPES",
-    "WALL",
     "OutputFolderError",
-    "RayHits",
-    "RenderedPair",
-    "Scene",
     "SynthConfig",
-    "VehicleShape",
-    "band_limited_noise",
-    "cast_rays",
-    "filtered_band",
-    "filtered_square_wave",
-    "ground_truth",
-    "hill_top",
     "image_id",
     "make_scene",
     "render_dataset",
     "render_example",
-    "render_scene",
     "scan_line_rows",
-    "shade",
-    "write_example",
 ]

@@ -100,7 +100,7 @@ def measure_detector(arch: str, checkpoint: str | None, root: str, images: int, 
 
 
 def main() -> None:
-    from pipeline.masks.detector import ARCHS
+    from pipeline.masks.detector import ARCHS, detector_build_options
 
     params = read_params()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -128,8 +128,7 @@ def main() -> None:
     print(f"machine: {machine_label(report['machine'])}")
     runs = [(arch, None) for arch in args.archs]
     if args.trained.is_file():
-        trained_arch = torch.load(args.trained, map_location="cpu",
-                                  weights_only=True)["build_options"]["arch"]
+        trained_arch = detector_build_options(args.trained)["arch"]
         runs.append((trained_arch, str(args.trained)))
     for arch, checkpoint in runs:
         result = run_in_fresh_process(measure_detector, arch, checkpoint, str(args.root),

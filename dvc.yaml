@@ -28,6 +28,7 @@ stages:
       - pipeline/classes.py
       - pipeline/config_dicts.py
       - pipeline/errors.py
+      - pipeline/fingerprint.py
       - pipeline/geometry.py
       - pipeline/io.py
       - pipeline/runtime.py
@@ -56,6 +57,7 @@ stages:
         - pipeline/classes.py
         - pipeline/config_dicts.py
         - pipeline/errors.py
+        - pipeline/fingerprint.py
         - pipeline/geometry.py
         - pipeline/io.py
         - pipeline/runtime.py
@@ -196,9 +198,13 @@ stages:
       - pipeline/viz.py
       - pipeline/datasets
       - pipeline/engine
+      - pipeline/masks/__init__.py
+      - pipeline/masks/store.py
       - pipeline/models
       - data/splits
       - ${data.finetune.root}
+      # fg/bg of validation samples without their own annotation (no obj_map)
+      - data/masks/finetune.h5
       - models/pretrain/model.pt
       - models/finetune/model.pt
     params:

@@ -3,7 +3,7 @@
 # The paper's recipe on real data and GPUs: see README, "The paper's recipe".
 
 # Which data each training phase reads. Each entry is a dataset the masks stage caches
-# masks for (masks@pretrain, masks@finetune). kind: kitti2015 | kitti2012 | drivingstereo | sceneflow.
+# masks for (masks@pretrain, masks@finetune). kind: kitti2015 | kitti2012 | drivingstereo | sceneflow | rig.
 data:
   pretrain:
     kind: kitti2015            # the synthetic benchmark is written in KITTI 2015's layout

@@ -3,6 +3,9 @@
 The finetuned model's metrics (the structure of `lrstereo evaluate`) go to
 results/evaluate/metrics.json; the pretrained model is scored the same way under
 results/evaluate/pretrained/, so the value of finetuning shows in `dvc metrics show`.
+
+fg/bg: by the dataset's own vehicle annotation (KITTI's obj_map) where the validation samples
+have one, else by the finetuning set's mask cache (data/masks/finetune.h5, stage masks@finetune).
 """
 
 import json
@@ -14,9 +17,11 @@ from params import dataset_reader, eval_settings, load_params, runtime_settings
 from pipeline.engine.model_evaluation import evaluate_model
 from pipeline.engine.stereo_prediction import load_model
 from pipeline.errors import exit_code_of
+from pipeline.masks.store import MaskStore
 from pipeline.runtime import resolve_device
 
 RESULTS = Path("results/evaluate")
+MASKS = Path("data/masks/finetune.h5")
 MODELS = {"finetuned": (Path("models/finetune/model.pt"), RESULTS),
           "pretrained": (Path("models/pretrain/model.pt"), RESULTS / "pretrained")}
 
@@ -41,6 +46,15 @@ def depth_bin_rows(metrics: dict, include_open_bin: bool = False) -> list[dict]:
     return rows
 
 
+def foreground_masks(reader) -> MaskStore | None:
+    """None where the samples have their own foreground; else the finetuning set's mask cache,
+    checked to hold every validation image."""
+    if reader[0].foreground is not None:
+        return None
+    print(f"evaluate: the dataset has no foreground annotation; fg/bg from the masks of {MASKS}")
+    return MaskStore(MASKS).check(ids=reader.ids)
+
+
 def write_json(path: Path, value) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(value, indent=2) + "\n")
@@ -50,12 +64,14 @@ def main() -> int:
     params = load_params()
     settings = eval_settings(params)
     reader = dataset_reader(params["data"], "finetune", "val_split", occluded=settings.occluded)
+    masks = foreground_masks(reader)
     device = resolve_device(runtime_settings(params).device)
     for name, (weights, out_dir) in MODELS.items():
         print(f"evaluate: {name} model {weights} on {len(reader)} images")
         model, _ = load_model(weights, device)
         metrics = evaluate_model(model, reader, out_dir, depth_edges=settings.depth_edges,
-                                 device=device, num_visualisations=settings.visualisations)
+                                 device=device, num_visualisations=settings.visualisations,
+                                 masks=masks)
         write_json(out_dir / "metrics.json", metrics)
         if name == "finetuned":
             write_json(RESULTS / "depth_bins.json", depth_bin_rows(metrics))

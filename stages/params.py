@@ -109,12 +109,20 @@ class RuntimeSettings:
 
 # --- what the stages build from the sections -------------------------------------------------
 
+# Reader options that pick images; a phase's split keys set them.
+SPLIT_OPTIONS = ("split_file", "ids")
+
+
 def dataset_section(data: dict, name: str) -> DatasetSection:
     if not isinstance(data, dict) or name not in data:
         raise ConfigError(f"params section 'data' has no dataset '{name}'")
     section = config_from_dict(DatasetSection, data[name], f"data.{name}")
     if not isinstance(section.options, dict):
         raise ConfigError(f"data.{name}.options must be a mapping (e.g. {{}}), got {section.options!r}")
+    for key in SPLIT_OPTIONS:
+        if key in section.options:
+            raise ConfigError(f"data.{name}.options.{key}: the stages choose the images through "
+                              f"data.{name}.train_split / val_split; set the split there")
     return section
 
 

@@ -45,6 +45,14 @@ def test_the_committed_params_build_every_stage_config():
     assert recipe.device == COMMITTED["runtime"]["device"]
 
 
+@pytest.mark.parametrize("option", ["split_file", "ids"])
+def test_a_split_given_as_a_reader_option_is_refused_naming_the_split_keys(option):
+    values = copy.deepcopy(COMMITTED)
+    values["data"]["finetune"]["options"] = {option: "data/splits/kitti2015_val.txt"}
+    with pytest.raises(ConfigError, match=rf"data\.finetune\.options\.{option}: .*train_split"):
+        params.dataset_section(values["data"], "finetune")
+
+
 @pytest.mark.parametrize("path, key", [
     (("data", "finetune"), "train_splt"),
     (("data", "pretrain"), "optionz"),

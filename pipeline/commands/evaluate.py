@@ -1,23 +1,30 @@
-"""`lrstereo evaluate`: score a folder of predicted disparity PNGs against KITTI ground truth.
+"""`lrstereo evaluate`: score a folder of predicted disparity PNGs against a dataset's ground truth.
 
-    lrstereo evaluate --pred PRED_DIR --gt KITTI_TRAINING_DIR [--split LIST] [--noc]
-                      [--bins 0,10,...,80] --out metrics.json
+    lrstereo evaluate --pred PRED_DIR --gt DATASET_ROOT [--kind kitti2015] [--split LIST]
+                      [--noc] [--masks masks.h5] [--bins 0,10,...,80] --out metrics.json
 
 PRED_DIR holds <image_id>.png in KITTI's format (uint16, disparity * 256), one per image of the
-ground-truth set (every *_10 frame of KITTI_TRAINING_DIR, or the ids of the split list).
+ground-truth set (every image of DATASET_ROOT in the --kind layout, e.g. every *_10 frame of a
+KITTI training folder, or the ids of the split list).
 A PNG value of 0 (no prediction) is scored as disparity 0, not interpolated as KITTI's devkit
 does; how many scored pixels had one is reported (see pipeline.prediction_scoring).
+
+The fg/bg split uses the dataset's own vehicle annotation (KITTI 2015's obj_map, a rig folder's
+foreground/) where it has one, else the masks of --masks (a cache of `lrstereo masks` or the
+masks stage), else none (fg/bg figures n/a); the command prints which.
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import sys
 from pathlib import Path
 
-from pipeline.datasets import make_reader
+from pipeline.datasets import READERS, make_reader
 from pipeline.errors import UserError
+from pipeline.masks.store import MaskStore
 from pipeline.metrics import DEFAULT_DEPTH_EDGES
 from pipeline.prediction_scoring import INVALID_PREDICTION_POLICY, evaluate_prediction_folder
 
@@ -35,16 +42,59 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pred", required=True, type=Path,
                         help="folder of predicted disparity PNGs, <image_id>.png")
     parser.add_argument("--gt", required=True, type=Path,
-                        help="KITTI 2015 training/ folder (the one holding image_2/)")
+                        help="ground-truth dataset root: for KITTI the training/ folder "
+                             "(holding image_2/), for a rig folder the one holding "
+                             "calibration.json")
+    parser.add_argument("--kind", default="kitti2015", choices=sorted(READERS),
+                        help="dataset layout of --gt (default kitti2015)")
     parser.add_argument("--split", type=Path, default=None,
                         help="split list file (one image id per line); default: every image")
     parser.add_argument("--noc", action="store_true",
-                        help="score non-occluded pixels only (disp_noc_0), "
+                        help="score non-occluded pixels only (KITTI: disp_noc_0), "
                              "not all pixels (disp_occ_0)")
+    add_masks_argument(parser)
     default_bins = ",".join(f"{edge:g}" for edge in DEFAULT_DEPTH_EDGES)
     parser.add_argument("--bins", type=_depth_edges, default=DEFAULT_DEPTH_EDGES,
                         help=f"depth bin edges in metres (default {default_bins})")
     parser.add_argument("--out", required=True, type=Path, help="metrics JSON file to write")
+
+
+def add_masks_argument(parser: argparse.ArgumentParser) -> None:
+    """--masks, shared with `lrstereo stats`."""
+    parser.add_argument("--masks", type=Path, default=None,
+                        help="mask cache (HDF5 of `lrstereo masks` or the masks stage) whose "
+                             "vehicle masks split fg/bg where the dataset has no annotation of "
+                             "its own (no obj_map)")
+
+
+def foreground_masks(masks_path: Path | None, reader) -> tuple[MaskStore | None, str]:
+    """(the mask cache to score fg/bg with, or None; a line saying which foreground is used).
+
+    The dataset's own annotation wins (as pipeline.datasets.foreground_of decides per image);
+    a cache is opened only where the dataset has none, and checked to hold every image.
+    """
+    if reader[0].foreground is not None:
+        unused = f"; {masks_path} is not used" if masks_path is not None else ""
+        return None, f"foreground (fg/bg): the dataset's own annotation{unused}"
+    if masks_path is None:
+        return None, ("foreground (fg/bg): none, the dataset has no annotation of its own; "
+                      "pass --masks masks.h5 (from `lrstereo masks`) to split fg/bg")
+    store = MaskStore(masks_path).check(ids=reader.ids)
+    return store, (f"foreground (fg/bg): the masks of {masks_path} (the dataset has no "
+                   "annotation of its own)")
+
+
+def reader_options(args: argparse.Namespace) -> dict:
+    """The reader options of --split and --noc; --noc only for layouts that have noc maps."""
+    options = {}
+    if args.split is not None:
+        options["split_file"] = args.split
+    if args.noc:
+        if "occluded" not in inspect.signature(READERS[args.kind]).parameters:
+            raise UserError(f"--noc: the {args.kind} layout has no non-occluded disparity maps; "
+                            "leave --noc out")
+        options["occluded"] = False
+    return options
 
 
 def _format(value, unit: str = "") -> str:
@@ -69,16 +119,15 @@ def print_summary(metrics: dict) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        options = {"occluded": not args.noc}
-        if args.split is not None:
-            options["split_file"] = args.split
-        reader = make_reader("kitti2015", args.gt, **options)
-        metrics = evaluate_prediction_folder(args.pred, reader, args.bins)
+        reader = make_reader(args.kind, args.gt, **reader_options(args))
+        masks, foreground_line = foreground_masks(args.masks, reader)
+        metrics = evaluate_prediction_folder(args.pred, reader, args.bins, masks=masks)
     except (UserError, ValueError) as error:
         print(f"lrstereo evaluate: error: {error}", file=sys.stderr)
         return 1
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(metrics, indent=2) + "\n")
     print_summary(metrics)
+    print(foreground_line)
     print(f"wrote {args.out}")
     return 0

@@ -37,16 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.datasets.base import (
-    StereoReader,
-    check_same_size,
-    disparity_and_valid,
-    read_stereo_pair,
-    require_dir,
-    require_files,
-    require_root,
-    select_ids,
-)
+from pipeline.datasets import base  # the checks every reader shares
 from pipeline.datasets.sample import StereoSample
 from pipeline.geometry import StereoCalibration
 from pipeline.io import (
@@ -99,7 +90,7 @@ def _resolution_folder(split_dir: Path, kind: str, resolution: str) -> Path:
     return subfolder if subfolder.is_dir() else split_dir
 
 
-class DrivingStereoReader(StereoReader):
+class DrivingStereoReader(base.StereoReader):
     """DrivingStereo as a sequence of `StereoSample`.
 
     resolution: "half" or "full" (chooses the image folders, disparity scale and calibration).
@@ -116,17 +107,17 @@ class DrivingStereoReader(StereoReader):
             )
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
-        root = require_root(root, "the DrivingStereo folder (holding train-left-image/)")
+        root = base.require_root(root, "the DrivingStereo folder (holding train-left-image/)")
         self.resolution = resolution
         self.disparity_scale = DISPARITY_SCALES[resolution]
-        left_split_dir = require_dir(root / f"{split}-left-image", "left images <frame>.jpg")
-        right_split_dir = require_dir(root / f"{split}-right-image", "right images <frame>.jpg")
-        disparity_split_dir = require_dir(root / f"{split}-disparity-map", "uint16 disparity PNGs")
+        left_split_dir = base.require_dir(root / f"{split}-left-image", "left images <frame>.jpg")
+        right_split_dir = base.require_dir(root / f"{split}-right-image", "right images <frame>.jpg")
+        disparity_split_dir = base.require_dir(root / f"{split}-disparity-map", "uint16 disparity PNGs")
         self.left_dir = _resolution_folder(left_split_dir, "left-image", resolution)
         self.right_dir = _resolution_folder(right_split_dir, "right-image", resolution)
         self.disparity_dir = _resolution_folder(disparity_split_dir, "disparity-map", resolution)
         default_calib = root / "calib" / f"{resolution}-image-calib"
-        self.calib_dir = require_dir(calib_dir or default_calib, "calibration files <sequence>.txt")
+        self.calib_dir = base.require_dir(calib_dir or default_calib, "calibration files <sequence>.txt")
 
         # image id -> left image path relative to left_dir (frames may sit in sequence folders)
         self._relative_paths: dict[str, Path] = {}
@@ -135,11 +126,11 @@ class DrivingStereoReader(StereoReader):
             if path.stem in self._relative_paths:
                 raise DataFormatError(path, f"frame name also found at {self.left_path(path.stem)}")
             self._relative_paths[path.stem] = relative
-        super().__init__(root, select_ids(list(self._relative_paths), root, ids, split_file))
+        super().__init__(root, base.select_ids(list(self._relative_paths), root, ids, split_file))
 
-        require_files((self._right_path(i) for i in self.ids), "right image")
-        require_files((self._disparity_path(i) for i in self.ids), "disparity PNG")
-        require_files(sorted({self.calib_path(i) for i in self.ids}), "calibration file")
+        base.require_files((self._right_path(i) for i in self.ids), "right image")
+        base.require_files((self._disparity_path(i) for i in self.ids), "disparity PNG")
+        base.require_files(sorted({self.calib_path(i) for i in self.ids}), "calibration file")
 
     def left_path(self, image_id: str) -> Path:
         return self.left_dir / self._relative_paths[image_id]
@@ -163,10 +154,10 @@ class DrivingStereoReader(StereoReader):
         right_path = self._right_path(image_id)
         disparity_path = self._disparity_path(image_id)
 
-        left, right = read_stereo_pair(left_path, right_path)
+        left, right = base.read_stereo_pair(left_path, right_path)
         disparity = read_disparity_png(disparity_path, scale=self.disparity_scale)
-        check_same_size(left, left_path, disparity, disparity_path)
-        disparity, valid = disparity_and_valid(disparity)
+        base.check_same_size(left, left_path, disparity, disparity_path)
+        disparity, valid = base.disparity_and_valid(disparity)
         calibration = read_drivingstereo_calibration(self.calib_path(image_id))
         return StereoSample(
             image_id=image_id, left=left, right=right, disparity=disparity, valid=valid,

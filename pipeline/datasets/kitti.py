@@ -20,16 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.datasets.base import (
-    StereoReader,
-    check_same_size,
-    disparity_and_valid,
-    read_stereo_pair,
-    require_dir,
-    require_files,
-    require_root,
-    select_ids,
-)
+from pipeline.datasets import base  # the checks every reader shares
 from pipeline.datasets.sample import StereoSample
 from pipeline.io import (
     CALIB_KEYS,
@@ -66,7 +57,7 @@ KITTI2012_LAYOUT = KittiLayout(
 )
 
 
-class KittiReader(StereoReader):
+class KittiReader(base.StereoReader):
     """A KITTI stereo training folder as a sequence of `StereoSample`.
 
     occluded: True reads the disparity of all pixels (disp_occ*), False the non-occluded only.
@@ -77,14 +68,14 @@ class KittiReader(StereoReader):
 
     def __init__(self, root, occluded: bool = True, ids=None, split_file=None):
         layout = self.layout
-        root = require_root(
+        root = base.require_root(
             root, f"the {layout.name} 'training/' folder (holding {layout.left_dir}/)"
         )
-        self.left_dir = require_dir(root / layout.left_dir, "left images NNNNNN_10.png")
-        self.right_dir = require_dir(root / layout.right_dir, "right images NNNNNN_10.png")
+        self.left_dir = base.require_dir(root / layout.left_dir, "left images NNNNNN_10.png")
+        self.right_dir = base.require_dir(root / layout.right_dir, "right images NNNNNN_10.png")
         disparity_name = layout.disparity_occ_dir if occluded else layout.disparity_noc_dir
-        self.disparity_dir = require_dir(root / disparity_name, "uint16 disparity PNGs")
-        self.calib_dir = require_dir(root / layout.calib_dir, "calibration files NNNNNN.txt")
+        self.disparity_dir = base.require_dir(root / disparity_name, "uint16 disparity PNGs")
+        self.calib_dir = base.require_dir(root / layout.calib_dir, "calibration files NNNNNN.txt")
         self.object_map_dir = None
         if layout.object_map_dir is not None and (root / layout.object_map_dir).is_dir():
             self.object_map_dir = root / layout.object_map_dir
@@ -92,14 +83,14 @@ class KittiReader(StereoReader):
         available = [
             path.stem for path in self.left_dir.glob(f"*{GROUND_TRUTH_FRAME_SUFFIX}.png")
         ]
-        super().__init__(root, select_ids(available, root, ids=ids, split_file=split_file))
+        super().__init__(root, base.select_ids(available, root, ids=ids, split_file=split_file))
 
         # Find a partial download now, not hours into training.
-        require_files((self.right_dir / f"{i}.png" for i in self.ids), "right image")
-        require_files((self.disparity_dir / f"{i}.png" for i in self.ids), "disparity PNG")
-        require_files((self.calib_path(i) for i in self.ids), "calibration file")
+        base.require_files((self.right_dir / f"{i}.png" for i in self.ids), "right image")
+        base.require_files((self.disparity_dir / f"{i}.png" for i in self.ids), "disparity PNG")
+        base.require_files((self.calib_path(i) for i in self.ids), "calibration file")
         if self.object_map_dir is not None:
-            require_files((self.object_map_dir / f"{i}.png" for i in self.ids), "object map")
+            base.require_files((self.object_map_dir / f"{i}.png" for i in self.ids), "object map")
 
     def left_path(self, image_id: str) -> Path:
         return self.left_dir / f"{image_id}.png"
@@ -118,16 +109,16 @@ class KittiReader(StereoReader):
     def load(self, image_id: str) -> StereoSample:
         left_path, right_path, disparity_path = self.files(image_id)[:3]
 
-        left, right = read_stereo_pair(left_path, right_path)
+        left, right = base.read_stereo_pair(left_path, right_path)
         disparity = read_disparity_png(disparity_path, scale=KITTI_DISPARITY_SCALE)
-        check_same_size(left, left_path, disparity, disparity_path)
-        disparity, valid = disparity_and_valid(disparity)
+        base.check_same_size(left, left_path, disparity, disparity_path)
+        disparity, valid = base.disparity_and_valid(disparity)
 
         foreground = None
         if self.object_map_dir is not None:
             object_map_path = self.object_map_dir / f"{image_id}.png"
             object_map = read_label_png(object_map_path)
-            check_same_size(left, left_path, object_map, object_map_path)
+            base.check_same_size(left, left_path, object_map, object_map_path)
             foreground = object_map > 0
 
         left_key, right_key = CALIB_KEYS[self.layout.name]

@@ -21,16 +21,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline.datasets.base import (
-    StereoReader,
-    check_same_size,
-    disparity_and_valid,
-    read_stereo_pair,
-    require_dir,
-    require_files,
-    require_root,
-    select_ids,
-)
+from pipeline.datasets import base  # the checks every reader shares
 from pipeline.datasets.sample import StereoSample
 from pipeline.io import DataFormatError, read_pfm
 
@@ -43,7 +34,7 @@ FOCAL_15MM_FOLDER = "15mm_focallength"
 BASELINE = 1.0  # scene units, not metres
 
 
-class SceneFlowReader(StereoReader):
+class SceneFlowReader(base.StereoReader):
     """One Scene Flow subset as a sequence of `StereoSample`.
 
     subset: "flyingthings3d", "driving" or "monkaa" (named in errors and in the expected layout).
@@ -59,13 +50,13 @@ class SceneFlowReader(StereoReader):
             raise ValueError(f"subset must be one of {SUBSETS}, got {subset!r}")
         if frames not in FRAME_PASSES:
             raise ValueError(f"frames must be one of {FRAME_PASSES}, got {frames!r}")
-        root = require_root(root, f"the {subset} folder (holding frames_{frames}/ and disparity/)")
+        root = base.require_root(root, f"the {subset} folder (holding frames_{frames}/ and disparity/)")
         self.subset = subset
-        self.frames_dir = require_dir(root / f"frames_{frames}", "left/ and right/ PNG folders")
-        self.disparity_dir = require_dir(root / "disparity", "left/NNNN.pfm disparity files")
+        self.frames_dir = base.require_dir(root / f"frames_{frames}", "left/ and right/ PNG folders")
+        self.disparity_dir = base.require_dir(root / "disparity", "left/NNNN.pfm disparity files")
         search_dir = self.frames_dir
         if split is not None:
-            search_dir = require_dir(self.frames_dir / split, f"the {split} part of {subset}")
+            search_dir = base.require_dir(self.frames_dir / split, f"the {split} part of {subset}")
 
         # image id -> left image path relative to frames_dir, e.g. TRAIN/A/0000/left/0006.png
         self._relative_paths: dict[str, Path] = {}
@@ -78,10 +69,10 @@ class SceneFlowReader(StereoReader):
                 other = self.left_path(image_id)
                 raise DataFormatError(path, f"image id {image_id!r} also names {other}")
             self._relative_paths[image_id] = relative
-        super().__init__(root, select_ids(list(self._relative_paths), root, ids, split_file))
+        super().__init__(root, base.select_ids(list(self._relative_paths), root, ids, split_file))
 
-        require_files((self._right_path(i) for i in self.ids), "right image")
-        require_files((self._disparity_path(i) for i in self.ids), "disparity PFM")
+        base.require_files((self._right_path(i) for i in self.ids), "right image")
+        base.require_files((self._disparity_path(i) for i in self.ids), "disparity PFM")
 
     def left_path(self, image_id: str) -> Path:
         return self.frames_dir / self._relative_paths[image_id]
@@ -103,14 +94,14 @@ class SceneFlowReader(StereoReader):
     def load(self, image_id: str) -> StereoSample:
         left_path, right_path, disparity_path = self.files(image_id)
 
-        left, right = read_stereo_pair(left_path, right_path)
+        left, right = base.read_stereo_pair(left_path, right_path)
         disparity = read_pfm(disparity_path)
         if disparity.ndim != 2:
             raise DataFormatError(
                 disparity_path, f"disparity PFM must be greyscale ('Pf'), got {disparity.shape}"
             )
-        check_same_size(left, left_path, disparity, disparity_path)
-        disparity, valid = disparity_and_valid(disparity)
+        base.check_same_size(left, left_path, disparity, disparity_path)
+        disparity, valid = base.disparity_and_valid(disparity)
         return StereoSample(
             image_id=image_id, left=left, right=right, disparity=disparity, valid=valid,
             focal=self.focal(image_id), baseline=BASELINE, foreground=None, metric_depth=False,

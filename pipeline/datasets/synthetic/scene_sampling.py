@@ -7,6 +7,7 @@ vehicles, backdrop, lighting, colours, haze and seeds); changing that order chan
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -43,7 +44,7 @@ def make_scene(config: SynthConfig, index: int) -> Scene:
         sidewalks=road.sidewalks,
         lane_lines=road.lane_lines,
         **boxes.scene_fields(),
-        **vehicles.scene_fields(),
+        **_vehicle_fields(vehicles),
         backdrop_depth=backdrop_depth,
         hill=hill,
         hill_base=hill_base,
@@ -145,32 +146,33 @@ def _plant_trees(rng, boxes: _Boxes, side: int, kerb: float, z: float, length: f
                    tz + crown), FOLIAGE, np.array([0.20, 0.38, 0.12]) * rng.uniform(0.7, 1.3))
 
 
-@dataclass
-class _Vehicles:
-    """The vehicles placed so far, numbered 1.. in this order."""
+class _Vehicle(NamedTuple):
+    """One placed vehicle: its class, footprint (x0, x1, z0, z1), length axis and facing."""
 
-    classes: list = field(default_factory=list)
-    footprints: list = field(default_factory=list)
-    length_axes: list = field(default_factory=list)
-    facings: list = field(default_factory=list)
-
-    def scene_fields(self) -> dict:
-        """The Scene fields these vehicles fill."""
-        return {
-            "vehicle_classes": self.classes,
-            "vehicle_footprints": np.array(self.footprints, dtype=np.float64).reshape(-1, 4),
-            "vehicle_length_axis": np.array(self.length_axes, dtype=np.int64),
-            "vehicle_facing": np.array(self.facings, dtype=np.int64),
-        }
+    cls: str
+    footprint: tuple
+    length_axis: int
+    facing: int
 
 
-def _place_vehicles(rng, config: SynthConfig, road: _Road, boxes: _Boxes) -> _Vehicles:
+def _vehicle_fields(vehicles: list[_Vehicle]) -> dict:
+    """The Scene fields the vehicles fill, numbered 1.. in list order."""
+    return {
+        "vehicle_classes": [vehicle.cls for vehicle in vehicles],
+        "vehicle_footprints": np.array([vehicle.footprint for vehicle in vehicles],
+                                       dtype=np.float64).reshape(-1, 4),
+        "vehicle_length_axis": np.array([v.length_axis for v in vehicles], dtype=np.int64),
+        "vehicle_facing": np.array([v.facing for v in vehicles], dtype=np.int64),
+    }
+
+
+def _place_vehicles(rng, config: SynthConfig, road: _Road, boxes: _Boxes) -> list[_Vehicle]:
     """Vehicles: in lanes (either direction), parked along the kerbs, a few crossing."""
-    vehicles = _Vehicles()
+    vehicles: list[_Vehicle] = []
     shares = np.array([VEHICLE_SHAPES[c].share for c in VEHICLE_CLASSES])
     wanted = int(rng.integers(config.vehicle_count[0], config.vehicle_count[1] + 1))
     for _ in range(wanted * 4):  # tries; crowded scenes keep fewer vehicles
-        if len(vehicles.classes) == wanted or len(vehicles.classes) == 255:
+        if len(vehicles) == wanted or len(vehicles) == 255:
             break
         cls = VEHICLE_CLASSES[rng.choice(len(VEHICLE_CLASSES), p=shares / shares.sum())]
         shape = VEHICLE_SHAPES[cls]
@@ -180,9 +182,9 @@ def _place_vehicles(rng, config: SynthConfig, road: _Road, boxes: _Boxes) -> _Ve
         # The rig's own lane is clear for the first metres, and vehicles do not intersect.
         if footprint[2] < config.min_vehicle_distance:
             continue
-        if any(_boxes_overlap(footprint, other, 0.6) for other in vehicles.footprints):
+        if any(_boxes_overlap(footprint, other.footprint, 0.6) for other in vehicles):
             continue
-        number = len(vehicles.classes) + 1
+        number = len(vehicles) + 1
         if cls in ("bicycle", "motorcycle"):
             colour = VEHICLE_PAINTS[rng.integers(len(VEHICLE_PAINTS))] * 0.5
         else:
@@ -190,10 +192,7 @@ def _place_vehicles(rng, config: SynthConfig, road: _Road, boxes: _Boxes) -> _Ve
         ground_y = config.camera_height
         for box, material in vehicle_parts(cls, *footprint, height, ground_y, length_axis):
             boxes.add(box, material, colour, number)
-        vehicles.classes.append(cls)
-        vehicles.footprints.append(footprint)
-        vehicles.length_axes.append(length_axis)
-        vehicles.facings.append(facing)
+        vehicles.append(_Vehicle(cls, footprint, length_axis, facing))
     return vehicles
 
 

@@ -252,6 +252,21 @@ def test_replace_replaces_the_whole_dataset_with_the_bytes_of_a_fresh_render(tmp
     assert sorted(path.name for path in tmp_path.iterdir()) == ["bench", "fresh"]  # no temporaries
 
 
+def _stop(process: subprocess.Popen, stop: signal.Signals) -> int:
+    """Send `stop` until the process ends (within a minute); its exit code.
+
+    A Ctrl-C that lands inside a finaliser is swallowed there (Python prints "Exception
+    ignored" and goes on), so, as a person would, press it again after a few seconds."""
+    for _ in range(12):
+        process.send_signal(stop)
+        try:
+            return process.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            continue
+    process.kill()
+    pytest.fail(f"the render did not stop within a minute of {stop.name}")
+
+
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGKILL])
 def test_an_interrupted_replace_leaves_the_old_dataset_untouched(tmp_path, stop):
     out = tmp_path / "bench"
@@ -268,8 +283,7 @@ def test_an_interrupted_replace_leaves_the_old_dataset_untouched(tmp_path, stop)
     while not any((rendering / "annotations").glob("*.json")) and time.monotonic() < deadline:
         time.sleep(0.02)
     assert any((rendering / "annotations").glob("*.json")), "the render never started"
-    render.send_signal(stop)
-    assert render.wait(timeout=60) != 0
+    assert _stop(render, stop) != 0
     assert _files(out) == before  # the old dataset, every byte of it
     if stop == signal.SIGINT:  # a clean stop also removes its temporary folder
         assert sorted(path.name for path in tmp_path.iterdir()) == ["bench"]

@@ -252,6 +252,22 @@ def test_replace_replaces_the_whole_dataset_with_the_bytes_of_a_fresh_render(tmp
     assert sorted(path.name for path in tmp_path.iterdir()) == ["bench", "fresh"]  # no temporaries
 
 
+# `python -m pipeline.cli` with Ctrl-C raising KeyboardInterrupt, as in a terminal. A process
+# started with SIGINT ignored (inherited from whatever ran before in this pytest process, or a
+# shell's background job) keeps it ignored, and Python then installs no KeyboardInterrupt.
+CLI_WITH_CTRL_C = ("import runpy, signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                   "runpy.run_module('pipeline.cli', run_name='__main__', alter_sys=True)")
+
+
+def _ignored_signals(pid: int) -> str:
+    with open(f"/proc/{pid}/status") as status:
+        lines = status.read().splitlines()
+    for line in lines:
+        if line.startswith("SigIgn:"):
+            return line.split()[1]
+    return "unknown"
+
+
 def _stop(process: subprocess.Popen, stop: signal.Signals) -> int:
     """Send `stop` until the process ends (within a minute); its exit code.
 
@@ -263,8 +279,9 @@ def _stop(process: subprocess.Popen, stop: signal.Signals) -> int:
             return process.wait(timeout=5)
         except subprocess.TimeoutExpired:
             continue
+    ignored = _ignored_signals(process.pid)
     process.kill()
-    pytest.fail(f"the render did not stop within a minute of {stop.name}")
+    pytest.fail(f"the render did not stop within a minute of {stop.name} (SigIgn {ignored})")
 
 
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGKILL])
@@ -274,7 +291,7 @@ def test_an_interrupted_replace_leaves_the_old_dataset_untouched(tmp_path, stop)
     before = _files(out)
     # A replacing render far too long to finish, stopped once its first file is written.
     render = subprocess.Popen(
-        [sys.executable, "-m", "pipeline.cli", "synth", "--out", str(out), "--num", "100000",
+        [sys.executable, "-c", CLI_WITH_CTRL_C, "synth", "--out", str(out), "--num", "100000",
          "--height", "32", "--width", "64", "--quiet", "--replace"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )

@@ -6,24 +6,28 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import pipeline.commands
-from pipeline.cli import COMMANDS
+from pipeline.cli import COMMANDS, build_parser
 
 LRSTEREO = Path(sys.executable).parent / "lrstereo"
 
 
-def test_every_command_module_is_listed_and_shown_in_help():
+def test_every_command_module_is_listed_and_shown_in_help(capsys):
     # the command modules on disk, not a copy of the list: a new module must be registered
     modules = sorted(info.name for info in pkgutil.iter_modules(pipeline.commands.__path__))
     assert sorted(COMMANDS) == modules
     result = subprocess.run([str(LRSTEREO), "--help"], capture_output=True, text=True, check=True)
+    parser = build_parser()
     for name in modules:
         module = importlib.import_module(f"pipeline.commands.{name}")
         assert callable(module.add_arguments) and callable(module.run)
         assert name in result.stdout
-        subcommand = subprocess.run([str(LRSTEREO), name, "--help"], capture_output=True,
-                                    text=True, check=True)
-        assert subcommand.stdout.startswith(f"usage: lrstereo {name}")
+        with pytest.raises(SystemExit) as exit_info:
+            parser.parse_args([name, "--help"])
+        assert exit_info.value.code == 0
+        assert capsys.readouterr().out.startswith(f"usage: lrstereo {name}")
 
 
 def test_synth_then_stats_through_the_console_script(tmp_path):

@@ -1,0 +1,172 @@
+"""Benchmark: how the paper network's training step grows with the crop and with maxdisp.
+
+Issue 14, item 4. Our PSMNet at the paper's size (width 32, 3 hourglasses), one training step
+as bench_vs_original.py takes it (forward in train mode, PSMNet's smooth-L1 loss over the three
+outputs, backward, an Adam step; random images and disparities), at batch 1:
+
+- crop area at maxdisp 192: 256x512 (the paper's crop), 320x640, 256x1024, 320x1024, 384x1248
+  (KITTI's full size, padded to 16);
+- maxdisp at 256x512: 96, 192, 288.
+
+Nothing smaller than 256x512 runs: the feature network's spatial pyramid pools the 1/4-size
+features in 64x64 windows, so a crop needs 256 rows, and at batch 1 BatchNorm in training mode
+needs at least two pooled cells (256x512 gives 1x2).
+
+Each case runs in a fresh process (its own peak memory, VmHWM on the CPU): one warm-up step,
+then `--repeats` timed steps; the median is reported. The cost volume and the 3D aggregation
+are linear in H x W x D by construction and the 2D feature network in H x W, so the model to
+test is cost = a * (H x W) + b * (H x W x D): a least-squares fit of it over every case gives
+each case's ratio measured / model (1.0 = the model holds), for time and for peak memory, and
+the share of the paper case's cost that grows with D.
+
+    .venv/bin/python bench/bench_scaling.py [--repeats 3]        # ~12 min on 2 cores
+    .venv/bin/python bench/bench_scaling.py --tiny                # smoke test, about a minute
+
+Results: bench/results/scaling.json and bench/results/scaling.png (time and peak memory
+against the work, both sweeps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+from pathlib import Path
+
+import torch
+from bench_vs_original import VsCase, build_ours, make_step, random_inputs, timed, vm_hwm_mb
+from common import PROJECT, machine_description, machine_label, run_in_fresh_process
+
+DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "scaling.json"
+AREA_SWEEP = ((256, 512), (320, 640), (256, 1024), (320, 1024), (384, 1248))  # at maxdisp 192
+MAXDISP_SWEEP = (96, 192, 288)                                             # at 256 x 512
+PAPER_CROP, PAPER_MAXDISP = (256, 512), 192
+TINY_AREAS, TINY_MAXDISPS = ((256, 512), (256, 576)), (16, 32)
+
+
+def cases(tiny: bool) -> list[tuple[str, VsCase]]:
+    """(sweep, case) in the order they run; the paper's case belongs to both sweeps, run once."""
+    areas, maxdisps = (TINY_AREAS, TINY_MAXDISPS) if tiny else (AREA_SWEEP, MAXDISP_SWEEP)
+    crop_for_maxdisp = areas[-1] if tiny else PAPER_CROP
+    maxdisp_for_area = maxdisps[-1] if tiny else PAPER_MAXDISP
+    chosen = [("area", VsCase(h, w, maxdisp_for_area, 1)) for h, w in areas]
+    chosen += [("maxdisp", VsCase(*crop_for_maxdisp, maxdisp, 1)) for maxdisp in maxdisps
+               if maxdisp != maxdisp_for_area]
+    return chosen
+
+
+def measure(case: VsCase, repeats: int, threads: int) -> dict:
+    """One case in this (fresh) process: step times and the process's peak memory."""
+    if threads > 0:
+        torch.set_num_threads(threads)
+    device = torch.device("cpu")
+    baseline = vm_hwm_mb()
+    torch.manual_seed(0)
+    model = build_ours(case.maxdisp).train()
+    step = make_step(model, case.maxdisp)
+    inputs = random_inputs(case, device)
+    warmup, _ = timed(lambda: step(inputs), device)
+    seconds = [timed(lambda: step(inputs), device)[0] for _ in range(repeats)]
+    return {"warmup_s": warmup, "all_s": seconds, "median_s": statistics.median(seconds),
+            "peak_memory_mb": vm_hwm_mb(), "baseline_mb": baseline,
+            "threads": torch.get_num_threads()}
+
+
+def work(case: VsCase) -> int:
+    """Pixels x disparity levels: what the cost volume and the 3D convolutions scale with."""
+    return case.height * case.width * case.maxdisp * case.batch
+
+
+def fit_pixels_and_work(rows: list[dict], key: str) -> dict:
+    """Least squares of value = a * pixels + b * work over the rows; adds `<key>_over_model`
+    (measured / fitted) to each row and returns a, b."""
+    import numpy as np
+
+    design = np.array([[row["height"] * row["width"], row["work"]] for row in rows], dtype=float)
+    values = np.array([row[key] for row in rows], dtype=float)
+    (per_pixel, per_work), *_ = np.linalg.lstsq(design, values, rcond=None)
+    for row, fitted in zip(rows, design @ np.array([per_pixel, per_work])):
+        row[f"{key}_over_model"] = float(row[key] / fitted)
+    return {"per_pixel": float(per_pixel), "per_pixel_and_disparity": float(per_work)}
+
+
+def plot(rows: list[dict], path: Path, label: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for sweep, marker in (("area", "o"), ("maxdisp", "s")):
+        chosen = [row for row in rows if sweep in row["sweeps"]]
+        work_g = [row["work"] / 1e6 for row in chosen]
+        axes[0].plot(work_g, [row["median_s"] for row in chosen], marker, label=f"{sweep} sweep")
+        axes[1].plot(work_g, [row["peak_memory_mb"] / 1024 for row in chosen], marker,
+                     label=f"{sweep} sweep")
+        for row, x in zip(chosen, work_g):
+            axes[0].annotate(row["name"], (x, row["median_s"]), fontsize=7,
+                             textcoords="offset points", xytext=(4, -8))
+    for axis, ylabel in zip(axes, ("seconds per training step", "peak memory (GiB)")):
+        axis.set_xlabel("work: H x W x maxdisp (millions)")
+        axis.set_ylabel(ylabel)
+        axis.set_xlim(left=0)
+        axis.set_ylim(bottom=0)
+        axis.grid(alpha=0.3)
+        axis.legend()
+    figure.suptitle(f"PSMNet (width 32, 3 hourglasses) training step, batch 1: {label}",
+                    fontsize=9)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--tiny", action="store_true", help="small sizes, a smoke test")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUTPUT)
+    args = parser.parse_args()
+
+    machine = machine_description(torch.device("cpu"))
+    print(f"machine: {machine_label(machine)}")
+    rows: dict[str, dict] = {}
+    for sweep, case in cases(args.tiny):
+        name = f"{case.height}x{case.width} D{case.maxdisp}"
+        if name in rows:
+            rows[name]["sweeps"].append(sweep)
+            continue
+        result = run_in_fresh_process(measure, case, args.repeats, args.threads)
+        if "error" in result:
+            raise SystemExit(f"{name}: {result['error']}")
+        rows[name] = {"name": name, "sweeps": [sweep], "height": case.height,
+                      "width": case.width, "maxdisp": case.maxdisp, "work": work(case), **result}
+        print(f"{name}: {result['median_s']:.2f} s per step, peak {result['peak_memory_mb']:.0f} MB")
+    # the paper's case sits in both sweeps
+    paper = rows.get(f"{PAPER_CROP[0]}x{PAPER_CROP[1]} D{PAPER_MAXDISP}")
+    if paper is not None and "maxdisp" not in paper["sweeps"]:
+        paper["sweeps"].append("maxdisp")
+    table = list(rows.values())
+    fits = {key: fit_pixels_and_work(table, key) for key in ("median_s", "peak_memory_mb")}
+    print(f"{'case':>18} {'s/step':>8} {'x model':>8} {'peak MB':>9} {'x model':>8}")
+    for row in table:
+        print(f"{row['name']:>18} {row['median_s']:8.2f} {row['median_s_over_model']:8.2f} "
+              f"{row['peak_memory_mb']:9.0f} {row['peak_memory_mb_over_model']:8.2f}")
+    if paper is not None:
+        for key, fit in fits.items():
+            grows = fit["per_pixel_and_disparity"] * paper["work"]
+            fit["paper_case_share_growing_with_maxdisp"] = grows / paper[key]
+            print(f"{key}: {100 * grows / paper[key]:.0f} % of the paper case's grows with maxdisp")
+
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    command = "python bench/bench_scaling.py" + (" --tiny" if args.tiny else "") + \
+        f" --repeats {args.repeats}"
+    args.out.write_text(json.dumps({"machine": machine, "command": command, "batch": 1,
+                                    "model": {"width": 32, "num_hourglasses": 3},
+                                    "fits": fits, "rows": table}, indent=2) + "\n")
+    plot(table, args.out.with_suffix(".png"), machine_label(machine))
+    print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
+
+
+if __name__ == "__main__":
+    main()

@@ -8,9 +8,10 @@ outputs, backward, an Adam step; random images and disparities), at batch 1:
   (KITTI's full size, padded to 16);
 - maxdisp at 256x512: 96, 192, 288.
 
-Nothing smaller than 256x512 runs: the feature network's spatial pyramid pools the 1/4-size
-features in 64x64 windows, so a crop needs 256 rows, and at batch 1 BatchNorm in training mode
-needs at least two pooled cells (256x512 gives 1x2).
+Nothing smaller than 256x512 runs at batch 1: the feature network's coarsest pyramid branch
+pools the 1/4-size features in 64x64 windows (clamped to the input), and BatchNorm in training
+mode needs at least two pooled values per channel, which 256x512 gives (1x2). Smaller crops
+train at batch 2 and up.
 
 Each case runs in a fresh process (its own peak memory, VmHWM on the CPU): one warm-up step,
 then `--repeats` timed steps; the median is reported. The cost volume and the 3D aggregation

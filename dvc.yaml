@@ -12,6 +12,7 @@ stages:
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
+      - pipeline/runtime.py
       - pipeline/datasets
     params:
       - synth
@@ -39,7 +40,7 @@ stages:
     params:
       - data.pretrain
       - detector
-      - runtime.device
+      - runtime
     outs:
       - models/detector/model.pt
     metrics:
@@ -71,7 +72,7 @@ stages:
         - data.${key}.root
         - data.${key}.options
         - masks
-        - runtime.device
+        - runtime
       outs:
         - data/masks/${key}.h5
       metrics:
@@ -88,6 +89,7 @@ stages:
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
+      - pipeline/runtime.py
       - pipeline/pixel_statistics.py
       - pipeline/datasets
       - ${data.pretrain.root}
@@ -210,7 +212,7 @@ stages:
     params:
       - data.finetune
       - eval
-      - runtime.device
+      - runtime
     outs:
       - results/evaluate/disp_0
       - results/evaluate/pretrained/disp_0

@@ -101,4 +101,6 @@ eval:
 
 runtime:
   device: auto                 # auto | cpu | cuda
-  amp: true                    # mixed precision on CUDA only; the CPU runs in float32
+  # fp32 | bf16 | fp16: autocast's mixed precision for training, evaluation, prediction and
+  # the detector (fp16: CUDA only, with loss scaling; bf16: CPUs with avx512_bf16/AMX, recent GPUs)
+  precision: fp32

@@ -415,10 +415,11 @@ def ddp_worker(args) -> None:
         model_config, train_config, loss_config = tiny_configs()
         dataset = tiny_dataset(Path(args.ddp_data), train_config.crop)
 
-        # the project's trainer on this device (AMP on CUDA); WORLD_SIZE=1: single process
+        # the project's trainer on this device (fp16 autocast on CUDA); WORLD_SIZE=1: one process
         start = time.perf_counter()
         work = Path(args.ddp_work)
-        trained = train(model_config, replace(train_config, device=args.ddp_device, amp=cuda,
+        trained = train(model_config, replace(train_config, device=args.ddp_device,
+                                              precision="fp16" if cuda else "fp32",
                                               epochs=1), loss_config, dataset, work / "trainer")
         result["trainer"] = {"seconds": time.perf_counter() - start, "device": trained.device,
                              "steps": trained.steps, "final_loss": trained.final_loss}

@@ -1,5 +1,6 @@
-"""Where code runs: the device setting (auto | cpu | cuda), the processes of a torchrun launch
-(rank, world size, the process group), and deterministic kernels.
+"""Where and how code runs: the device setting (auto | cpu | cuda), the numeric precision
+(fp32 | bf16 | fp16 autocast), the processes of a torchrun launch (rank, world size, the
+process group), and deterministic kernels.
 
 torchrun sets WORLD_SIZE, RANK and LOCAL_RANK; with WORLD_SIZE > 1 a job joins the process group
 (NCCL on CUDA, gloo on the CPU) through `init_distributed`, each process on the GPU of its
@@ -8,13 +9,21 @@ LOCAL_RANK. Training (pipeline.engine) and the mask cache writer (pipeline.masks
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass
 
 import torch
 import torch.distributed as dist
 
+from pipeline.errors import UserError
+
 DEVICE_CHOICES = ("auto", "cpu", "cuda")
+# fp32: no autocast. bf16 / fp16: torch.autocast's mixed precision (convolutions and matrix
+# products in 16 bits, the rest and the weights in float32). fp16 needs a GradScaler in
+# training and runs only on CUDA: the CPU has no fast float16 kernels (15-30x slower than fp32).
+PRECISION_CHOICES = ("fp32", "bf16", "fp16")
+AUTOCAST_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 
 
 def torchrun_local_rank() -> int:
@@ -37,6 +46,35 @@ def resolve_device(name: str, local_rank: int | None = None) -> torch.device:
             raise RuntimeError("device 'cuda' was asked for but no GPU is visible: use 'auto' or 'cpu'")
         return torch.device("cuda", torchrun_local_rank() if local_rank is None else local_rank)
     return torch.device("cpu")
+
+
+class PrecisionError(UserError, ValueError):
+    """A precision setting that is unknown or that the device cannot run."""
+
+
+def check_precision(precision: str, device: torch.device) -> None:
+    """PrecisionError naming the fix when `precision` is unknown or cannot run on `device`."""
+    if precision not in PRECISION_CHOICES:
+        raise PrecisionError(f"precision '{precision}' is unknown; use one of {PRECISION_CHOICES}")
+    if precision == "fp16" and device.type != "cuda":
+        raise PrecisionError("precision 'fp16' runs on CUDA only (the CPU's float16 kernels are "
+                         "15-30x slower than float32): use 'bf16' or 'fp32' on the CPU")
+    if precision == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
+        raise PrecisionError(f"precision 'bf16': {torch.cuda.get_device_name(device)} has no "
+                         "bfloat16 support: use 'fp16' or 'fp32'")
+
+
+def autocast(precision: str, device: torch.device):
+    """The context that runs the forward pass at `precision` on `device` (fp32: no autocast)."""
+    check_precision(precision, device)
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=device.type, dtype=AUTOCAST_DTYPES[precision])
+
+
+def needs_grad_scaler(precision: str) -> bool:
+    """float16 gradients underflow without loss scaling; bfloat16 has float32's range."""
+    return precision == "fp16"
 
 
 def use_deterministic_algorithms() -> None:

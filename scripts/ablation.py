@@ -12,6 +12,8 @@ Parts (the paper's tables; docs/RESULTS.md is made from them by scripts/report.p
             curve; lambda 0.6 is the variants part's run)
   sweep     L_disp + lambda fg/bg (lambda 0.6) with other depth ranges and betas, first seed
   sgbm      OpenCV StereoSGBM on the validation images, scored by `lrstereo evaluate`
+  precision runtime.precision fp32 and bf16, each seed's whole training (pretrain and
+            finetune) at both (not run by default; `--profile default --parts precision`)
 
 Each experiment is `dvc exp run -n NAME -S <profile overrides> -S <its own>`, on params.yaml
 as committed. Its metrics are then copied to results/ablation/<profile>/<NAME>/ with run.json
@@ -40,6 +42,7 @@ import yaml
 
 from pipeline.machine import machine_description
 from study.experiments import (
+    DEFAULT_PARTS,
     DEFAULT_PROFILE,
     EXPORTS,
     PARTS,
@@ -140,7 +143,7 @@ def run_sgbm(profile: str) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--profile", default=DEFAULT_PROFILE, help="profiles/<name>.yaml")
-    parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
+    parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(DEFAULT_PARTS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                         help="finetuning seeds of the variants part (the first for the others)")
     parser.add_argument("--only", nargs="+", metavar="NAME",

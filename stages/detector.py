@@ -5,7 +5,7 @@ instance annotations (the synthetic benchmark writes them; the finetuning set st
 the masks stage's quality on it is a held-out figure). coco, or a path: wrap those weights
 (torchvision's COCO Mask R-CNN; nothing is downloaded) in the same checkpoint format.
 Reads params `detector` (weights, and pipeline.masks.detector_training.DetectorTrainConfig's fields),
-`data.pretrain` and `runtime.device`.
+`data.pretrain` and `runtime` (device, precision).
 """
 
 import json
@@ -38,11 +38,13 @@ def detector_config(section: dict) -> tuple[str, DetectorTrainConfig]:
 def main() -> int:
     params = load_params()
     weights, config = detector_config(params["detector"])
-    device = resolve_device(runtime_settings(params).device)
+    runtime = runtime_settings(params)
+    device = resolve_device(runtime.device)
     started = time.perf_counter()
     if weights == "train":
         reader = dataset_reader(params["data"], "pretrain", "train_split")
-        train_detector(reader.root, reader.ids, config, device=device, out_path=OUT)
+        train_detector(reader.root, reader.ids, config, device=device, out_path=OUT,
+                       precision=runtime.precision)
         summary = {"weights": "train", "arch": config.arch, "steps": config.steps,
                    "train_images": len(reader.ids)}
     else:

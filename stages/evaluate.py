@@ -65,13 +65,14 @@ def main() -> int:
     settings = eval_settings(params)
     reader = dataset_reader(params["data"], "finetune", "val_split", occluded=settings.occluded)
     masks = foreground_masks(reader)
-    device = resolve_device(runtime_settings(params).device)
+    runtime = runtime_settings(params)
+    device = resolve_device(runtime.device)
     for name, (weights, out_dir) in MODELS.items():
         print(f"evaluate: {name} model {weights} on {len(reader)} images")
         model, _ = load_model(weights, device)
         metrics = evaluate_model(model, reader, out_dir, depth_edges=settings.depth_edges,
                                  device=device, num_visualisations=settings.visualisations,
-                                 masks=masks)
+                                 masks=masks, precision=runtime.precision)
         write_json(out_dir / "metrics.json", metrics)
         if name == "finetuned":
             write_json(RESULTS / "depth_bins.json", depth_bin_rows(metrics))

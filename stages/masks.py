@@ -41,8 +41,9 @@ def main(name: str) -> int:
                         settings.score_threshold, settings.mask_threshold,
                         settings.classes, label_space)
     out = Path("data/masks") / f"{name}.h5"
+    runtime = runtime_settings(params)
     write_mask_cache(detector, reader, out, attrs, batch_size=settings.batch_size,
-                     device=resolve_device(runtime_settings(params).device),
+                     device=resolve_device(runtime.device), precision=runtime.precision,
                      score_threshold=settings.score_threshold,
                      mask_threshold=settings.mask_threshold,
                      foreground_labels=foreground_labels(settings.classes, label_space))

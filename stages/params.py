@@ -21,13 +21,15 @@ import yaml
 
 from pipeline.config_dicts import ConfigError, config_from_dict, reject_unknown_keys
 from pipeline.datasets import make_reader
+from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES
 
 PARAMS_FILE = Path("params.yaml")
 SECTIONS = ("data", "synth", "detector", "masks", "model", "loss", "pretrain", "finetune",
             "eval", "runtime")
 # Config fields that another section sets, so a phase or loss section may not: they would be
 # overwritten without a word.
-SET_ELSEWHERE = {"device": "runtime.device", "amp": "runtime.amp", "maxdisp": "model.maxdisp"}
+SET_ELSEWHERE = {"device": "runtime.device", "precision": "runtime.precision",
+                 "maxdisp": "model.maxdisp"}
 
 
 class Yaml12Loader(yaml.SafeLoader):
@@ -104,7 +106,14 @@ class RuntimeSettings:
     """`runtime`: where stages run (joins each training phase's TrainConfig)."""
 
     device: str
-    amp: bool
+    precision: str
+
+    def __post_init__(self):
+        if self.device not in DEVICE_CHOICES:
+            raise ValueError(f"device '{self.device}' is unknown; use one of {DEVICE_CHOICES}")
+        if self.precision not in PRECISION_CHOICES:
+            raise ValueError(f"precision '{self.precision}' is unknown; use one of "
+                             f"{PRECISION_CHOICES}")
 
 
 # --- what the stages build from the sections -------------------------------------------------
@@ -144,4 +153,8 @@ def eval_settings(params: dict) -> EvalSettings:
 
 
 def runtime_settings(params: dict) -> RuntimeSettings:
-    return config_from_dict(RuntimeSettings, params["runtime"], "runtime")
+    section = params["runtime"]
+    if isinstance(section, dict) and "amp" in section:
+        raise ConfigError("runtime.amp was replaced by runtime.precision: fp16 for amp: true "
+                          "on a GPU, fp32 for amp: false (or bf16; see params.yaml)")
+    return config_from_dict(RuntimeSettings, section, "runtime")

@@ -57,12 +57,12 @@ def train_config(section: dict, name: str, runtime: RuntimeSettings) -> TrainCon
     """A phase's recipe (without its loss) as TrainConfig, joined by the runtime settings."""
     reject_set_elsewhere(section, name)
     return config_from_dict(TrainConfig, {**section, "device": runtime.device,
-                                          "amp": runtime.amp}, name)
+                                          "precision": runtime.precision}, name)
 
 
 def phase_configs(params: dict, phase: str) -> tuple[ModelConfig, LossConfig, TrainConfig]:
     """The configs of a training phase: model, its loss (finetune: the `loss` section;
-    pretrain: `pretrain.loss`), and its recipe joined by the runtime's device and AMP."""
+    pretrain: `pretrain.loss`), and its recipe joined by the runtime's device and precision."""
     model = config_from_dict(ModelConfig, params["model"], "model")
     recipe = dict(params[phase])
     if phase == "pretrain":

@@ -15,7 +15,13 @@ import yaml
 RESULTS = Path("results") / "ablation"
 # the profile of the study of record (docs/RESULTS.md)
 DEFAULT_PROFILE = "benchmark-long"
-PARTS = ("variants", "depth", "lambda", "sweep", "sgbm")
+PARTS = ("variants", "depth", "lambda", "sweep", "sgbm", "precision")
+# what scripts/ablation.py runs without --parts: the paper's ablations (precision is the speed
+# issue's question, run on its own profile: `--profile default --parts precision`)
+DEFAULT_PARTS = ("variants", "depth", "lambda", "sweep", "sgbm")
+# the precision part: the whole training (pretrain and finetune) and evaluation at each
+# runtime.precision, from the same seeds, so each bf16 run is paired with its fp32 run
+PRECISIONS = ("fp32", "bf16")
 LAMBDA_GRID = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 PAPER_LAMBDA = 0.6
 # the sweep of the loss's depth range (m) and weight: does the far-range trade-off flatten?
@@ -26,6 +32,7 @@ BASELINE = "disp"
 EXPORTS = {
     "evaluate.json": "results/evaluate/metrics.json",
     "finetune.json": "results/finetune/metrics.json",
+    "pretrain.json": "results/pretrain/metrics.json",
     "finetune_loss.tsv": "results/finetune/live/plots/metrics/train/loss.tsv",
     # L_disp's mean over each epoch: the convergence check of docs/RESULTS.md
     "finetune_disp_per_epoch.tsv": "results/finetune/live/plots/metrics/epoch/disp.tsv",
@@ -112,7 +119,7 @@ LABELS = {BASELINE: "L_disp", "depth": "L_depth", "disp-depth": "L_disp + L_dept
 
 def experiments(parts, seeds) -> list[tuple[str, dict[str, object]]]:
     """(name, overrides) of every DVC experiment of `parts`, in running order; the parts
-    other than variants run with the first seed only."""
+    other than variants and precision run with the first seed only."""
     first = seeds[0]
     planned = []
     if "variants" in parts:
@@ -131,6 +138,12 @@ def experiments(parts, seeds) -> list[tuple[str, dict[str, object]]]:
         for change in SWEEP:
             planned.append((sweep_name(change, first),
                             {**fgbg(PAPER_LAMBDA), **change, "finetune.seed": first}))
+    if "precision" in parts:
+        for seed in seeds:
+            for precision in PRECISIONS:
+                planned.append((run_name(precision, seed),
+                                {"runtime.precision": precision, "pretrain.seed": seed,
+                                 "finetune.seed": seed}))
     return planned
 
 

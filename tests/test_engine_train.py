@@ -264,3 +264,23 @@ def test_the_logger_is_closed_not_ok_on_an_error_and_untouched_by_a_refused_chec
         train(TINY_MODEL, replace(TINY_TRAIN, lr=5e-4), TINY_LOSS, make_dataset(data_root),
               tmp_path / "refused", logger=logger)
     assert logger.calls == []  # so a caller may start over with the same logger
+
+
+def test_bf16_training_runs_and_differs_from_fp32_only_by_rounding(data_root, finished, tmp_path):
+    """runtime.precision bf16: the same steps under autocast, finite, close to the fp32 run."""
+    result = train(TINY_MODEL, replace(TINY_TRAIN, precision="bf16"), TINY_LOSS,
+                   make_dataset(data_root), tmp_path, logger=None)
+    fp32 = read_state_dict(finished.model_path)
+    bf16 = read_state_dict(result.model_path)
+    moved = [key for key in fp32 if fp32[key].is_floating_point()
+             and not torch.equal(fp32[key], bf16[key])]
+    assert moved  # the precision acted
+    assert all(torch.isfinite(bf16[key]).all() for key in moved)
+    # a few Adam steps of lr 1e-3 from one init: the weights stay near each other
+    weight = "dres0.0.0.weight"
+    assert (fp32[weight] - bf16[weight]).abs().max() < 0.05
+
+
+def test_an_unknown_precision_is_refused_by_the_recipe():
+    with pytest.raises(ValueError, match="precision 'half' is unknown"):
+        replace(TINY_TRAIN, precision="half")

@@ -42,6 +42,7 @@ from pipeline.masks.label_spaces import (
 from pipeline.masks.mask_cache_writer import write_mask_cache
 from pipeline.masks.quality import mask_quality
 from pipeline.masks.store import MaskStore, cache_attrs
+from pipeline.runtime import PrecisionError
 
 TINY = {"height": 64, "width": 160}
 
@@ -186,3 +187,32 @@ def test_drop_small_instances_keeps_instances_of_at_least_min_area():
     assert kept.labels.tolist() == [1, 3]
     assert kept.boxes.tolist() == [[0, 1, 2, 3], [8, 9, 10, 11]]
     assert kept.masks.sum(axis=(1, 2)).tolist() == [20, 36]
+
+
+def test_detector_trains_and_masks_under_bf16_autocast(synthetic_root, tmp_path):
+    """runtime.precision bf16 reaches the detector: training and the cache, which records it."""
+    train_ids = ["000000_10", "000001_10"]
+    config = DetectorTrainConfig(steps=2, batch_size=2, warmup_steps=1, seed=5)
+    checkpoint = tmp_path / "detector.pt"
+    fp32 = train_detector(synthetic_root, train_ids, config, progress=False)
+    bf16 = train_detector(synthetic_root, train_ids, config, out_path=checkpoint,
+                          progress=False, precision="bf16")
+    assert weights_fingerprint(bf16) != weights_fingerprint(fp32)  # the precision acted
+    assert all(torch.isfinite(p).all() for p in bf16.parameters())
+
+    detector = load_detector(checkpoint, box_score_thresh=0.0, box_detections_per_img=10)
+    reader = make_reader("kitti2015", synthetic_root, ids=["000003_10"])
+    attrs = cache_attrs("resnet18_fpn_light", weights_fingerprint(checkpoint), 0.0, 0.5,
+                        VEHICLE_CLASSES, "vehicles")
+    out = write_mask_cache(detector, reader, tmp_path / "masks.h5", attrs, score_threshold=0.0,
+                           foreground_labels=foreground_labels(VEHICLE_CLASSES, "vehicles"),
+                           progress=False, precision="bf16")
+    with MaskStore(out) as store:
+        assert store.attrs["precision"] == "bf16"
+        assert store.instances("000003_10")["scores"].dtype == np.float32
+
+
+def test_fp16_on_the_cpu_is_refused_naming_the_fix(synthetic_root, tmp_path):
+    config = DetectorTrainConfig(steps=1, batch_size=1, warmup_steps=1)
+    with pytest.raises(PrecisionError, match="CUDA only.*use 'bf16' or 'fp32'"):
+        train_detector(synthetic_root, ["000000_10"], config, progress=False, precision="fp16")

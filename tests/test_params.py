@@ -80,7 +80,7 @@ def test_every_section_refuses_an_unknown_key_listing_the_known_ones(path, key):
 
 @pytest.mark.parametrize("section, key, setter", [
     ("finetune", "device", "runtime.device"),
-    ("pretrain", "amp", "runtime.amp"),
+    ("pretrain", "precision", "runtime.precision"),
     ("loss", "maxdisp", "model.maxdisp"),
 ])
 def test_a_key_another_section_sets_is_refused_not_overwritten(section, key, setter):
@@ -88,6 +88,26 @@ def test_a_key_another_section_sets_is_refused_not_overwritten(section, key, set
     values[section][key] = "cpu" if key == "device" else 64
     with pytest.raises(ConfigError, match=rf"'{key}' is set by {setter}"):
         build_all(values)
+
+
+@pytest.mark.parametrize("runtime, message", [
+    ({"device": "auto", "amp": True}, r"runtime.amp was replaced by runtime.precision: fp16"),
+    ({"device": "auto", "precision": "fp8"}, r"precision 'fp8' is unknown; use one of"),
+    ({"device": "tpu", "precision": "fp32"}, r"device 'tpu' is unknown"),
+])
+def test_bad_runtime_settings_name_the_fix(runtime, message):
+    values = copy.deepcopy(COMMITTED)
+    values["runtime"] = runtime
+    with pytest.raises(ConfigError, match=message):
+        build_all(values)
+
+
+def test_the_runtime_precision_reaches_both_training_phases():
+    values = copy.deepcopy(COMMITTED)
+    values["runtime"]["precision"] = "bf16"
+    for phase in train_stage.PHASES:
+        _, _, recipe = train_stage.phase_configs(values, phase)
+        assert recipe.precision == "bf16"
 
 
 def test_an_unknown_section_and_a_missing_one_are_refused(tmp_path):

@@ -28,6 +28,7 @@ from pipeline.models import (
     predict_full_image,
 )
 from pipeline.models.cost_volume import build_concat_cost_volume_loop
+from pipeline.models.upsampling import linear_interpolation_matrix, upsample_trilinear
 from pipeline.models.feature_extraction import ClampedAvgPool2d, FeatureExtraction
 
 SMALL = {"maxdisp": 48, "width": 8, "num_hourglasses": 1}
@@ -236,6 +237,51 @@ def test_forward_and_backward_under_cpu_autocast():
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
 
 
+@pytest.mark.parametrize("align_corners", [False, True])
+@pytest.mark.parametrize("size_in, size_out", [((3, 4, 8), (12, 16, 32)), ((5, 2, 7), (9, 4, 7))])
+def test_separable_upsampling_equals_trilinear_in_values_and_gradients(align_corners, size_in,
+                                                                        size_out):
+    volume = torch.randn(2, 1, *size_in, dtype=torch.float64, requires_grad=True)
+    reference = F.interpolate(volume, size=size_out, mode="trilinear",
+                              align_corners=align_corners)
+    ours = upsample_trilinear(volume, size_out, align_corners)
+    assert ours.dtype == torch.float32  # the soft-argmax after it wants float32
+    torch.testing.assert_close(ours.double(), reference, rtol=0, atol=1e-5)
+    weights = torch.randn_like(reference)
+    grad_reference, = torch.autograd.grad((reference * weights).sum(), volume)
+    grad_ours, = torch.autograd.grad((ours.double() * weights).sum(), volume)
+    torch.testing.assert_close(grad_ours, grad_reference, rtol=0, atol=1e-4)
+
+
+def test_interpolation_matrix_rows_are_linear_weights_summing_to_one():
+    matrix = linear_interpolation_matrix(4, 8, align_corners=True)
+    assert matrix.shape == (8, 4)
+    torch.testing.assert_close(matrix.sum(dim=1), torch.ones(8))
+    assert (matrix > 0).sum(dim=1).max() <= 2  # each output mixes at most two inputs
+    torch.testing.assert_close(matrix[0], torch.tensor([1.0, 0, 0, 0]))
+    torch.testing.assert_close(matrix[-1], torch.tensor([0, 0, 0, 1.0]))
+
+
+def test_upsampling_stays_float32_under_autocast():
+    volume = torch.randn(1, 1, 3, 4, 8)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = upsample_trilinear(volume.bfloat16(), (12, 16, 32), False)
+    assert out.dtype == torch.float32
+    reference = F.interpolate(volume.bfloat16().float(), size=(12, 16, 32), mode="trilinear")
+    torch.testing.assert_close(out, reference, rtol=0, atol=1e-5)
+
+
+def test_channels_last_volumes_give_the_values_of_contiguous_ones():
+    """The CPU forward makes the cost volume channels-last for speed: no value may change."""
+    model = small_model().eval()
+    volume = torch.randn(2, 2 * SMALL["width"], 12, 16, 32)
+    with torch.no_grad():
+        contiguous = model.classif1(model.dres0(volume))
+        channels_last = model.classif1(model.dres0(
+            volume.contiguous(memory_format=torch.channels_last_3d)))
+    torch.testing.assert_close(channels_last, contiguous, rtol=1e-4, atol=1e-4)
+
+
 # --- checkpoints ---------------------------------------------------------------------------
 
 def assert_same_state(model_a: nn.Module, model_b: nn.Module):
@@ -409,3 +455,27 @@ def test_small_psmnet_overfits_one_generated_stereo_pair():
         losses.append(loss.item())
 
     assert losses[-1] < losses[0] / 5, losses
+
+
+def test_prediction_under_bf16_autocast_is_float32_and_near_fp32():
+    model = small_model().eval()
+    left, right = random_images()
+    fp32 = predict_full_image(model, left, right)
+    bf16 = predict_full_image(model, left, right, precision="bf16")
+    assert bf16.dtype == torch.float32 and bf16.shape == fp32.shape
+    assert not torch.equal(bf16, fp32)  # the precision acted
+    assert (bf16 - fp32).abs().mean() < 2.0  # px; random weights amplify rounding
+
+
+def test_precision_settings_are_checked_against_the_device():
+    from pipeline.runtime import PrecisionError, autocast, needs_grad_scaler
+
+    with pytest.raises(PrecisionError, match="unknown"):
+        autocast("int8", torch.device("cpu"))
+    with pytest.raises(PrecisionError, match="CUDA only"):
+        autocast("fp16", torch.device("cpu"))
+    with autocast("bf16", torch.device("cpu")):
+        assert torch.matmul(torch.ones(2, 2), torch.ones(2, 2)).dtype == torch.bfloat16
+    with autocast("fp32", torch.device("cpu")):
+        assert torch.matmul(torch.ones(2, 2), torch.ones(2, 2)).dtype == torch.float32
+    assert needs_grad_scaler("fp16") and not needs_grad_scaler("bf16")

@@ -3,7 +3,7 @@
     lrstereo masks --images DIR --out masks.h5 --weights coco|DETECTOR_FILE
                    [--arch resnet50_fpn] [--classes car,truck,van,bus,bicycle,motorcycle]
                    [--score-threshold 0.5] [--mask-threshold 0.5] [--batch-size 1]
-                   [--device auto] [--quiet]
+                   [--device auto] [--precision fp32] [--quiet]
 
 Every .png, .jpg and .jpeg directly in DIR is one image, its id the file name without the
 extension. The cache is the masks stage's, written by the same code (pipeline.masks.mask_cache_writer):
@@ -51,7 +51,7 @@ from pipeline.masks.label_spaces import (
 from pipeline.masks.mask_cache_writer import write_mask_cache
 from pipeline.masks.store import MaskStore, cache_attrs
 from pipeline.models.weights import read_checkpoint_file
-from pipeline.runtime import DEVICE_CHOICES, resolve_device
+from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES, resolve_device
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 DEFAULT_ARCH = "resnet50_fpn"  # the paper's off-the-shelf detector
@@ -86,6 +86,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="images per detector call (default 1)")
     parser.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                         help="auto: the GPU when there is one (default)")
+    parser.add_argument("--precision", choices=PRECISION_CHOICES, default="fp32",
+                        help="fp32 (default), or bf16 / fp16 autocast (fp16: CUDA only)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -202,7 +204,8 @@ def run(args: argparse.Namespace) -> int:
     out = write_mask_cache(
         detector, image_paths, args.out, attrs, batch_size=args.batch_size, device=device,
         score_threshold=args.score_threshold, mask_threshold=args.mask_threshold,
-        foreground_labels=foreground_labels(classes, label_space), progress=not args.quiet)
+        foreground_labels=foreground_labels(classes, label_space), progress=not args.quiet,
+        precision=args.precision)
 
     with MaskStore(out) as store:
         instances = sum(len(store.instances(image_id)["labels"]) for image_id in store.ids)

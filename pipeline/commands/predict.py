@@ -4,6 +4,7 @@ One pair, as before:
 
     lrstereo predict --checkpoint models/finetune/model.pt --left L.png --right R.png --out DIR
                      [--focal F --baseline B [--cx CX --cy CY] [--max-depth 80]] [--device auto]
+                     [--precision fp32]
 
 writes DIR/disparity.png (KITTI uint16, disparity * 256) and DIR/disparity_color.png; with
 --focal (px) and --baseline (m) also DIR/depth.npy (float32 metres), DIR/depth.png (uint16,
@@ -49,7 +50,7 @@ from pipeline.engine.prediction_outputs import (
 )
 from pipeline.engine.stereo_prediction import BatchResult, predict_files, predict_pairs
 from pipeline.errors import UserError
-from pipeline.runtime import DEVICE_CHOICES
+from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES
 
 PROG = "lrstereo predict"
 
@@ -95,6 +96,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"(default {DEFAULT_POINT_CLOUD_MAX_DEPTH:g})")
     parser.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                         help="auto: the GPU when there is one (default)")
+    parser.add_argument("--precision", choices=PRECISION_CHOICES, default="fp32",
+                        help="fp32 (default), or bf16 / fp16 autocast (fp16: CUDA only)")
 
 
 def _usage_error(message: str) -> int:
@@ -142,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
         if args.left is not None and args.format is None and is_single_pair(args.left, args.right):
             paths = predict_files(args.checkpoint, args.left[0], args.right[0], args.out,
                                   focal=args.focal, baseline=args.baseline, cx=args.cx,
-                                  cy=args.cy, device=args.device, max_depth=args.max_depth)
+                                  cy=args.cy, device=args.device, max_depth=args.max_depth,
+                                  precision=args.precision)
             for name, path in paths.items():
                 print(f"wrote {name}: {path}")
             return 0
@@ -159,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
                                formats=args.format or DEFAULT_OUTPUT_FORMATS,
                                calibration=calibration, device=args.device,
                                max_depth=args.max_depth, method_name=args.method_name,
-                               overwrite=args.overwrite)
+                               overwrite=args.overwrite, precision=args.precision)
     except (UserError, ValueError, RuntimeError) as error:  # RuntimeError: --device cuda, no GPU
         print(f"{PROG}: error: {error}", file=sys.stderr)
         return 1

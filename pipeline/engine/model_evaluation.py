@@ -39,14 +39,14 @@ def write_visualisations(images_dir, image_id: str, prediction: np.ndarray, samp
 
 def evaluate_model(model: torch.nn.Module, reader, out_dir, depth_edges=DEFAULT_DEPTH_EDGES,
                    device: torch.device | str = "cpu", num_visualisations: int = 3,
-                   progress: bool = True, masks=None) -> dict:
+                   progress: bool = True, masks=None, precision: str = "fp32") -> dict:
     """Predict every image of `reader` with `model`, write the PNGs, return the metrics dict.
 
     The metrics dict is that of pipeline.metrics.MetricsAccumulator.result() (the one of
     `lrstereo evaluate`): "d1", "epe", "bad1", "bad2" per group (all/fg/bg), "depth_epe",
     "depth_epe_fg", "depth_epe_bg" (and median/rel/bias/pixels) per depth bin, "pixels",
     "images". `masks` (a MaskStore) splits fg/bg where a sample has no foreground of its own
-    (see evaluate_prediction_folder).
+    (see evaluate_prediction_folder). precision: the forward pass's (pipeline.runtime).
     """
     device = torch.device(device)
     out_dir = Path(out_dir)
@@ -58,7 +58,7 @@ def evaluate_model(model: torch.nn.Module, reader, out_dir, depth_edges=DEFAULT_
     model = model.to(device)
     for index in tqdm(range(len(reader)), desc="predict", unit="image", disable=not progress):
         sample = reader[index]
-        prediction = predict_disparity(model, sample.left, sample.right, device)
+        prediction = predict_disparity(model, sample.left, sample.right, device, precision)
         write_disparity_png(predictions_dir / f"{sample.image_id}.png", prediction)
         if index < num_visualisations:
             write_visualisations(images_dir, sample.image_id, prediction, sample)

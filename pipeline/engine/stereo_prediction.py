@@ -74,7 +74,7 @@ from pipeline.engine.training_checkpoint import read_model_config
 from pipeline.engine.training_config import ModelConfig, build_model
 from pipeline.models import CheckpointError, load_psmnet_checkpoint
 from pipeline.models.inference import predict_disparity
-from pipeline.runtime import resolve_device
+from pipeline.runtime import check_precision, resolve_device
 
 
 def load_model(checkpoint, device: torch.device | str = "cpu") -> tuple[torch.nn.Module, ModelConfig]:
@@ -101,8 +101,8 @@ def load_model(checkpoint, device: torch.device | str = "cpu") -> tuple[torch.nn
 
 def predict_files(checkpoint, left_path, right_path, out_dir, focal: float | None = None,
                   baseline: float | None = None, cx: float | None = None, cy: float | None = None,
-                  device: str = "auto",
-                  max_depth: float = DEFAULT_POINT_CLOUD_MAX_DEPTH) -> dict[str, Path]:
+                  device: str = "auto", max_depth: float = DEFAULT_POINT_CLOUD_MAX_DEPTH,
+                  precision: str = "fp32") -> dict[str, Path]:
     """Load model.pt, predict the pair of image files, write the outputs; returns {name: path}.
 
     Every argument is checked before inference (the calibration and output folder even before
@@ -112,9 +112,10 @@ def predict_files(checkpoint, left_path, right_path, out_dir, focal: float | Non
     check_depth_arguments(focal, baseline, cx, cy, max_depth)
     check_output_folder(out_dir, with_depth=focal is not None)
     torch_device = resolve_device(device)
+    check_precision(precision, torch_device)
     left_rgb, right_rgb = read_pair(left_path, right_path)
     model, _ = load_model(checkpoint, torch_device)
-    disparity = predict_disparity(model, left_rgb, right_rgb, torch_device)
+    disparity = predict_disparity(model, left_rgb, right_rgb, torch_device, precision)
     return write_prediction(out_dir, left_rgb, disparity, focal, baseline, cx, cy, max_depth)
 
 
@@ -184,7 +185,7 @@ def predict_pairs(checkpoint, pairs: Sequence[StereoPairFiles], out_dir,
                   calibration: PairCalibration | None = None, device: str = "auto",
                   max_depth: float = DEFAULT_POINT_CLOUD_MAX_DEPTH,
                   method_name: str = DEFAULT_METHOD_NAME, overwrite: bool = False,
-                  progress: bool = True) -> BatchResult:
+                  progress: bool = True, precision: str = "fp32") -> BatchResult:
     """Predict each pair one at a time and write its outputs in `formats` (all or none per
     pair); a pair whose outputs all exist is skipped unless `overwrite`.
 
@@ -217,13 +218,15 @@ def predict_pairs(checkpoint, pairs: Sequence[StereoPairFiles], out_dir,
         return result
 
     torch_device = resolve_device(device)
+    check_precision(precision, torch_device)
     model, _ = load_model(checkpoint, torch_device)
     for pair, known, paths in tqdm(todo, desc="predict", unit="pair", disable=not progress):
         started = time.perf_counter()
         left_rgb, right_rgb = read_pair(pair.left, pair.right)
         model_started = time.perf_counter()
         # one pair at a time through the padded full-image path: any size, sizes may differ
-        disparity = predict_disparity(model, left_rgb, right_rgb, torch_device)  # waits for it
+        disparity = predict_disparity(model, left_rgb, right_rgb, torch_device,
+                                      precision)  # waits for it
         model_seconds = time.perf_counter() - model_started
         for path in paths.values():
             path.parent.mkdir(parents=True, exist_ok=True)

@@ -58,8 +58,11 @@ from pipeline.errors import UserError
 from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig, stereo_loss
 from pipeline.models import load_psmnet_checkpoint
 from pipeline.runtime import (
+    autocast,
     barrier,
+    check_precision,
     init_distributed,
+    needs_grad_scaler,
     resolve_device,
     teardown,
     use_deterministic_algorithms,
@@ -136,10 +139,6 @@ def epoch_seed(seed: int, epoch: int) -> int:
     return int(np.random.SeedSequence([seed, epoch]).generate_state(1)[0])
 
 
-def uses_amp(train_config: TrainConfig, device: torch.device) -> bool:
-    return train_config.amp and device.type == "cuda"  # the CPU always runs in float32
-
-
 def _to_device(batch: dict, device: torch.device) -> dict:
     non_blocking = device.type == "cuda"
     return {key: value.to(device, non_blocking=non_blocking) if torch.is_tensor(value) else value
@@ -205,6 +204,7 @@ def train(model_config: ModelConfig, train_config: TrainConfig, loss_config: Los
     of other settings and TrainingDivergedError for a NaN/inf loss.
     """
     device = resolve_device(train_config.device)  # under torchrun: this process's GPU
+    check_precision(train_config.precision, device)  # before any process group is joined
     context = init_distributed(device)
     try:
         return _train(model_config, train_config, loss_config, dataset, Path(work_dir),
@@ -295,7 +295,8 @@ def restore_training_state(model_config: ModelConfig, train_config: TrainConfig,
     scheduler = torch.optim.lr_scheduler.MultiStepLR(
         optimizer, milestones=list(train_config.milestones), gamma=train_config.gamma
     )
-    scaler = torch.amp.GradScaler(device.type, enabled=uses_amp(train_config, device))
+    scaler = torch.amp.GradScaler(device.type,
+                                  enabled=needs_grad_scaler(train_config.precision))
     state = TrainingState(model, optimizer, scheduler, scaler)
     if checkpoint is not None:
         optimizer.load_state_dict(checkpoint["optimizer"])
@@ -324,7 +325,6 @@ def train_one_epoch(state: TrainingState, loader, epoch: int, loss_config: LossC
     """One epoch's optimizer steps (at most train_config.steps_per_epoch); return its mean loss
     parts. Raises TrainingDivergedError, before the step, at a non-finite loss."""
     steps_per_epoch = _steps_per_epoch(loader, train_config)
-    use_amp = uses_amp(train_config, device)
     state.model.train()
     lr = state.optimizer.param_groups[0]["lr"]
     sums = {}
@@ -332,7 +332,7 @@ def train_one_epoch(state: TrainingState, loader, epoch: int, loss_config: LossC
         if step_in_epoch >= steps_per_epoch:
             break
         batch = _to_device(batch, device)
-        with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
+        with autocast(train_config.precision, device):
             outputs = state.model(batch["left"], batch["right"])
             total, parts = stereo_loss(outputs, batch, loss_config)
         parts = _mean_parts(parts, context, device)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 
 from pipeline.models.psmnet import STACKHOURGLASS_SIZE_MULTIPLE
-from pipeline.runtime import DEVICE_CHOICES
+from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,8 @@ class TrainConfig:
     crop: (h, w) of the random training crop; the caller builds the dataset with it, the
     trainer records it in the checkpoint fingerprint. steps_per_epoch: an optional cap of
     optimizer steps per epoch (None: the whole dataset). workers: DataLoader processes.
-    device: "auto" (CUDA when available), "cpu" or "cuda". amp: mixed precision, on CUDA only.
+    device: "auto" (CUDA when available), "cpu" or "cuda". precision: "fp32", "bf16" or "fp16"
+    (autocast; fp16 on CUDA only, with a GradScaler; pipeline.runtime).
     log_every: logging (the caller's logger and the progress bar) every this many steps.
     """
 
@@ -60,7 +61,7 @@ class TrainConfig:
     seed: int = 0
     workers: int = 0
     device: str = "auto"
-    amp: bool = False
+    precision: str = "fp32"
     steps_per_epoch: int | None = None
     log_every: int = 10
 
@@ -83,6 +84,9 @@ class TrainConfig:
                              f"{STACKHOURGLASS_SIZE_MULTIPLE} (the network's coarsest stride), got {list(self.crop)}")
         if self.device not in DEVICE_CHOICES:
             raise ValueError(f"device '{self.device}' is unknown; use one of {DEVICE_CHOICES}")
+        if self.precision not in PRECISION_CHOICES:
+            raise ValueError(f"precision '{self.precision}' is unknown; use one of "
+                             f"{PRECISION_CHOICES}")
         if self.steps_per_epoch is not None and self.steps_per_epoch < 1:
             raise ValueError(f"steps_per_epoch must be >= 1 or null, got {self.steps_per_epoch}")
         if self.log_every < 1:

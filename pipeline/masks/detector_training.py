@@ -19,7 +19,7 @@ from pipeline.masks.annotations import DetectionExample, boxes_from_masks, load_
 from pipeline.masks.detector import LIGHT_ANCHOR_SIZES, build_detector, save_detector
 from pipeline.masks.label_spaces import VEHICLE_NUM_CLASSES
 from pipeline.masks.mask_cache_writer import image_to_tensor
-from pipeline.runtime import use_deterministic_algorithms
+from pipeline.runtime import autocast, check_precision, needs_grad_scaler, use_deterministic_algorithms
 
 
 @dataclass
@@ -115,8 +115,10 @@ def train_detector(
     device="cpu",
     out_path=None,
     progress: bool = True,
+    precision: str = "fp32",
 ):
-    """Train a detector on the images `ids` under the synthetic benchmark `root`.
+    """Train a detector on the images `ids` under the synthetic benchmark `root`, the forward
+    pass at `precision` (pipeline.runtime: fp32, or bf16 / fp16 autocast).
 
     Returns the model (eval mode). With `out_path`, also saves it with `save_detector`, so
     `load_detector(out_path)` rebuilds it.
@@ -128,6 +130,7 @@ def train_detector(
     if config.optimizer not in ("sgd", "adam"):
         raise ValueError(f"optimizer must be 'sgd' or 'adam', got {config.optimizer!r}")
     device = torch.device(device)
+    check_precision(precision, device)
     torch.manual_seed(config.seed)
     use_deterministic_algorithms()
     rng = random.Random(config.seed)
@@ -151,6 +154,7 @@ def train_detector(
         optimizer, lambda step: _learning_rate_factor(step, config)
     )
 
+    scaler = torch.amp.GradScaler(device.type, enabled=needs_grad_scaler(precision))
     batch_size = min(config.batch_size, len(examples))
     batches = _batches(len(examples), batch_size, rng)
     bar = tqdm(range(config.steps), desc="detector training", unit="step", disable=not progress)
@@ -160,21 +164,25 @@ def train_detector(
             batch = [flip_horizontally(item) if rng.random() < 0.5 else item for item in batch]
         images = [image_to_tensor(item.image, device) for item in batch]
         targets = [to_target(item, device) for item in batch]
-        losses = model(images, targets)
-        loss = sum(losses.values())
+        with autocast(precision, device):
+            losses = model(images, targets)
+        loss = sum(value.float() for value in losses.values())
         if not torch.isfinite(loss):
             raise FloatingPointError(
                 f"detector loss became {loss.item()} ({ {k: v.item() for k, v in losses.items()} }): "
                 f"lower the learning rate (now {config.lr}) or lengthen the warm-up"
             )
         optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        scaler.scale(loss).backward()
+        scaler.unscale_(optimizer)  # clip the true gradients, not the scaled ones
         torch.nn.utils.clip_grad_norm_(parameters, config.grad_clip_norm)
-        optimizer.step()
+        scaler.step(optimizer)
+        scaler.update()
         scheduler.step()
         bar.set_postfix(loss=f"{loss.item():.3f}", mask=f"{losses['loss_mask'].item():.3f}")
 
     model.eval()
     if out_path is not None:
-        save_detector(out_path, model, options, metadata={"train_config": asdict(config), "ids": ids})
+        save_detector(out_path, model, options, metadata={"train_config": asdict(config), "ids": ids,
+                                                          "precision": precision})
     return model

@@ -52,7 +52,7 @@ from pipeline.masks.store import (
     write_entry,
     write_mask_store,
 )
-from pipeline.runtime import barrier, init_distributed, teardown
+from pipeline.runtime import autocast, barrier, check_precision, init_distributed, teardown
 
 ENTRY_DATASETS = {"mask", "boxes", "scores", "labels"}
 
@@ -72,26 +72,28 @@ def predict_masks(
     score_threshold: float,
     mask_threshold: float,
     foreground_labels,
+    precision: str = "fp32",
 ) -> list[MaskEntry]:
     """Detect in a batch of RGB images; keep vehicle instances scoring >= score_threshold.
 
     The union mask holds the pixels whose mask probability is >= mask_threshold in any kept
-    instance.
+    instance. precision: the forward pass's (pipeline.runtime).
     """
     detector.eval()
-    outputs = detector([image_to_tensor(image, device) for image in images])
+    with autocast(precision, torch.device(device)):
+        outputs = detector([image_to_tensor(image, device) for image in images])
     wanted = torch.tensor(sorted(foreground_labels), dtype=torch.int64)
     entries = []
     for image, output in zip(images, outputs):
         labels = output["labels"].cpu()
-        scores = output["scores"].cpu()
+        scores = output["scores"].float().cpu()  # float32 also after bf16/fp16 autocast
         keep = (scores >= score_threshold) & torch.isin(labels, wanted)
         masks = output["masks"][keep.to(output["masks"].device), 0] >= mask_threshold
         union = masks.any(dim=0).cpu().numpy() if len(masks) else np.zeros(image.shape[:2], bool)
         entries.append(
             MaskEntry(
                 mask=union,
-                boxes=output["boxes"].cpu()[keep].numpy(),
+                boxes=output["boxes"].float().cpu()[keep].numpy(),
                 scores=scores[keep].numpy(),
                 labels=labels[keep].numpy(),
             )
@@ -198,6 +200,7 @@ def write_mask_cache(
     foreground_labels=(),
     progress: bool = True,
     max_images: int | None = None,
+    precision: str = "fp32",
 ) -> Path | None:
     """Detect vehicles in `images` and write the mask cache `out_path`.
 
@@ -207,12 +210,14 @@ def write_mask_cache(
     `attrs` records the detector (see `store.cache_attrs`); the thresholds and foreground
     labels are added. `max_images` stops this run after that many new images (an interruption,
     for tests and time-boxed runs): the partial file stays and None is returned. Returns the
-    final path once the cache is complete.
+    final path once the cache is complete. precision: the detector's forward pass's
+    (pipeline.runtime), recorded in the attributes like the thresholds.
     """
     image_paths = _image_paths(images)
     ids = list(image_paths)
     out_path = Path(out_path)
     device = torch.device(device)
+    check_precision(precision, device)
     if detector.roi_heads.score_thresh > score_threshold:
         raise ValueError(
             f"the detector drops boxes below {detector.roi_heads.score_thresh} itself, above the "
@@ -224,6 +229,7 @@ def write_mask_cache(
             "score_threshold": float(score_threshold),
             "mask_threshold": float(mask_threshold),
             "foreground_labels": sorted(int(label) for label in foreground_labels),
+            "precision": precision,
         }
     )
     for key in ("score_threshold", "mask_threshold"):
@@ -247,7 +253,8 @@ def write_mask_cache(
     for start in range(0, len(todo), batch_size):
         batch_ids = todo[start:start + batch_size]
         images = [read_image(image_paths[image_id]) for image_id in batch_ids]
-        entries = predict_masks(detector, images, device, score_threshold, mask_threshold, foreground_labels)
+        entries = predict_masks(detector, images, device, score_threshold, mask_threshold,
+                                foreground_labels, precision)
         append_to_partial(my_partial, batch_ids, entries)
         bar.update(len(batch_ids))
     bar.close()

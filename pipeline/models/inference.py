@@ -18,6 +18,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pipeline.runtime import autocast
+
 # ImageNet statistics of RGB images scaled to [0, 1]: PSMNet's input normalisation.
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -44,10 +46,11 @@ def pad_to_multiple(images: torch.Tensor, multiple: int) -> tuple[torch.Tensor, 
 
 
 def predict_full_image(model: nn.Module, left: torch.Tensor, right: torch.Tensor,
-                       multiple: int = 16) -> torch.Tensor:
+                       multiple: int = 16, precision: str = "fp32") -> torch.Tensor:
     """Disparity (B, H, W) of normalised images (B, 3, H, W) of any size.
 
-    Runs the model in eval mode under torch.no_grad on the inputs' device, and puts the model
+    Runs the model in eval mode under torch.no_grad on the inputs' device, at `precision`
+    (pipeline.runtime: fp32, or bf16 / fp16 autocast), and puts the model
     back into the mode it was in. no_grad rather than inference_mode: the result is an ordinary
     tensor that callers may modify in place (masking invalid pixels, say).
     """
@@ -63,7 +66,7 @@ def predict_full_image(model: nn.Module, left: torch.Tensor, right: torch.Tensor
     was_training = model.training
     model.eval()
     try:
-        with torch.no_grad():
+        with torch.no_grad(), autocast(precision, left.device):
             disparity = model(left_padded, right_padded)
     finally:
         model.train(was_training)
@@ -71,9 +74,9 @@ def predict_full_image(model: nn.Module, left: torch.Tensor, right: torch.Tensor
 
 
 def predict_disparity(model: nn.Module, left_rgb: np.ndarray, right_rgb: np.ndarray,
-                      device: torch.device) -> np.ndarray:
+                      device: torch.device, precision: str = "fp32") -> np.ndarray:
     """Disparity (px) of one H x W x 3 uint8 RGB pair as H x W float32 numpy, any image size."""
     left = normalize_image(left_rgb).unsqueeze(0).to(device)
     right = normalize_image(right_rgb).unsqueeze(0).to(device)
-    disparity = predict_full_image(model, left, right)
+    disparity = predict_full_image(model, left, right, precision=precision)
     return disparity[0].float().cpu().numpy()

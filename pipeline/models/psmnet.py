@@ -27,6 +27,7 @@ from torch import nn
 from pipeline.models.cost_volume import build_concat_cost_volume
 from pipeline.models.feature_extraction import FeatureExtraction
 from pipeline.models.hourglass import Hourglass, convbn_3d
+from pipeline.models.upsampling import upsample_trilinear
 
 VARIANTS = ("stackhourglass", "basic")
 MAX_HOURGLASSES = 3
@@ -161,10 +162,10 @@ class PSMNet(nn.Module):
 
     def _cost_to_disparity(self, cost: torch.Tensor, height: int, width: int) -> torch.Tensor:
         """Cost (B, 1, D/4, H/4, W/4) -> trilinear to (maxdisp, H, W) -> soft-argmax (B, H, W)."""
-        cost = F.interpolate(cost, size=(self.maxdisp, height, width), mode="trilinear",
-                             align_corners=self.align_corners)
-        # Softmax in float32: under autocast a half-precision cost loses sub-pixel precision.
-        logits = cost.squeeze(1).float()
+        # Upsampled and soft-maxed in float32: under autocast a half-precision cost loses
+        # sub-pixel precision.
+        cost = upsample_trilinear(cost, (self.maxdisp, height, width), self.align_corners)
+        logits = cost.squeeze(1)
         if self.negate_cost:
             logits = -logits
         return disparity_regression(F.softmax(logits, dim=1))
@@ -176,6 +177,11 @@ class PSMNet(nn.Module):
         right_features = self.feature_extraction(right)
         cost = build_concat_cost_volume(left_features, right_features,
                                         self.maxdisp // FEATURE_STRIDE)
+        if cost.device.type == "cpu":
+            # oneDNN's 3D convolutions run faster on channels-last volumes on the CPU (about
+            # 1.3x per paper training step, bench/bench_training_step.py); the layout changes
+            # no value. CUDA keeps the default layout (not measured there).
+            cost = cost.contiguous(memory_format=torch.channels_last_3d)
 
         cost0 = self.dres0(cost)
         cost0 = self.dres1(cost0) + cost0

@@ -12,6 +12,7 @@ stages:
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
+      - pipeline/machine.py
       - pipeline/runtime.py
       - pipeline/datasets
     params:
@@ -32,6 +33,7 @@ stages:
       - pipeline/fingerprint.py
       - pipeline/geometry.py
       - pipeline/io.py
+      - pipeline/machine.py
       - pipeline/runtime.py
       - pipeline/datasets
       - pipeline/masks
@@ -61,6 +63,7 @@ stages:
         - pipeline/fingerprint.py
         - pipeline/geometry.py
         - pipeline/io.py
+        - pipeline/machine.py
         - pipeline/runtime.py
         - pipeline/datasets
         - pipeline/masks
@@ -89,6 +92,7 @@ stages:
       - pipeline/errors.py
       - pipeline/geometry.py
       - pipeline/io.py
+      - pipeline/machine.py
       - pipeline/runtime.py
       - pipeline/pixel_statistics.py
       - pipeline/datasets
@@ -113,6 +117,7 @@ stages:
       - pipeline/geometry.py
       - pipeline/io.py
       - pipeline/losses.py
+      - pipeline/machine.py
       - pipeline/runtime.py
       - pipeline/datasets
       - pipeline/engine
@@ -154,6 +159,7 @@ stages:
       - pipeline/geometry.py
       - pipeline/io.py
       - pipeline/losses.py
+      - pipeline/machine.py
       - pipeline/runtime.py
       - pipeline/datasets
       - pipeline/engine
@@ -196,6 +202,7 @@ stages:
       - pipeline/geometry.py
       - pipeline/io.py
       - pipeline/metrics.py
+      - pipeline/machine.py
       - pipeline/runtime.py
       - pipeline/viz.py
       - pipeline/datasets

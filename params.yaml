@@ -101,6 +101,7 @@ eval:
 
 runtime:
   device: auto                 # auto | cpu | cuda
-  # fp32 | bf16 | fp16: autocast's mixed precision for training, evaluation, prediction and
-  # the detector (fp16: CUDA only, with loss scaling; bf16: CPUs with avx512_bf16/AMX, recent GPUs)
-  precision: fp32
+  # auto | fp32 | bf16 | fp16: autocast's mixed precision for training, evaluation, prediction
+  # and the detector. auto: fp16 on CUDA, bf16 on a CPU with bf16 in hardware (avx512_bf16 or
+  # AMX), fp32 on other CPUs; the training metrics record which (docs/PRECISION.md: why)
+  precision: auto

@@ -39,6 +39,7 @@ bench/device_check.py.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import shlex
@@ -70,6 +71,8 @@ ORIGINAL_COMMIT = "87ac9093afbf6545c093bd9d26c5ffd66e49a7b8"  # its README names
 OUTPUT_WEIGHTS = (0.5, 0.7, 1.0)  # PSMNet's main.py: pred1, pred2, pred3
 LEARNING_RATE, ADAM_BETAS = 1e-3, (0.9, 0.999)  # PSMNet's main.py
 MODELS = ("original", "ours")
+# ours again under bf16 autocast (runtime.precision bf16), from the same weights and inputs
+OURS_BF16 = "ours_bf16"
 
 
 @dataclass(frozen=True)
@@ -162,13 +165,18 @@ def psmnet_loss(outputs, truth: torch.Tensor, maxdisp: int) -> torch.Tensor:
                for weight, output in zip(OUTPUT_WEIGHTS, outputs))
 
 
-def make_step(model, maxdisp: int):
-    """One training step on `inputs` with the model's own Adam: returns (loss, final map)."""
+def make_step(model, maxdisp: int, precision: str = "fp32"):
+    """One training step on `inputs` with the model's own Adam: returns (loss, final map).
+    precision: the forward pass's, as the trainer's runtime.precision (fp32 or bf16)."""
+    from pipeline.runtime import autocast
+
     optimizer = torch.optim.Adam(model.parameters(), lr=LEARNING_RATE, betas=ADAM_BETAS)
+    device = next(model.parameters()).device
 
     def step(inputs: dict):
         optimizer.zero_grad(set_to_none=True)
-        outputs = model(inputs["left"], inputs["right"])
+        with autocast(precision, device):
+            outputs = model(inputs["left"], inputs["right"])
         # both return (B, H, W) maps; squeeze a channel dim if one ever appears
         outputs = tuple(output.reshape(inputs["disparity"].shape) for output in outputs)
         loss = psmnet_loss(outputs, inputs["disparity"], maxdisp)
@@ -190,37 +198,48 @@ def timed(function, device: torch.device):
 
 
 def measure_case(case: VsCase, repeats: int, device: torch.device, code_dir: Path,
-                 flops: bool = False, log=print) -> dict:
-    """Both networks in this process, identical weights and inputs, steps alternating."""
+                 flops: bool = False, log=print, bf16: bool = False) -> dict:
+    """Both networks in this process, identical weights and inputs, steps alternating (with
+    `bf16`, ours a second time under bf16 autocast, in the same alternation)."""
     original, ours, load_report = build_pair(case, device, code_dir)
     inputs = random_inputs(case, device)
     models = {"original": original, "ours": ours}
     steps = {name: make_step(model, case.maxdisp) for name, model in models.items()}
+    if bf16:
+        models[OURS_BF16] = copy.deepcopy(ours)
+        steps[OURS_BF16] = make_step(models[OURS_BF16], case.maxdisp, "bf16")
+    names = tuple(models)
 
     warmup, first_maps = {}, {}
-    for name in MODELS:
+    for name in names:
         seconds, (loss, final_map) = timed(lambda name=name: steps[name](inputs), device)
         warmup[name] = {"seconds": seconds, "loss": loss}
         first_maps[name] = final_map
         log(f"  warm-up {name}: {seconds:.3f} s, loss {loss:.6f}")
     first_step = {
-        "loss": {name: warmup[name]["loss"] for name in MODELS},
+        "loss": {name: warmup[name]["loss"] for name in names},
         "loss_difference": abs(warmup["original"]["loss"] - warmup["ours"]["loss"]),
         "final_map_max_abs_difference_px": float(
             (first_maps["original"] - first_maps["ours"]).abs().max()),
     }
+
+    if bf16:
+        first_step["bf16_final_map_max_abs_difference_px"] = float(
+            (first_maps[OURS_BF16] - first_maps["ours"]).abs().max())
+        first_step["bf16_final_map_mean_abs_difference_px"] = float(
+            (first_maps[OURS_BF16] - first_maps["ours"]).abs().mean())
     del first_maps
 
-    seconds = {name: [] for name in MODELS}
-    losses = {name: [] for name in MODELS}
+    seconds = {name: [] for name in names}
+    losses = {name: [] for name in names}
     for repeat in range(repeats):
-        order = MODELS if repeat % 2 == 0 else MODELS[::-1]
+        order = names if repeat % 2 == 0 else names[::-1]
         for name in order:
             elapsed, (loss, _) = timed(lambda name=name: steps[name](inputs), device)
             seconds[name].append(elapsed)
             losses[name].append(loss)
         log(f"  repeat {repeat + 1}/{repeats}: "
-            + ", ".join(f"{name} {seconds[name][-1]:.3f} s" for name in MODELS))
+            + ", ".join(f"{name} {seconds[name][-1]:.3f} s" for name in names))
 
     medians = {name: statistics.median(values) for name, values in seconds.items()}
     result = {
@@ -234,10 +253,11 @@ def measure_case(case: VsCase, repeats: int, device: torch.device, code_dir: Pat
         "all_s": seconds,
         "losses": losses,
         "ratio_original_over_ours": medians["original"] / medians["ours"],
+        "ratio_original_over": {name: medians["original"] / medians[name] for name in names},
         "samples_per_s": {name: case.batch / value for name, value in medians.items()},
     }
     if flops:
-        result["flops"] = {name: count_step_flops(steps[name], inputs) for name in MODELS}
+        result["flops"] = {name: count_step_flops(steps[name], inputs) for name in names}
     return result
 
 
@@ -250,14 +270,16 @@ def count_step_flops(step, inputs: dict) -> int:
     return int(counter.get_total_flops())
 
 
-def matmul_gflops(device: torch.device, size: int = 4096, repeats: int = 5) -> dict:
-    """fp32 GFLOP/s of a size x size matmul (the device's practical fp32 peak)."""
-    a = torch.randn(size, size, device=device)
-    b = torch.randn(size, size, device=device)
+def matmul_gflops(device: torch.device, size: int = 4096, repeats: int = 5,
+                  dtype: torch.dtype = torch.float32) -> dict:
+    """GFLOP/s of a size x size matmul in `dtype` (the device's practical peak for it)."""
+    a = torch.randn(size, size, device=device, dtype=dtype)
+    b = torch.randn(size, size, device=device, dtype=dtype)
     torch.matmul(a, b)  # warm-up
     seconds = [timed(lambda: torch.matmul(a, b), device)[0] for _ in range(repeats)]
     median = statistics.median(seconds)
-    return {"size": size, "median_s": median, "all_s": seconds,
+    return {"size": size, "dtype": str(dtype).removeprefix("torch."), "median_s": median,
+            "all_s": seconds,
             "gflops": 2 * size**3 / median / 1e9}
 
 
@@ -294,7 +316,7 @@ def measure_memory(model_name: str, case: VsCase, device_name: str, code_dir: st
     else:
         model = build_ours(case.maxdisp)
     model = model.to(device).train()
-    step = make_step(model, case.maxdisp)
+    step = make_step(model, case.maxdisp, "bf16" if model_name == OURS_BF16 else "fp32")
     inputs = random_inputs(case, device)
     seconds = [timed(lambda: step(inputs), device)[0] for _ in range(steps)]
     if device.type == "cuda":
@@ -309,9 +331,9 @@ def measure_memory(model_name: str, case: VsCase, device_name: str, code_dir: st
 
 
 def memory_of_both(case: VsCase, device_name: str, code_dir: Path, threads: int,
-                   steps: int = 2, log=print) -> dict:
+                   steps: int = 2, log=print, bf16: bool = False) -> dict:
     results = {}
-    for name in MODELS:
+    for name in (*MODELS, OURS_BF16) if bf16 else MODELS:
         result = run_in_fresh_process(measure_memory, name, case, device_name, str(code_dir),
                                       threads, steps)
         results[name] = result
@@ -347,6 +369,9 @@ def parse_args():
                         help="steps of each fresh memory process")
     parser.add_argument("--no-memory", action="store_true", help="skip the memory processes")
     parser.add_argument("--no-flops", action="store_true", help="skip the FLOP count")
+    parser.add_argument("--bf16", action="store_true",
+                        help="also ours under bf16 autocast (runtime.precision bf16), in the "
+                             "same alternation, against the bf16 matmul peak")
     parser.add_argument("--original-code", type=Path, default=ORIGINAL_CODE)
     parser.add_argument("--device", default=default_device())
     parser.add_argument("--threads", type=int, default=0,
@@ -401,34 +426,43 @@ def main() -> None:
         print(f"memory, {case.name}:")
         memory[case] = ({} if args.no_memory else
                         memory_of_both(case, args.device, args.original_code, args.threads,
-                                       args.memory_steps))
+                                       args.memory_steps, bf16=args.bf16))
     if not args.no_flops:
         report["matmul_fp32"] = matmul_gflops(device, size=1024 if args.tiny else 4096)
         print(f"fp32 matmul {report['matmul_fp32']['size']}: "
               f"{report['matmul_fp32']['gflops']:.1f} GFLOP/s")
+        if args.bf16:
+            report["matmul_bf16"] = matmul_gflops(device, size=1024 if args.tiny else 4096,
+                                                  dtype=torch.bfloat16)
+            print(f"bf16 matmul: {report['matmul_bf16']['gflops']:.1f} GFLOP/s")
     for case in cases:
         print(f"{case.name}:")
         result = measure_case(case, args.repeats, device, args.original_code,
-                              flops=not args.no_flops)
+                              flops=not args.no_flops, bf16=args.bf16)
         result["peak_memory"] = memory[case]
         if "flops" in result:
-            peak = report["matmul_fp32"]["gflops"]
+            peaks = {name: report["matmul_bf16" if name == OURS_BF16 else "matmul_fp32"]["gflops"]
+                     for name in result["flops"]}
             result["gflops_per_s"] = {name: result["flops"][name] / result["median_s"][name] / 1e9
-                                      for name in MODELS}
-            result["fraction_of_matmul_peak"] = {name: value / peak for name, value
+                                      for name in result["flops"]}
+            # each against its own precision's peak: bf16 against the bf16 matmul's
+            result["fraction_of_matmul_peak"] = {name: value / peaks[name] for name, value
                                                  in result["gflops_per_s"].items()}
         report["cases"].append(result)
         medians = result["median_s"]
         print(f"  median: original {medians['original']:.3f} s/step, ours "
               f"{medians['ours']:.3f} s/step, original/ours "
-              f"{result['ratio_original_over_ours']:.2f}; first step: loss difference "
+              f"{result['ratio_original_over_ours']:.2f}"
+              + (f", ours bf16 {medians[OURS_BF16]:.3f} s/step, original/ours bf16 "
+                 f"{result['ratio_original_over'][OURS_BF16]:.2f}" if args.bf16 else "")
+              + f"; first step: loss difference "
               f"{result['first_step']['loss_difference']:.2e}, final map max difference "
               f"{result['first_step']['final_map_max_abs_difference_px']:.2e} px")
         if "flops" in result:
             print("  " + ", ".join(
                 f"{name} {result['flops'][name] / 1e9:.0f} GFLOP/step, "
                 f"{100 * result['fraction_of_matmul_peak'][name]:.1f} % of the matmul peak"
-                for name in MODELS))
+                for name in result["flops"]))
         write()
     report["machine"]["load_average_at_end"] = list(os.getloadavg())
     report["total_seconds"] = time.perf_counter() - started

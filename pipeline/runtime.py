@@ -17,12 +17,17 @@ import torch
 import torch.distributed as dist
 
 from pipeline.errors import UserError
+from pipeline.machine import cpu_flags
 
 DEVICE_CHOICES = ("auto", "cpu", "cuda")
 # fp32: no autocast. bf16 / fp16: torch.autocast's mixed precision (convolutions and matrix
 # products in 16 bits, the rest and the weights in float32). fp16 needs a GradScaler in
 # training and runs only on CUDA: the CPU has no fast float16 kernels (15-30x slower than fp32).
-PRECISION_CHOICES = ("fp32", "bf16", "fp16")
+# auto: what resolve_precision picks for the device.
+PRECISION_CHOICES = ("auto", "fp32", "bf16", "fp16")
+# CPU instruction sets with bfloat16 arithmetic in hardware; without them oneDNN emulates bf16
+# and autocast would be slower than fp32
+NATIVE_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 AUTOCAST_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 
 
@@ -64,16 +69,30 @@ def check_precision(precision: str, device: torch.device) -> None:
                          "bfloat16 support: use 'fp16' or 'fp32'")
 
 
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """The precision a setting means on `device`: `auto` is fp16 on CUDA (autocast with loss
+    scaling, the usual mixed precision there), bf16 on a CPU with bf16 in hardware (on the
+    default profile no difference from fp32 was shown and training ran 1.2-1.3x faster:
+    docs/PRECISION.md) and fp32 on any other CPU; other settings are checked and kept."""
+    check_precision(precision, device)
+    if precision != "auto":
+        return precision
+    if device.type == "cuda":
+        return "fp16"
+    return "bf16" if cpu_flags(NATIVE_BF16_FLAGS) else "fp32"
+
+
 def autocast(precision: str, device: torch.device):
     """The context that runs the forward pass at `precision` on `device` (fp32: no autocast)."""
-    check_precision(precision, device)
+    precision = resolve_precision(precision, device)
     if precision == "fp32":
         return contextlib.nullcontext()
     return torch.autocast(device_type=device.type, dtype=AUTOCAST_DTYPES[precision])
 
 
 def needs_grad_scaler(precision: str) -> bool:
-    """float16 gradients underflow without loss scaling; bfloat16 has float32's range."""
+    """float16 gradients underflow without loss scaling; bfloat16 has float32's range.
+    `precision`: a resolved one (resolve_precision), not auto."""
     return precision == "fp16"
 
 

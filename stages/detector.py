@@ -20,7 +20,7 @@ from pipeline.errors import exit_code_of
 from pipeline.masks.detector import build_detector, save_detector
 from pipeline.masks.detector_training import DetectorTrainConfig, train_detector
 from pipeline.masks.label_spaces import COCO_NUM_CLASSES
-from pipeline.runtime import resolve_device
+from pipeline.runtime import resolve_device, resolve_precision
 
 OUT = Path("models/detector/model.pt")
 METRICS = Path("results/detector/metrics.json")
@@ -46,7 +46,8 @@ def main() -> int:
         train_detector(reader.root, reader.ids, config, device=device, out_path=OUT,
                        precision=runtime.precision)
         summary = {"weights": "train", "arch": config.arch, "steps": config.steps,
-                   "train_images": len(reader.ids)}
+                   "train_images": len(reader.ids),
+                   "precision": resolve_precision(runtime.precision, device)}
     else:
         model = build_detector(config.arch, COCO_NUM_CLASSES, weights=weights)
         save_detector(OUT, model, {"arch": config.arch, "num_classes": COCO_NUM_CLASSES},

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
@@ -171,10 +172,10 @@ class Paired:
     relative: float | None  # the mean difference in % of L_disp's mean
 
 
-def paired(study: dict, variant: str, measure) -> Paired | None:
-    """`variant` minus L_disp, seed by seed (runs of one seed share the pretrained model and the
-    finetuning crops). None when no seed has both runs with the measure."""
-    base, runs = seeds_of(study, BASELINE), seeds_of(study, variant)
+def paired(study: dict, variant: str, measure, baseline: str = BASELINE) -> Paired | None:
+    """`variant` minus `baseline` (L_disp), seed by seed (runs of one seed share the pretrained
+    model and the finetuning crops). None when no seed has both runs with the measure."""
+    base, runs = seeds_of(study, baseline), seeds_of(study, variant)
     common = [s for s in sorted(set(runs) & set(base))
               if measure(runs[s]) is not None and measure(base[s]) is not None]
     if not common:
@@ -185,6 +186,21 @@ def paired(study: dict, variant: str, measure) -> Paired | None:
     return Paired(seeds=common, diffs=diffs, base=base_mean, mean=mean,
                   sd=statistics.stdev(diffs) if len(diffs) > 1 else None,
                   relative=relative(base_mean + mean, base_mean))
+
+
+# two-sided 95 % quantiles of Student's t by degrees of freedom (a statistical table)
+T_QUANTILE_95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365,
+                 8: 2.306, 9: 2.262, 10: 2.228}
+
+
+def t_interval(diffs: list[float]) -> tuple[float, float] | None:
+    """The 95 % t confidence interval of the mean of `diffs` (seeds as the sample); None for
+    fewer than two values or more than the table holds."""
+    if len(diffs) < 2 or len(diffs) - 1 not in T_QUANTILE_95:
+        return None
+    mean = statistics.fmean(diffs)
+    half = T_QUANTILE_95[len(diffs) - 1] * statistics.stdev(diffs) / math.sqrt(len(diffs))
+    return mean - half, mean + half
 
 
 # --- training ----------------------------------------------------------------------------------

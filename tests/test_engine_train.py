@@ -89,7 +89,7 @@ def test_short_run_writes_model_checkpoint_and_live_logs_and_returns_its_summary
     summary = finished.summary()
     assert list(summary) == ["epochs", "steps", "steps_per_epoch", "seconds", "final_loss",
                              "final_parts", "resumed_from_epoch", "world_size",
-                             "replica_max_abs_diff", "device"]
+                             "replica_max_abs_diff", "device", "precision"]
     assert json.loads(json.dumps(summary)) == summary
 
     steps = [int(row["step"]) for row in read_tsv(finished_run / "live/plots/metrics/train/loss.tsv")]
@@ -270,6 +270,8 @@ def test_bf16_training_runs_and_differs_from_fp32_only_by_rounding(data_root, fi
     """runtime.precision bf16: the same steps under autocast, finite, close to the fp32 run."""
     result = train(TINY_MODEL, replace(TINY_TRAIN, precision="bf16"), TINY_LOSS,
                    make_dataset(data_root), tmp_path, logger=None)
+    assert result.precision == "bf16" and finished.precision == "fp32"
+    assert finished.summary()["precision"] == "fp32"  # the training metrics record it
     fp32 = read_state_dict(finished.model_path)
     bf16 = read_state_dict(result.model_path)
     moved = [key for key in fp32 if fp32[key].is_floating_point()

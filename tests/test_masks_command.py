@@ -75,7 +75,7 @@ def test_folder_masks_are_the_masks_stage_cache(rendered, tmp_path):
     stage_out = write_mask_cache(stage_detector, make_reader("kitti2015", root),
                                  tmp_path / "stage.h5", attrs, batch_size=2, score_threshold=0.0,
                                  mask_threshold=0.5, foreground_labels=range(1, 7),
-                                 progress=False)
+                                 progress=False, precision="auto")  # params.yaml's, the CLI's
     assert stage_out.read_bytes() == out.read_bytes()
 
 

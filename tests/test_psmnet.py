@@ -479,3 +479,15 @@ def test_precision_settings_are_checked_against_the_device():
     with autocast("fp32", torch.device("cpu")):
         assert torch.matmul(torch.ones(2, 2), torch.ones(2, 2)).dtype == torch.float32
     assert needs_grad_scaler("fp16") and not needs_grad_scaler("bf16")
+
+
+def test_auto_precision_is_fp16_on_cuda_and_bf16_only_on_cpus_with_bf16_hardware():
+    from pipeline.machine import cpu_flags
+    from pipeline.runtime import NATIVE_BF16_FLAGS, resolve_precision
+
+    cpu = torch.device("cpu")
+    native = bool(cpu_flags(NATIVE_BF16_FLAGS))
+    assert resolve_precision("auto", cpu) == ("bf16" if native else "fp32")
+    assert resolve_precision("auto", torch.device("cuda", 0)) == "fp16"
+    for explicit in ("fp32", "bf16"):
+        assert resolve_precision(explicit, cpu) == explicit

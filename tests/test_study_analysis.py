@@ -256,3 +256,42 @@ def test_read_study_reads_each_finished_runs_records(tmp_path):
     assert entry["metrics"]["epe"]["all"] == 1.25 and entry["run"]["machine"] == MACHINE
     assert entry["finetune_disp_per_epoch.tsv"] == [(1, 2.5), (2, 1.5)]
     assert analysis.read_study(tmp_path / "nothing") == {}
+
+
+# --- intervals and the precision study -------------------------------------------------------------
+
+def test_t_interval_of_three_seeds_uses_two_degrees_of_freedom():
+    low, high = analysis.t_interval([1.0, 2.0, 3.0])
+    half = 4.303 * 1.0 / 3 ** 0.5  # sd 1, n 3
+    assert (low, high) == (pytest.approx(2.0 - half), pytest.approx(2.0 + half))
+    assert analysis.t_interval([1.0]) is None
+
+
+def test_paired_takes_another_baseline():
+    study = study_of(fp32_seed0=metrics(epe=1.0), bf16_seed0=metrics(epe=1.5),
+                     fp32_seed1=metrics(epe=2.0), bf16_seed1=metrics(epe=2.1))
+    pair = analysis.paired(study, "bf16", analysis.MEASURES["EPE all (px)"], baseline="fp32")
+    assert pair.seeds == [0, 1] and pair.diffs == pytest.approx([0.5, 0.1])
+    assert pair.base == pytest.approx(1.5)
+
+
+def test_precision_report_says_not_shown_where_the_interval_holds_zero():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "precision_report.py"
+    spec = importlib.util.spec_from_file_location("precision_report", path)
+    precision_report = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(precision_report)
+    # EPE: bf16 higher by 0.1 in every seed (shown); D1 all: +1, -1, +0.5 (not shown)
+    study = study_of(fp32_seed0=metrics(d1=(5.0, 10.0, 4.0), epe=1.0),
+                     bf16_seed0=metrics(d1=(6.0, 10.0, 4.0), epe=1.1),
+                     fp32_seed1=metrics(d1=(5.0, 10.0, 4.0), epe=2.0),
+                     bf16_seed1=metrics(d1=(4.0, 10.0, 4.0), epe=2.1),
+                     fp32_seed2=metrics(d1=(5.0, 10.0, 4.0), epe=3.0),
+                     bf16_seed2=metrics(d1=(5.5, 10.0, 4.0), epe=3.1001))
+    rows = {line.split(" | ")[0].lstrip("| "): line
+            for line in precision_report.report(study).splitlines() if line.startswith("| ")}
+    assert rows["EPE all (px)"].endswith("| shown: bf16 higher |")
+    assert rows["D1 all (%)"].endswith("| not shown |")
+    assert "| 2.000 | 2.100 | +0.100 |" in rows["EPE all (px)"]

@@ -3,7 +3,7 @@
     lrstereo masks --images DIR --out masks.h5 --weights coco|DETECTOR_FILE
                    [--arch resnet50_fpn] [--classes car,truck,van,bus,bicycle,motorcycle]
                    [--score-threshold 0.5] [--mask-threshold 0.5] [--batch-size 1]
-                   [--device auto] [--precision fp32] [--quiet]
+                   [--device auto] [--precision auto] [--quiet]
 
 Every .png, .jpg and .jpeg directly in DIR is one image, its id the file name without the
 extension. The cache is the masks stage's, written by the same code (pipeline.masks.mask_cache_writer):
@@ -86,8 +86,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="images per detector call (default 1)")
     parser.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                         help="auto: the GPU when there is one (default)")
-    parser.add_argument("--precision", choices=PRECISION_CHOICES, default="fp32",
-                        help="fp32 (default), or bf16 / fp16 autocast (fp16: CUDA only)")
+    parser.add_argument("--precision", choices=PRECISION_CHOICES, default="auto",
+                        help="auto (default: fp16 on CUDA, bf16 on a CPU with bf16 in "
+                             "hardware, else fp32), fp32, bf16 or fp16 (CUDA only)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

@@ -4,7 +4,7 @@ One pair, as before:
 
     lrstereo predict --checkpoint models/finetune/model.pt --left L.png --right R.png --out DIR
                      [--focal F --baseline B [--cx CX --cy CY] [--max-depth 80]] [--device auto]
-                     [--precision fp32]
+                     [--precision auto]
 
 writes DIR/disparity.png (KITTI uint16, disparity * 256) and DIR/disparity_color.png; with
 --focal (px) and --baseline (m) also DIR/depth.npy (float32 metres), DIR/depth.png (uint16,
@@ -96,8 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"(default {DEFAULT_POINT_CLOUD_MAX_DEPTH:g})")
     parser.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                         help="auto: the GPU when there is one (default)")
-    parser.add_argument("--precision", choices=PRECISION_CHOICES, default="fp32",
-                        help="fp32 (default), or bf16 / fp16 autocast (fp16: CUDA only)")
+    parser.add_argument("--precision", choices=PRECISION_CHOICES, default="auto",
+                        help="auto (default: fp16 on CUDA, bf16 on a CPU with bf16 in "
+                             "hardware, else fp32), fp32, bf16 or fp16 (CUDA only)")
 
 
 def _usage_error(message: str) -> int:

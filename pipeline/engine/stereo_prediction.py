@@ -74,7 +74,7 @@ from pipeline.engine.training_checkpoint import read_model_config
 from pipeline.engine.training_config import ModelConfig, build_model
 from pipeline.models import CheckpointError, load_psmnet_checkpoint
 from pipeline.models.inference import predict_disparity
-from pipeline.runtime import check_precision, resolve_device
+from pipeline.runtime import resolve_device, resolve_precision
 
 
 def load_model(checkpoint, device: torch.device | str = "cpu") -> tuple[torch.nn.Module, ModelConfig]:
@@ -112,7 +112,7 @@ def predict_files(checkpoint, left_path, right_path, out_dir, focal: float | Non
     check_depth_arguments(focal, baseline, cx, cy, max_depth)
     check_output_folder(out_dir, with_depth=focal is not None)
     torch_device = resolve_device(device)
-    check_precision(precision, torch_device)
+    precision = resolve_precision(precision, torch_device)
     left_rgb, right_rgb = read_pair(left_path, right_path)
     model, _ = load_model(checkpoint, torch_device)
     disparity = predict_disparity(model, left_rgb, right_rgb, torch_device, precision)
@@ -218,7 +218,7 @@ def predict_pairs(checkpoint, pairs: Sequence[StereoPairFiles], out_dir,
         return result
 
     torch_device = resolve_device(device)
-    check_precision(precision, torch_device)
+    precision = resolve_precision(precision, torch_device)
     model, _ = load_model(checkpoint, torch_device)
     for pair, known, paths in tqdm(todo, desc="predict", unit="pair", disable=not progress):
         started = time.perf_counter()

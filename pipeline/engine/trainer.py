@@ -60,10 +60,10 @@ from pipeline.models import load_psmnet_checkpoint
 from pipeline.runtime import (
     autocast,
     barrier,
-    check_precision,
     init_distributed,
     needs_grad_scaler,
     resolve_device,
+    resolve_precision,
     teardown,
     use_deterministic_algorithms,
 )
@@ -107,6 +107,7 @@ class TrainingResult:
     world_size: int
     replica_max_abs_diff: float
     device: str
+    precision: str  # the one training ran at (runtime.precision auto resolved)
 
     def summary(self) -> dict:
         """Every field but model_path, in order: plain values, ready for JSON."""
@@ -204,7 +205,9 @@ def train(model_config: ModelConfig, train_config: TrainConfig, loss_config: Los
     of other settings and TrainingDivergedError for a NaN/inf loss.
     """
     device = resolve_device(train_config.device)  # under torchrun: this process's GPU
-    check_precision(train_config.precision, device)  # before any process group is joined
+    # before any process group is joined; the checkpoint records what auto meant here
+    train_config = dataclasses.replace(
+        train_config, precision=resolve_precision(train_config.precision, device))
     context = init_distributed(device)
     try:
         return _train(model_config, train_config, loss_config, dataset, Path(work_dir),
@@ -265,6 +268,7 @@ def _train(model_config, train_config, loss_config, dataset, work_dir, init_weig
         world_size=context.world_size,
         replica_max_abs_diff=replica_difference,
         device=str(device),
+        precision=train_config.precision,
     )
     if logger is not None:
         logger.close(ok=True)

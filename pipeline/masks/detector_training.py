@@ -19,7 +19,12 @@ from pipeline.masks.annotations import DetectionExample, boxes_from_masks, load_
 from pipeline.masks.detector import LIGHT_ANCHOR_SIZES, build_detector, save_detector
 from pipeline.masks.label_spaces import VEHICLE_NUM_CLASSES
 from pipeline.masks.mask_cache_writer import image_to_tensor
-from pipeline.runtime import autocast, check_precision, needs_grad_scaler, use_deterministic_algorithms
+from pipeline.runtime import (
+    autocast,
+    needs_grad_scaler,
+    resolve_precision,
+    use_deterministic_algorithms,
+)
 
 
 @dataclass
@@ -130,7 +135,7 @@ def train_detector(
     if config.optimizer not in ("sgd", "adam"):
         raise ValueError(f"optimizer must be 'sgd' or 'adam', got {config.optimizer!r}")
     device = torch.device(device)
-    check_precision(precision, device)
+    precision = resolve_precision(precision, device)
     torch.manual_seed(config.seed)
     use_deterministic_algorithms()
     rng = random.Random(config.seed)

@@ -52,7 +52,7 @@ from pipeline.masks.store import (
     write_entry,
     write_mask_store,
 )
-from pipeline.runtime import autocast, barrier, check_precision, init_distributed, teardown
+from pipeline.runtime import autocast, barrier, init_distributed, resolve_precision, teardown
 
 ENTRY_DATASETS = {"mask", "boxes", "scores", "labels"}
 
@@ -217,7 +217,7 @@ def write_mask_cache(
     ids = list(image_paths)
     out_path = Path(out_path)
     device = torch.device(device)
-    check_precision(precision, device)
+    precision = resolve_precision(precision, device)  # recorded as run, auto resolved
     if detector.roi_heads.score_thresh > score_threshold:
         raise ValueError(
             f"the detector drops boxes below {detector.roi_heads.score_thresh} itself, above the "

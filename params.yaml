@@ -1,5 +1,6 @@
 # Every run of the pipeline is defined by this file. Defaults: the embedded synthetic benchmark,
-# sized so `dvc repro` on a fresh clone finishes in about 15 minutes on a 2-core CPU.
+# sized so `dvc repro` on a fresh clone finishes in under 10 minutes on a 2-core CPU (504 s on an
+# Intel Xeon with AMX, bench/results/repro.json).
 # The paper's recipe on real data and GPUs: see README, "The paper's recipe".
 
 # Which data each training phase reads. Each entry is a dataset the masks stage caches

@@ -22,7 +22,6 @@ Render the KITTI-size set first:
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from pathlib import Path
@@ -37,6 +36,7 @@ from common import (
     read_params,
     run_in_fresh_process,
     synchronize,
+    write_report,
 )
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "detector.json"
@@ -143,9 +143,7 @@ def main() -> None:
               f"({result['s_per_image']:.2f} s/image at {result['image_size']}), "
               f"{result['kept_detections_per_image']:.1f} kept detections/image, "
               f"peak {result['peak_memory_mb']:.0f} MB")
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.output}")
+    write_report(args.output, report)
 
 
 if __name__ == "__main__":

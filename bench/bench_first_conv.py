@@ -26,14 +26,13 @@ views over (C, L, H, W) cost more than the convolution they replace (bench/READM
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
-from common import PROJECT, machine_description, machine_label
+from common import PROJECT, machine_description, machine_label, write_report
 
 from pipeline.models.cost_volume import build_concat_cost_volume
 
@@ -158,9 +157,7 @@ def main() -> None:
           f"{timing['median_s']['volume_and_conv3d']:.3f} s, without the volume "
           f"{timing['median_s']['without_volume']:.3f} s "
           f"({timing['without_over_with']:.2f}x the time)")
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.output}")
+    write_report(args.output, report)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@ next to the repository (`--original-code`); it is never copied into the project.
 `pipeline.models.PSMNet(maxdisp, width=32, num_hourglasses=3)`: the same module names, so the
 original's random weights load into it with `load_state_dict(strict=True)` (checked), and both
 start from identical weights. Our default align_corners=False is what the original's
-`F.upsample` calls mean in today's PyTorch (tests/test_published_weights.py: bitwise equal).
+`F.upsample` calls mean in today's PyTorch (tests/test_published_weights.py: with the
+published weights ours gives the original's maps within 1e-3 px).
 
 Training step, the same for both: forward in train mode (three outputs), PSMNet's loss
 (smooth-L1 over pixels with 0 < gt < maxdisp, weights 0.5 / 0.7 / 1.0, as its main.py),

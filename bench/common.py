@@ -7,6 +7,7 @@ and `from common import ...` finds this module.
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import resource
 import statistics
@@ -32,6 +33,13 @@ PROJECT = Path(__file__).resolve().parents[1]
 TRAINING_STEP_RESULTS = PROJECT / "bench" / "results" / "training_step.json"
 # Synthetic and KITTI f * B (px * m); only the depth terms of the loss use it.
 FOCAL_BASELINE = 389.0
+
+
+def write_report(path: Path, report: dict) -> None:
+    """Write a benchmark's JSON record (making its folder) and say where."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {path}")
 
 
 def read_params() -> dict:

@@ -28,8 +28,8 @@ from pipeline.models import (
     predict_full_image,
 )
 from pipeline.models.cost_volume import build_concat_cost_volume_loop
-from pipeline.models.upsampling import linear_interpolation_matrix, upsample_trilinear
 from pipeline.models.feature_extraction import ClampedAvgPool2d, FeatureExtraction
+from pipeline.models.upsampling import linear_interpolation_matrix, upsample_trilinear
 
 SMALL = {"maxdisp": 48, "width": 8, "num_hourglasses": 1}
 HEIGHT, WIDTH = 64, 128

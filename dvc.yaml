@@ -42,7 +42,8 @@ stages:
     params:
       - data.pretrain
       - detector
-      - runtime
+      - runtime.device
+      - runtime.precision
     outs:
       - models/detector/model.pt
     metrics:
@@ -75,7 +76,8 @@ stages:
         - data.${key}.root
         - data.${key}.options
         - masks
-        - runtime
+        - runtime.device
+        - runtime.precision
       outs:
         - data/masks/${key}.h5
       metrics:
@@ -219,7 +221,8 @@ stages:
     params:
       - data.finetune
       - eval
-      - runtime
+      - runtime.device
+      - runtime.precision
     outs:
       - results/evaluate/disp_0
       - results/evaluate/pretrained/disp_0

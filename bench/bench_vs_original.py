@@ -116,18 +116,21 @@ def import_original(code_dir: Path, device: torch.device):
     return OriginalPSMNet
 
 
-def build_ours(maxdisp: int):
+def build_ours(maxdisp: int, activation_checkpointing: bool = False):
     from pipeline.models import PSMNet
 
-    return PSMNet(maxdisp=maxdisp, width=32, num_hourglasses=3)
+    model = PSMNet(maxdisp=maxdisp, width=32, num_hourglasses=3)
+    model.activation_checkpointing = activation_checkpointing  # runtime.activation_checkpointing
+    return model
 
 
-def build_pair(case: VsCase, device: torch.device, code_dir: Path, seed: int = 0):
+def build_pair(case: VsCase, device: torch.device, code_dir: Path, seed: int = 0,
+               activation_checkpointing: bool = False):
     """(original, ours, load report): ours holds the original's random weights, loaded strictly."""
     original_class = import_original(code_dir, device)
     torch.manual_seed(seed)
     original = original_class(case.maxdisp)
-    ours = build_ours(case.maxdisp)
+    ours = build_ours(case.maxdisp, activation_checkpointing)
     state = original.state_dict()
     result = ours.load_state_dict(state, strict=True)  # raises on any missing/unexpected key
     ours_state = ours.state_dict()
@@ -199,10 +202,12 @@ def timed(function, device: torch.device):
 
 
 def measure_case(case: VsCase, repeats: int, device: torch.device, code_dir: Path,
-                 flops: bool = False, log=print, bf16: bool = False) -> dict:
+                 flops: bool = False, log=print, bf16: bool = False,
+                 activation_checkpointing: bool = False) -> dict:
     """Both networks in this process, identical weights and inputs, steps alternating (with
     `bf16`, ours a second time under bf16 autocast, in the same alternation)."""
-    original, ours, load_report = build_pair(case, device, code_dir)
+    original, ours, load_report = build_pair(case, device, code_dir,
+                                             activation_checkpointing=activation_checkpointing)
     inputs = random_inputs(case, device)
     models = {"original": original, "ours": ours}
     steps = {name: make_step(model, case.maxdisp) for name, model in models.items()}
@@ -300,7 +305,7 @@ def vm_hwm_mb() -> float | None:
 
 
 def measure_memory(model_name: str, case: VsCase, device_name: str, code_dir: str,
-                   threads: int, steps: int = 2) -> dict:
+                   threads: int, steps: int = 2, activation_checkpointing: bool = False) -> dict:
     """Peak memory of a process that builds `model_name` alone and runs `steps` steps.
 
     Run in a fresh process by the caller (run_in_fresh_process). On the CPU the peak is the
@@ -315,7 +320,7 @@ def measure_memory(model_name: str, case: VsCase, device_name: str, code_dir: st
     if model_name == "original":
         model = import_original(Path(code_dir), device)(case.maxdisp)
     else:
-        model = build_ours(case.maxdisp)
+        model = build_ours(case.maxdisp, activation_checkpointing)
     model = model.to(device).train()
     step = make_step(model, case.maxdisp, "bf16" if model_name == OURS_BF16 else "fp32")
     inputs = random_inputs(case, device)
@@ -332,11 +337,12 @@ def measure_memory(model_name: str, case: VsCase, device_name: str, code_dir: st
 
 
 def memory_of_both(case: VsCase, device_name: str, code_dir: Path, threads: int,
-                   steps: int = 2, log=print, bf16: bool = False) -> dict:
+                   steps: int = 2, log=print, bf16: bool = False,
+                   activation_checkpointing: bool = False) -> dict:
     results = {}
     for name in (*MODELS, OURS_BF16) if bf16 else MODELS:
         result = run_in_fresh_process(measure_memory, name, case, device_name, str(code_dir),
-                                      threads, steps)
+                                      threads, steps, activation_checkpointing)
         results[name] = result
         if "error" in result:
             log(f"  memory {name}: {result['error']}")
@@ -370,6 +376,9 @@ def parse_args():
                         help="steps of each fresh memory process")
     parser.add_argument("--no-memory", action="store_true", help="skip the memory processes")
     parser.add_argument("--no-flops", action="store_true", help="skip the FLOP count")
+    parser.add_argument("--activation-checkpointing", action="store_true",
+                        help="ours with runtime.activation_checkpointing on (the original "
+                             "unchanged)")
     parser.add_argument("--bf16", action="store_true",
                         help="also ours under bf16 autocast (runtime.precision bf16), in the "
                              "same alternation, against the bf16 matmul peak")
@@ -411,6 +420,7 @@ def main() -> None:
         "original_code": {"path": str(args.original_code), "commit": ORIGINAL_COMMIT},
         "step": "forward (train mode, 3 outputs) + PSMNet smooth-L1 loss (0.5/0.7/1.0, "
                 "0 < gt < maxdisp) + backward + Adam (lr 1e-3)",
+        "activation_checkpointing": args.activation_checkpointing,
         "cases": [],
     }
     print(f"machine: {machine_label(report['machine'])}; "
@@ -427,7 +437,8 @@ def main() -> None:
         print(f"memory, {case.name}:")
         memory[case] = ({} if args.no_memory else
                         memory_of_both(case, args.device, args.original_code, args.threads,
-                                       args.memory_steps, bf16=args.bf16))
+                                       args.memory_steps, bf16=args.bf16,
+                                       activation_checkpointing=args.activation_checkpointing))
     if not args.no_flops:
         report["matmul_fp32"] = matmul_gflops(device, size=1024 if args.tiny else 4096)
         print(f"fp32 matmul {report['matmul_fp32']['size']}: "
@@ -439,7 +450,8 @@ def main() -> None:
     for case in cases:
         print(f"{case.name}:")
         result = measure_case(case, args.repeats, device, args.original_code,
-                              flops=not args.no_flops, bf16=args.bf16)
+                              flops=not args.no_flops, bf16=args.bf16,
+                              activation_checkpointing=args.activation_checkpointing)
         result["peak_memory"] = memory[case]
         if "flops" in result:
             peaks = {name: report["matmul_bf16" if name == OURS_BF16 else "matmul_fp32"]["gflops"]

@@ -29,6 +29,7 @@ SECTIONS = ("data", "synth", "detector", "masks", "model", "loss", "pretrain", "
 # Config fields that another section sets, so a phase or loss section may not: they would be
 # overwritten without a word.
 SET_ELSEWHERE = {"device": "runtime.device", "precision": "runtime.precision",
+                 "activation_checkpointing": "runtime.activation_checkpointing",
                  "maxdisp": "model.maxdisp"}
 
 
@@ -107,6 +108,7 @@ class RuntimeSettings:
 
     device: str
     precision: str
+    activation_checkpointing: bool
 
     def __post_init__(self):
         if self.device not in DEVICE_CHOICES:

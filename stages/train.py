@@ -57,7 +57,9 @@ def train_config(section: dict, name: str, runtime: RuntimeSettings) -> TrainCon
     """A phase's recipe (without its loss) as TrainConfig, joined by the runtime settings."""
     reject_set_elsewhere(section, name)
     return config_from_dict(TrainConfig, {**section, "device": runtime.device,
-                                          "precision": runtime.precision}, name)
+                                          "precision": runtime.precision,
+                                          "activation_checkpointing":
+                                              runtime.activation_checkpointing}, name)
 
 
 def phase_configs(params: dict, phase: str) -> tuple[ModelConfig, LossConfig, TrainConfig]:

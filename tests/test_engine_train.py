@@ -283,6 +283,14 @@ def test_bf16_training_runs_and_differs_from_fp32_only_by_rounding(data_root, fi
     assert (fp32[weight] - bf16[weight]).abs().max() < 0.05
 
 
+def test_activation_checkpointing_trains_bitwise_the_plain_weights(data_root, finished, tmp_path):
+    result = train(TINY_MODEL, replace(TINY_TRAIN, activation_checkpointing=True), TINY_LOSS,
+                   make_dataset(data_root), tmp_path, logger=None)
+    plain, recomputed = read_state_dict(finished.model_path), read_state_dict(result.model_path)
+    assert plain.keys() == recomputed.keys()
+    assert all(torch.equal(plain[key], recomputed[key]) for key in plain)
+
+
 def test_an_unknown_precision_is_refused_by_the_recipe():
     with pytest.raises(ValueError, match="precision 'half' is unknown"):
         replace(TINY_TRAIN, precision="half")

@@ -92,8 +92,10 @@ def test_a_key_another_section_sets_is_refused_not_overwritten(section, key, set
 
 @pytest.mark.parametrize("runtime, message", [
     ({"device": "auto", "amp": True}, r"runtime.amp was replaced by runtime.precision: fp16"),
-    ({"device": "auto", "precision": "fp8"}, r"precision 'fp8' is unknown; use one of"),
-    ({"device": "tpu", "precision": "fp32"}, r"device 'tpu' is unknown"),
+    ({"device": "auto", "precision": "fp8", "activation_checkpointing": False},
+     r"precision 'fp8' is unknown; use one of"),
+    ({"device": "tpu", "precision": "fp32", "activation_checkpointing": False},
+     r"device 'tpu' is unknown"),
 ])
 def test_bad_runtime_settings_name_the_fix(runtime, message):
     values = copy.deepcopy(COMMITTED)
@@ -102,12 +104,13 @@ def test_bad_runtime_settings_name_the_fix(runtime, message):
         build_all(values)
 
 
-def test_the_runtime_precision_reaches_both_training_phases():
+def test_the_runtime_precision_and_checkpointing_reach_both_training_phases():
     values = copy.deepcopy(COMMITTED)
     values["runtime"]["precision"] = "bf16"
+    values["runtime"]["activation_checkpointing"] = True
     for phase in train_stage.PHASES:
         _, _, recipe = train_stage.phase_configs(values, phase)
-        assert recipe.precision == "bf16"
+        assert recipe.precision == "bf16" and recipe.activation_checkpointing
 
 
 def test_an_unknown_section_and_a_missing_one_are_refused(tmp_path):

@@ -491,3 +491,20 @@ def test_auto_precision_is_fp16_on_cuda_and_bf16_only_on_cpus_with_bf16_hardware
     assert resolve_precision("auto", torch.device("cuda", 0)) == "fp16"
     for explicit in ("fp32", "bf16"):
         assert resolve_precision(explicit, cpu) == explicit
+
+
+@pytest.mark.parametrize("variant", ["stackhourglass", "basic"])
+def test_activation_checkpointing_gives_the_plain_gradients_and_batchnorm_statistics(variant):
+    plain = small_model(variant=variant, num_hourglasses=2).train()
+    recomputed = small_model(variant=variant, num_hourglasses=2).train()
+    recomputed.load_state_dict(plain.state_dict())
+    recomputed.activation_checkpointing = True
+    left, right = random_images()
+    target = torch.full((2, HEIGHT, WIDTH), 10.0)
+    for model in (plain, recomputed):
+        sum(F.smooth_l1_loss(d, target) for d in model(left, right)).backward()
+    plain_state, recomputed_state = plain.state_dict(), recomputed.state_dict()
+    for key, value in plain_state.items():  # running statistics, batch counters: as plain
+        torch.testing.assert_close(recomputed_state[key], value, rtol=0, atol=0, msg=key)
+    for (name, a), b in zip(plain.named_parameters(), recomputed.parameters()):
+        torch.testing.assert_close(b.grad, a.grad, rtol=1e-5, atol=1e-6, msg=name)

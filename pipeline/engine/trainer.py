@@ -286,6 +286,7 @@ def restore_training_state(model_config: ModelConfig, train_config: TrainConfig,
     seed_everything(train_config.seed)
     use_deterministic_algorithms()
     model = build_model(model_config)
+    model.activation_checkpointing = train_config.activation_checkpointing
     checkpoint = None
     if checkpoint_path.is_file():
         checkpoint = load_training_checkpoint(checkpoint_path)

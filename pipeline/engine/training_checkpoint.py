@@ -32,7 +32,9 @@ MODEL_NAME = "model.pt"
 
 # TrainConfig fields that do not change the weights a run produces (how fast or where it runs,
 # how often it logs) or that may grow on resume (epochs: continue a finished run for longer).
-FINGERPRINT_EXCLUDED_TRAIN_FIELDS = ("epochs", "workers", "device", "log_every")
+# settings that change no value of the run (activation checkpointing recomputes exactly)
+FINGERPRINT_EXCLUDED_TRAIN_FIELDS = ("epochs", "workers", "device", "log_every",
+                                     "activation_checkpointing")
 
 
 class CheckpointMismatchError(UserError, RuntimeError):

@@ -48,7 +48,9 @@ class TrainConfig:
     trainer records it in the checkpoint fingerprint. steps_per_epoch: an optional cap of
     optimizer steps per epoch (None: the whole dataset). workers: DataLoader processes.
     device: "auto" (CUDA when available), "cpu" or "cuda". precision: "fp32", "bf16" or "fp16"
-    (autocast; fp16 on CUDA only, with a GradScaler; pipeline.runtime).
+    (autocast; fp16 on CUDA only, with a GradScaler; pipeline.runtime). activation_checkpointing:
+    recompute the 3D aggregation's activations in backward (less memory, more time, the same
+    gradients; pipeline.models.activation_checkpointing).
     log_every: logging (the caller's logger and the progress bar) every this many steps.
     """
 
@@ -62,6 +64,7 @@ class TrainConfig:
     workers: int = 0
     device: str = "auto"
     precision: str = "fp32"
+    activation_checkpointing: bool = False
     steps_per_epoch: int | None = None
     log_every: int = 10
 

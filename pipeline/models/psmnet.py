@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pipeline.models.activation_checkpointing import checkpointed
 from pipeline.models.cost_volume import build_concat_cost_volume
 from pipeline.models.feature_extraction import FeatureExtraction
 from pipeline.models.hourglass import Hourglass, convbn_3d
@@ -97,6 +98,9 @@ class PSMNet(nn.Module):
         self.num_hourglasses = num_hourglasses if variant == "stackhourglass" else 0
         self.align_corners = align_corners
         self.negate_cost = negate_cost
+        # a training-time memory setting, not part of the network: the trainer sets it from
+        # runtime.activation_checkpointing (pipeline.models.activation_checkpointing)
+        self.activation_checkpointing = False
 
         self.feature_extraction = FeatureExtraction(width, align_corners=align_corners)
         # The concatenated volume has 2 * width channels.
@@ -140,25 +144,45 @@ class PSMNet(nn.Module):
                              f"{STACKHOURGLASS_SIZE_MULTIPLE}: pad it, e.g. with "
                              "pipeline.models.predict_full_image")
 
+    def _run(self, block, *inputs):
+        """block(*inputs); checkpointed when training with activation checkpointing on."""
+        if self.activation_checkpointing and self.training and torch.is_grad_enabled():
+            return checkpointed(self, block, *inputs)
+        return block(*inputs)
+
     def _aggregate_stacked(self, cost0: torch.Tensor) -> list[torch.Tensor]:
         """Costs (B, 1, D/4, H/4, W/4) after each hourglass; each head adds the previous cost."""
-        out, pre1, post = self.dres2(cost0, None, None)
+        out, pre1, post = self._run(self.dres2, cost0, None, None)
         out = out + cost0
-        cost = self.classif1(out)
+        cost = self._run(self.classif1, out)
         costs = [cost]
         for k in range(2, self.num_hourglasses + 1):
             # As the original: every later hourglass takes the FIRST hourglass's `pre` as its
             # `presqu` and the previous hourglass's `post` as its `postsqu`.
-            out, _, post = getattr(self, f"dres{k + 1}")(out, pre1, post)
+            out, _, post = self._run(getattr(self, f"dres{k + 1}"), out, pre1, post)
             out = out + cost0
-            cost = getattr(self, f"classif{k}")(out) + cost
+            cost = self._run(getattr(self, f"classif{k}"), out) + cost
             costs.append(cost)
         return costs
 
     def _aggregate_basic(self, cost0: torch.Tensor) -> list[torch.Tensor]:
         for block in (self.dres2, self.dres3, self.dres4):
-            cost0 = block(cost0) + cost0
-        return [self.classify(cost0)]
+            cost0 = self._run(block, cost0) + cost0
+        return [self._run(self.classify, cost0)]
+
+    def _first_aggregation(self, left_features: torch.Tensor,
+                           right_features: torch.Tensor) -> torch.Tensor:
+        """The cost volume through dres0 and dres1 (B, C, D/4, H/4, W/4)."""
+        cost = build_concat_cost_volume(left_features, right_features,
+                                        self.maxdisp // FEATURE_STRIDE)
+        if cost.device.type == "cpu":
+            # oneDNN's 3D convolutions run faster on channels-last volumes on the CPU (about
+            # 1.3x per paper training step in a one-off measurement on the Intel Xeon;
+            # bench/README.md section 8); the layout changes no value beyond rounding. CUDA
+            # keeps the default layout (not measured there).
+            cost = cost.contiguous(memory_format=torch.channels_last_3d)
+        cost0 = self.dres0(cost)
+        return self.dres1(cost0) + cost0
 
     def _cost_to_disparity(self, cost: torch.Tensor, height: int, width: int) -> torch.Tensor:
         """Cost (B, 1, D/4, H/4, W/4) -> trilinear to (maxdisp, H, W) -> soft-argmax (B, H, W)."""
@@ -175,22 +199,12 @@ class PSMNet(nn.Module):
         height, width = left.shape[-2:]
         left_features = self.feature_extraction(left)
         right_features = self.feature_extraction(right)
-        cost = build_concat_cost_volume(left_features, right_features,
-                                        self.maxdisp // FEATURE_STRIDE)
-        if cost.device.type == "cpu":
-            # oneDNN's 3D convolutions run faster on channels-last volumes on the CPU (about
-            # 1.3x per paper training step in a one-off measurement on the Intel Xeon;
-            # bench/README.md section 8); the layout changes no value beyond rounding. CUDA
-            # keeps the default layout (not measured there).
-            cost = cost.contiguous(memory_format=torch.channels_last_3d)
-
-        cost0 = self.dres0(cost)
-        cost0 = self.dres1(cost0) + cost0
+        cost0 = self._run(self._first_aggregation, left_features, right_features)
         if self.variant == "stackhourglass":
             costs = self._aggregate_stacked(cost0)
         else:
             costs = self._aggregate_basic(cost0)
 
         if self.training:
-            return tuple(self._cost_to_disparity(c, height, width) for c in costs)
+            return tuple(self._run(self._cost_to_disparity, c, height, width) for c in costs)
         return self._cost_to_disparity(costs[-1], height, width)

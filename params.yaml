@@ -107,5 +107,5 @@ runtime:
   # AMX), fp32 on other CPUs; the training metrics record which (docs/PRECISION.md: why)
   precision: auto
   # true: training recomputes the 3D aggregation's activations in backward instead of keeping
-  # them: the same weights, about 0.7x the memory for about 1.3x the time (bench/README.md, 8)
+  # them: the same weights, about 0.7x the memory for about 1.2x the time (bench/README.md, 8)
   activation_checkpointing: false

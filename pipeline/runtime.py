@@ -63,16 +63,16 @@ def check_precision(precision: str, device: torch.device) -> None:
         raise PrecisionError(f"precision '{precision}' is unknown; use one of {PRECISION_CHOICES}")
     if precision == "fp16" and device.type != "cuda":
         raise PrecisionError("precision 'fp16' runs on CUDA only (the CPU's float16 kernels are "
-                         "15-30x slower than float32): use 'bf16' or 'fp32' on the CPU")
+                             "15-30x slower than float32): use 'bf16' or 'fp32' on the CPU")
     if precision == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
         raise PrecisionError(f"precision 'bf16': {torch.cuda.get_device_name(device)} has no "
-                         "bfloat16 support: use 'fp16' or 'fp32'")
+                             "bfloat16 support: use 'fp16' or 'fp32'")
 
 
 def resolve_precision(precision: str, device: torch.device) -> str:
     """The precision a setting means on `device`: `auto` is fp16 on CUDA (autocast with loss
     scaling, the usual mixed precision there), bf16 on a CPU with bf16 in hardware (on the
-    default profile no difference from fp32 was shown and training ran 1.2-1.3x faster:
+    default profile no difference from fp32 was shown and training ran 1.2-1.4x faster:
     docs/PRECISION.md) and fp32 on any other CPU; other settings are checked and kept."""
     check_precision(precision, device)
     if precision != "auto":

@@ -19,7 +19,17 @@ import statistics
 import sys
 from pathlib import Path
 
-from study.analysis import BINS, MEASURES, machines_of, paired, read_study, seeds_of, t_interval
+from study.analysis import (
+    BINS,
+    MEASURES,
+    machines_of,
+    mean_sd,
+    paired,
+    read_study,
+    seeds_of,
+    t_interval,
+)
+from study.experiments import results_folder, seed_of
 
 PROJECT = Path(__file__).resolve().parents[1]
 BASELINE, CANDIDATE = "fp32", "bf16"
@@ -31,24 +41,20 @@ def depth_bin(name: str):
 
 
 def measures() -> dict:
-    """MEASURES plus the depth EPE of every 10 m bin and beyond 80 m."""
+    """MEASURES (beyond 80 m among them) plus the depth EPE of every 10 m bin."""
     table = dict(MEASURES)
-    for name in BINS:  # beyond 80 m is one of MEASURES
+    for name in BINS:
         table[f"depth EPE {name} m (m)"] = depth_bin(name)
     return table
-
-
-def spread(runs: dict[int, dict], measure) -> float | None:
-    values = [measure(m) for m in runs.values()]
-    return statistics.stdev(values) if len(values) > 1 and None not in values else None
 
 
 def seconds_of(study: dict, precision: str, part: str) -> dict[int, float]:
     """seed -> training seconds of a phase (`pretrain.json` / `finetune.json`) of each run."""
     found = {}
     for name, entry in study.items():
-        if name.startswith(f"{precision}-seed") and part in entry:
-            found[int(name.rsplit("seed", 1)[1])] = entry[part]["seconds"]
+        seed = seed_of(name, precision)
+        if seed is not None and part in entry:
+            found[seed] = entry[part]["seconds"]
     return found
 
 
@@ -91,7 +97,7 @@ def report(study: dict, note: str = "") -> str:
             continue
         interval = t_interval(pair.diffs)
         shown = "-" if interval is None else f"[{interval[0]:+.3f}, {interval[1]:+.3f}]"
-        sd = spread({s: base_runs[s] for s in pair.seeds}, measure)
+        _, sd = mean_sd({s: base_runs[s] for s in pair.seeds}, measure)
         candidate_mean = statistics.fmean(measure(candidate_runs[s]) for s in pair.seeds)
         lines.append(f"| {label} | {pair.base:.3f} | {candidate_mean:.3f} | {pair.mean:+.3f} | "
                      f"{shown} | {'-' if sd is None else f'{sd:.3f}'} | {verdict(interval)} |")
@@ -111,7 +117,7 @@ def report(study: dict, note: str = "") -> str:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--study", type=Path, default=PROJECT / "results/ablation/default")
+    parser.add_argument("--study", type=Path, default=results_folder(PROJECT, "default"))
     parser.add_argument("--out", type=Path, default=PROJECT / "docs/PRECISION.md")
     args = parser.parse_args()
     study = read_study(args.study)

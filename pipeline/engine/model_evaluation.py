@@ -20,6 +20,7 @@ from pipeline.io import write_disparity_png, write_image
 from pipeline.metrics import DEFAULT_DEPTH_EDGES
 from pipeline.models.inference import predict_disparity
 from pipeline.prediction_scoring import evaluate_prediction_folder
+from pipeline.runtime import resolve_precision
 from pipeline.viz import colorize_disparity, disparity_error_map
 
 PREDICTIONS_FOLDER = "disp_0"
@@ -49,6 +50,7 @@ def evaluate_model(model: torch.nn.Module, reader, out_dir, depth_edges=DEFAULT_
     (see evaluate_prediction_folder). precision: the forward pass's (pipeline.runtime).
     """
     device = torch.device(device)
+    precision = resolve_precision(precision, device)  # once, not per image
     out_dir = Path(out_dir)
     predictions_dir = out_dir / PREDICTIONS_FOLDER
     images_dir = out_dir / IMAGES_FOLDER

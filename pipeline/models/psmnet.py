@@ -176,10 +176,9 @@ class PSMNet(nn.Module):
         cost = build_concat_cost_volume(left_features, right_features,
                                         self.maxdisp // FEATURE_STRIDE)
         if cost.device.type == "cpu":
-            # oneDNN's 3D convolutions run faster on channels-last volumes on the CPU (about
-            # 1.3x per paper training step in a one-off measurement on the Intel Xeon;
-            # bench/README.md section 8); the layout changes no value beyond rounding. CUDA
-            # keeps the default layout (not measured there).
+            # oneDNN's 3D convolutions run faster on channels-last volumes on the CPU
+            # (bench/README.md section 8 times the step); the layout changes no value beyond
+            # rounding. CUDA keeps the default layout (not measured there).
             cost = cost.contiguous(memory_format=torch.channels_last_3d)
         cost0 = self.dres0(cost)
         return self.dres1(cost0) + cost0

@@ -3,10 +3,9 @@
 Trilinear interpolation is separable: its weight at a voxel is the product of three 1D linear
 weights. Applied one axis at a time as a product with a small (n_out, n_in) interpolation
 matrix, it gives F.interpolate(mode="trilinear")'s result to float rounding, but its backward
-is a matrix product too, where PyTorch's trilinear backward on the CPU scatters into the input:
-at the paper's size (48x64x128 -> 192x256x512) forward + backward took 0.11 s against 0.52 s
-(one-off measurement, Intel Xeon, 2 threads; bench/README.md section 8 times the whole training
-step). The products run in float32 whatever the autocast context:
+is a matrix product too, where PyTorch's trilinear backward on the CPU scatters into the input
+and was the largest single item of a paper training step after the convolutions (bench/README.md
+section 8 times the whole step). The products run in float32 whatever the autocast context:
 the soft-argmax that follows needs the cost at full precision.
 """
 

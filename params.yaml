@@ -74,6 +74,9 @@ pretrain:
   # its loss; the benchmark profile pretrains once with {variant: disp} for all its ablations.
   loss: {variant: disp+fgbg, lambda: 0.6}
   init_weights: null           # null: from scratch; or a checkpoint, ours or the original PSMNet's .tar
+  # the fg/bg split's vehicle masks: detector (the masks stage's cache) | oracle (the dataset's
+  # own annotation, obj_map) | shuffled (another image's cached mask: the study's control)
+  masks: detector
   epochs: 3                    # 0 with init_weights: no pretraining, finetune from those weights
   lr: 0.001
   milestones: []
@@ -85,6 +88,7 @@ pretrain:
   log_every: 10                # steps between DVCLive rows
 
 finetune:
+  masks: detector              # as pretrain.masks
   epochs: 8
   lr: 0.001
   milestones: [6]

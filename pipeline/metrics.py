@@ -3,7 +3,9 @@
 Disparity (px): EPE (mean |d_pred - d_gt|), D1 (KITTI's outlier rule, in %), bad-1 and bad-2
 (% of pixels with error > 1 px, > 2 px). Depth (m): per bin of TRUE depth Z_gt = f * B / d_gt,
 bins [lo, hi) from the edges plus a last bin [last edge, inf): mean and median absolute error,
-mean relative error |Z_pred - Z_gt| / Z_gt, signed bias mean(Z_pred - Z_gt) and pixel count.
+mean relative error |Z_pred - Z_gt| / Z_gt, signed bias mean(Z_pred - Z_gt), pixel count, and
+the disparity EPE (px) of the bin's pixels (`epe_by_depth`: beyond the last edge a depth error
+is mostly 1 / d_pred's blow-up, the disparity error still says how close the match was).
 The predicted depth is not capped: d_pred is only clamped at geometry.MIN_DISPARITY.
 
 Every figure is pooled like the KITTI devkit: sums and counts over all pixels of the set, divided
@@ -123,6 +125,7 @@ class MetricsAccumulator:
         self.depth_abs_sum = np.zeros((groups, bins), dtype=np.float64)
         self.depth_rel_sum = np.zeros((groups, bins), dtype=np.float64)
         self.depth_signed_sum = np.zeros((groups, bins), dtype=np.float64)
+        self.disparity_abs_sum_by_depth = np.zeros((groups, bins), dtype=np.float64)
         self.depth_error_histogram = np.zeros(
             (groups, bins, len(_MEDIAN_EDGES) - 1), dtype=np.int64
         )
@@ -175,13 +178,17 @@ class MetricsAccumulator:
             for name, is_outlier in outliers.items():
                 self.outlier_counts[name][g] += int(is_outlier[selected].sum())
             self._add_depth(g, depth_bin[selected], depth_error[selected],
-                            true_depth[selected], median_bin[selected])
+                            true_depth[selected], median_bin[selected], error[selected])
 
-    def _add_depth(self, group, depth_bin, depth_error, true_depth, median_bin) -> None:
+    def _add_depth(self, group, depth_bin, depth_error, true_depth, median_bin,
+                   disparity_error) -> None:
         binned = depth_bin >= 0  # pixels nearer than the first edge are in no bin
         depth_bin, depth_error = depth_bin[binned], depth_error[binned]
         true_depth, median_bin = true_depth[binned], median_bin[binned]
+        disparity_error = disparity_error[binned]
         bins = len(self.bin_names)
+        self.disparity_abs_sum_by_depth[group] += np.bincount(
+            depth_bin, np.abs(disparity_error), minlength=bins)
         self.depth_pixels[group] += np.bincount(depth_bin, minlength=bins)
         self.depth_abs_sum[group] += np.bincount(depth_bin, np.abs(depth_error), minlength=bins)
         self.depth_rel_sum[group] += np.bincount(
@@ -212,6 +219,8 @@ class MetricsAccumulator:
             "depth_rel": lambda g, b: _ratio(self.depth_rel_sum[g, b], self.depth_pixels[g, b]),
             "depth_bias": lambda g, b: _ratio(self.depth_signed_sum[g, b], self.depth_pixels[g, b]),
             "depth_pixels": lambda g, b: int(self.depth_pixels[g, b]),
+            "epe_by_depth": lambda g, b: _ratio(self.disparity_abs_sum_by_depth[g, b],
+                                                self.depth_pixels[g, b]),
         }
         for figure, value_of in depth_figures.items():
             for g, group in enumerate(GROUPS):

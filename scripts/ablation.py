@@ -14,6 +14,11 @@ Parts (the paper's tables; docs/RESULTS.md is made from them by scripts/report.p
   sgbm      OpenCV StereoSGBM on the validation images, scored by `lrstereo evaluate`
   precision runtime.precision fp32 and bf16, each seed's whole training (pretrain and
             finetune) at both (not run by default; `--profile default --parts precision`)
+  decisive  the decisive study (study/decisive.py; `--profile decisive --parts decisive`):
+            each variant pretrained with its own loss from 2 seeds, finetuned from 3;
+            lambda tuned on a held-out part of the training pairs; the mask controls; sparse
+            ground truth. Its parts alone: tuning, main, controls, sparse. The fg/bg runs
+            are planned once the tuning has chosen lambda, so one call runs them all
 
 Each experiment is `dvc exp run -n NAME -S <profile overrides> -S <its own>`, on params.yaml
 as committed. Its metrics are then copied to results/ablation/<profile>/<NAME>/ with run.json
@@ -41,9 +46,11 @@ from pathlib import Path
 import yaml
 
 from pipeline.machine import machine_description
+from study import decisive
 from study.experiments import (
     DEFAULT_PARTS,
     DEFAULT_PROFILE,
+    ERROR_MAP,
     EXPORTS,
     PARTS,
     PRETRAINED_EXPORTS,
@@ -56,6 +63,8 @@ from study.experiments import (
 )
 
 PROJECT = Path(__file__).resolve().parents[1]
+# `--parts decisive`: all of the decisive study's parts
+DECISIVE = "decisive"
 
 
 def load_profile(name: str) -> dict[str, object]:
@@ -77,9 +86,14 @@ def committed(path: str) -> str:
                           capture_output=True, text=True).stdout
 
 
-def run_experiment(name: str, overrides: dict[str, object], profile: str) -> None:
+def is_done(name: str, profile: str) -> bool:
+    return (results_folder(PROJECT, profile) / name / "run.json").is_file()
+
+
+def run_experiment(name: str, overrides: dict[str, object], profile: str,
+                   shared_pretraining: bool = True) -> None:
     out = results_folder(PROJECT, profile) / name
-    if (out / "run.json").is_file():
+    if is_done(name, profile):
         print(f"ablation: {name}: done before ({out.relative_to(PROJECT)}), skipped")
         return
     (PROJECT / "params.yaml").write_text(committed("params.yaml"))
@@ -92,19 +106,26 @@ def run_experiment(name: str, overrides: dict[str, object], profile: str) -> Non
     if run(command).returncode != 0:
         raise SystemExit(f"ablation: experiment {name} failed (see above); fix and run again")
     seconds = time.monotonic() - start
-    export(out, profile)
+    export(out, profile, shared_pretraining)
     record = run_record(name, profile, overrides, seconds,
                         json.loads((out / "finetune.json").read_text())["device"])
     (out / "run.json").write_text(json.dumps(record, indent=2) + "\n")
     print(f"ablation: {name}: {seconds:.0f} s, metrics in {out.relative_to(PROJECT)}")
 
 
-def export(out: Path, profile: str) -> None:
-    """Copy the finished experiment's metrics into `out`, and the pretrained model's into the
-    profile's pretrained/ the first time."""
+def export(out: Path, profile: str, shared_pretraining: bool) -> None:
+    """Copy the finished experiment's metrics and first error map into `out`, and, where the
+    profile's runs share one pretraining, the pretrained model's into its pretrained/ the
+    first time."""
     out.mkdir(parents=True, exist_ok=True)
     for target, source in EXPORTS.items():
         shutil.copy(PROJECT / source, out / target)
+    folder, suffix = ERROR_MAP
+    maps = sorted((PROJECT / folder).glob(f"*{suffix}"))
+    if maps:
+        shutil.copy(maps[0], out / f"error_{maps[0].name.removesuffix(suffix)}.png")
+    if not shared_pretraining:
+        return
     pretrained = results_folder(PROJECT, profile) / "pretrained"
     if not (pretrained / "evaluate.json").is_file():
         pretrained.mkdir(parents=True, exist_ok=True)
@@ -143,7 +164,8 @@ def run_sgbm(profile: str) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--profile", default=DEFAULT_PROFILE, help="profiles/<name>.yaml")
-    parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(DEFAULT_PARTS))
+    parser.add_argument("--parts", nargs="+", choices=[*PARTS, DECISIVE, *decisive.PARTS],
+                        default=list(DEFAULT_PARTS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                         help="finetuning seeds of the variants part (the first for the others)")
     parser.add_argument("--only", nargs="+", metavar="NAME",
@@ -152,16 +174,31 @@ def main() -> int:
     args = parser.parse_args()
 
     profile = load_profile(args.profile)
-    planned = with_profile(experiments(args.parts, args.seeds), profile)
-    if args.only:
-        try:
-            planned = only(planned, args.only)
-        except ValueError as unknown:
-            raise SystemExit(f"ablation: --only {unknown}: not an experiment of parts "
-                             f"{' '.join(args.parts)} (see --list)") from None
+    paper_parts = [part for part in args.parts if part in PARTS]
+    decisive_parts = decisive.PARTS if DECISIVE in args.parts else \
+        [part for part in args.parts if part in decisive.PARTS]
+
+    def plan() -> list[tuple[str, dict[str, object]]]:
+        """The runs of the parts; the decisive study's fg/bg runs once lambda is chosen."""
+        planned = experiments(paper_parts, args.seeds)
+        if decisive_parts:
+            lam = decisive.chosen_lambda(results_folder(PROJECT, args.profile))
+            planned += decisive.experiments(decisive_parts, lam)
+        planned = with_profile(planned, profile)
+        if args.only:
+            try:
+                planned = only(planned, args.only)
+            except ValueError as unknown:
+                raise SystemExit(f"ablation: --only {unknown}: not an experiment of parts "
+                                 f"{' '.join(args.parts)} (see --list)") from None
+        return planned
+
+    planned = plan()
     if args.list:
         for name, overrides in planned:
             print(name, " ".join(f"{k}={set_value(v)}" for k, v in overrides.items()))
+        if decisive_parts and decisive.chosen_lambda(results_folder(PROJECT, args.profile)) is None:
+            print("(the fg/bg runs of the decisive study follow once its tuning has chosen lambda)")
         return 0
     if planned and subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "params.yaml"],
                                   cwd=PROJECT, check=False).returncode != 0:
@@ -170,8 +207,12 @@ def main() -> int:
     if "sgbm" in args.parts:
         run_sgbm(args.profile)
     try:
-        for name, overrides in planned:
-            run_experiment(name, overrides, args.profile)
+        # one run at a time, planning again after each: the tuning's end makes the decisive
+        # study's fg/bg runs plannable, and they take their place in the order at once
+        while todo := [run for run in planned if not is_done(run[0], args.profile)]:
+            name, overrides = todo[0]
+            run_experiment(name, overrides, args.profile, shared_pretraining=not decisive_parts)
+            planned = plan()
     finally:
         (PROJECT / "params.yaml").write_text(committed("params.yaml"))
     print(f"ablation: done; commit results/ablation/{args.profile}, then: python scripts/report.py")

@@ -1,7 +1,10 @@
 """Stage synth: render the embedded benchmark's pretraining and finetuning sets.
 
 Reads params `synth`: the rig and scene settings (pipeline.datasets.synthetic.SynthConfig),
-`workers`, and per set (`pretrain`, `finetune`) its number of images and seed.
+`workers`, and per set (`pretrain`, `finetune`) its number of images, seed and optionally its
+own `sparse` (e.g. `-S synth.finetune.sparse=true`: LiDAR-like ground truth for finetuning and
+evaluation only; the pretraining set's files, and so everything trained on them, stay as they
+are).
 """
 
 import sys
@@ -27,10 +30,12 @@ PER_SET_FIELDS = ("num_images", "seed")
 
 @dataclass(frozen=True)
 class SynthSet:
-    """`synth.pretrain` / `synth.finetune`: how many pairs, from which seed."""
+    """`synth.pretrain` / `synth.finetune`: how many pairs, from which seed; sparse: this set's
+    ground truth on scan lines (true) or dense (false); null: the section's `sparse`."""
 
     images: int
     seed: int
+    sparse: bool | None = None
 
 
 def synth_configs(synth: dict) -> dict[str, SynthConfig]:
@@ -41,8 +46,9 @@ def synth_configs(synth: dict) -> dict[str, SynthConfig]:
     configs = {}
     for name in OUTPUTS:
         chosen = config_from_dict(SynthSet, synth.get(name), f"synth.{name}")
+        own = {} if chosen.sparse is None else {"sparse": chosen.sparse}
         configs[name] = config_from_dict(
-            SynthConfig, {**rig, "num_images": chosen.images, "seed": chosen.seed}, "synth")
+            SynthConfig, {**rig, "num_images": chosen.images, "seed": chosen.seed, **own}, "synth")
     return configs
 
 

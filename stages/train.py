@@ -38,6 +38,7 @@ from pipeline.engine.training_config import ModelConfig, TrainConfig
 from pipeline.errors import exit_code_of
 from pipeline.fingerprint import training_inputs
 from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig
+from pipeline.engine.mask_sources import ShuffledMasks
 from pipeline.masks.store import MaskStore
 
 PHASES = ("pretrain", "finetune")
@@ -91,6 +92,15 @@ def init_weights(params: dict, phase: str, recipe: TrainConfig) -> Path | None:
     return None if path is None else Path(path)
 
 
+def mask_source(recipe: TrainConfig, masks: MaskStore, ids) -> dict:
+    """The training dataset's mask arguments for `recipe.masks` (pipeline.engine.mask_sources)."""
+    if recipe.masks == "oracle":
+        return {"use_dataset_foreground": True}
+    if recipe.masks == "shuffled":
+        return {"masks": ShuffledMasks(masks, ids, recipe.seed)}
+    return {"masks": masks}
+
+
 def run_training_phase(reader, masks_path, model_config: ModelConfig, train_config: TrainConfig,
                        loss_config: LossConfig, work_dir, logger: TrainingLogger | None = None,
                        init_weights=None, mask_settings=None) -> TrainingResult:
@@ -107,8 +117,9 @@ def run_training_phase(reader, masks_path, model_config: ModelConfig, train_conf
     inputs = training_inputs(reader, masks_path)
     print(f"fingerprinted {len(reader)} samples and the mask cache in "
           f"{time.perf_counter() - started:.1f} s")
-    dataset = StereoTrainingDataset(reader, crop_size=train_config.crop, masks=masks,
-                                    train=True, seed=train_config.seed)
+    dataset = StereoTrainingDataset(reader, crop_size=train_config.crop, train=True,
+                                    seed=train_config.seed, **mask_source(train_config, masks,
+                                                                          reader.ids))
     try:
         return train(model_config, train_config, loss_config, dataset, work_dir,
                      init_weights=init_weights, logger=logger, inputs=inputs)

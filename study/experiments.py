@@ -36,7 +36,14 @@ EXPORTS = {
     "finetune_loss.tsv": "results/finetune/live/plots/metrics/train/loss.tsv",
     # L_disp's mean over each epoch: the convergence check of docs/RESULTS.md
     "finetune_disp_per_epoch.tsv": "results/finetune/live/plots/metrics/epoch/disp.tsv",
+    # the run's pretrained model on the validation images (the decisive study's runs each
+    # pretrain their own; the paper's ablations share one, also kept in pretrained/)
+    "pretrained_evaluate.json": "results/evaluate/pretrained/metrics.json",
+    "pretrain_loss.tsv": "results/pretrain/live/plots/metrics/train/loss.tsv",
+    "pretrain_disp_per_epoch.tsv": "results/pretrain/live/plots/metrics/epoch/disp.tsv",
 }
+# the error map of the first validation image, kept per run for the report's pictures
+ERROR_MAP = ("results/evaluate/images", "_error.png")
 # the pretrained model's, once per profile (every experiment of a profile shares it)
 PRETRAINED_EXPORTS = {
     "evaluate.json": "results/evaluate/pretrained/metrics.json",

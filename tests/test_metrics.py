@@ -137,6 +137,12 @@ def test_depth_mean_median_relative_bias_and_fg_bg_split():
     # disparity errors 1, 0, 1.25, 5: D1 only the last (5 > 3 and > 1); fg pixels 1 and 5
     assert result["d1"] == pytest.approx({"all": 25.0, "fg": 50.0, "bg": 0.0})
     assert result["epe"] == pytest.approx({"all": 7.25 / 4, "fg": 3.0, "bg": 0.625})
+    # disparity EPE of each true-depth bin: errors 1, 0, 1.25 at 20 m, 5 at 5 m
+    assert result["epe_by_depth"]["20-30"] == pytest.approx(2.25 / 3)
+    assert result["epe_by_depth"]["0-10"] == pytest.approx(5.0)
+    assert result["epe_by_depth_fg"]["20-30"] == pytest.approx(1.0)
+    assert result["epe_by_depth_bg"]["20-30"] == pytest.approx(0.625)
+    assert result["epe_by_depth"]["30-40"] is None
 
 
 def test_predicted_depth_is_not_capped_only_the_disparity_clamped():
@@ -189,7 +195,7 @@ def test_empty_set_gives_none_everywhere():
         "depth_epe", "depth_epe_fg", "depth_epe_bg", "depth_median", "depth_median_fg",
         "depth_median_bg", "depth_rel", "depth_rel_fg", "depth_rel_bg", "depth_bias",
         "depth_bias_fg", "depth_bias_bg", "depth_pixels", "depth_pixels_fg", "depth_pixels_bg",
-        "pixels", "images",
+        "epe_by_depth", "epe_by_depth_fg", "epe_by_depth_bg", "pixels", "images",
     ]
 
 

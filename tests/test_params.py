@@ -38,6 +38,26 @@ def build_all(values: dict) -> None:
         train_stage.phase_configs(values, phase)
 
 
+def test_a_set_may_have_its_own_sparse_ground_truth():
+    synth = copy.deepcopy(COMMITTED["synth"])
+    synth["finetune"]["sparse"] = True
+    configs = synth_stage.synth_configs(synth)
+    assert configs["finetune"].sparse and configs["pretrain"].sparse == synth["sparse"]
+    synth["pretrain"]["sparse"] = "yes"
+    with pytest.raises(ConfigError, match="synth.pretrain"):
+        synth_stage.synth_configs(synth)
+
+
+def test_the_mask_source_of_each_phase_is_read():
+    values = copy.deepcopy(COMMITTED)
+    values["pretrain"]["masks"], values["finetune"]["masks"] = "oracle", "shuffled"
+    assert train_stage.phase_configs(values, "pretrain")[2].masks == "oracle"
+    assert train_stage.phase_configs(values, "finetune")[2].masks == "shuffled"
+    values["finetune"]["masks"] = "truth"
+    with pytest.raises(ConfigError, match="finetune"):
+        train_stage.phase_configs(values, "finetune")
+
+
 def test_the_committed_params_build_every_stage_config():
     build_all(COMMITTED)
     model, loss, recipe = train_stage.phase_configs(COMMITTED, "finetune")

@@ -416,6 +416,16 @@ def test_shipped_kitti2015_split_files():
     assert split_path("kitti2015_val").read_text().startswith("# ")  # documented header
 
 
+def test_shipped_lambda_tuning_split_partitions_the_training_split():
+    train_ids = read_split(split_path("kitti2015_train"))
+    tune_train = read_split(split_path("kitti2015_tune_train"))
+    tune = read_split(split_path("kitti2015_tune"))
+    assert len(tune_train) == 128 and len(tune) == 32
+    assert tune == train_ids[4::5]  # the rule the headers state: every fifth training frame
+    assert sorted(tune_train + tune) == train_ids
+    assert not set(tune) & set(read_split(split_path("kitti2015_val")))
+
+
 def test_split_file_format(tmp_path):
     path = tmp_path / "list.txt"
     write_split(path, ["b_10", "a_10"], header="why these two")

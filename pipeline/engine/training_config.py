@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
+from pipeline.engine.mask_sources import MASK_SOURCES
 from pipeline.models.psmnet import STACKHOURGLASS_SIZE_MULTIPLE
 from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES
 
@@ -52,6 +53,9 @@ class TrainConfig:
     recompute the 3D aggregation's activations in backward (less memory, more time, the same
     gradients; pipeline.models.activation_checkpointing).
     log_every: logging (the caller's logger and the progress bar) every this many steps.
+    masks: where the fg/bg split's vehicle masks come from (detector | oracle | shuffled,
+    pipeline.engine.mask_sources); the caller builds the dataset with them, the trainer records
+    it in the checkpoint fingerprint.
     """
 
     epochs: int = 10
@@ -67,6 +71,7 @@ class TrainConfig:
     activation_checkpointing: bool = False
     steps_per_epoch: int | None = None
     log_every: int = 10
+    masks: str = "detector"
 
     def __post_init__(self):
         # frozen dataclass: normalise lists (as a settings file gives them) to tuples
@@ -94,5 +99,7 @@ class TrainConfig:
             raise ValueError(f"steps_per_epoch must be >= 1 or null, got {self.steps_per_epoch}")
         if self.log_every < 1:
             raise ValueError(f"log_every must be >= 1, got {self.log_every}")
+        if self.masks not in MASK_SOURCES:
+            raise ValueError(f"masks '{self.masks}' is unknown; use one of {MASK_SOURCES}")
         if self.workers < 0:
             raise ValueError(f"workers must be >= 0, got {self.workers}")

@@ -1,0 +1,100 @@
+"""The mask sources of the study's controls: the cache's masks, the dataset's own (oracle), and
+another image's (shuffled).
+
+Real rendered images and a real HDF5 mask cache; the training dataset the stages build
+(stages/train.py `mask_source`) is read item by item, so what the loss would see is checked.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from engine_train_helper import TINY_TRAIN
+
+from pipeline.datasets import make_reader
+from pipeline.datasets.synthetic import SynthConfig, render_dataset
+from pipeline.datasets.training import StereoTrainingDataset
+from pipeline.engine.training_config import TrainConfig
+from pipeline.engine.mask_sources import ShuffledMasks
+from pipeline.masks.store import MaskEntry, MaskStore, cache_attrs, write_mask_store
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stages"))
+from train import mask_source  # stages/train.py
+
+NO_INSTANCES = {"boxes": np.zeros((0, 4)), "scores": np.zeros(0), "labels": np.zeros(0)}
+
+
+def write_store(path, masks: dict) -> MaskStore:
+    entries = {image_id: MaskEntry(mask=mask, **NO_INSTANCES) for image_id, mask in masks.items()}
+    write_mask_store(path, entries, cache_attrs("test", "hash", 0.2, 0.5, ["car"], "vehicles"))
+    return MaskStore(path)
+
+
+def numbered_masks(count: int, shape=(4, 6)) -> dict:
+    """Image i's mask has i + 1 True pixels, so a mask tells whose it is."""
+    masks = {}
+    for i in range(count):
+        mask = np.zeros(shape, bool)
+        mask.flat[: i + 1] = True
+        masks[f"{i:06d}_10"] = mask
+    return masks
+
+
+def test_shuffled_gives_every_image_another_images_mask_each_once(tmp_path):
+    masks = numbered_masks(7)
+    store = write_store(tmp_path / "m.h5", masks)
+    shuffled = ShuffledMasks(store, list(masks), seed=3)
+    owners = {}
+    for image_id in masks:
+        given = shuffled.mask(image_id)
+        owners[image_id] = f"{int(given.sum()) - 1:06d}_10"
+    assert all(owner != image_id for image_id, owner in owners.items())
+    assert sorted(owners.values()) == sorted(masks)  # a permutation: each mask used once
+    # the pairing is the seed's: the same again, another for another seed
+    assert owners == {i: f"{int(ShuffledMasks(store, list(masks), 3).mask(i).sum()) - 1:06d}_10"
+                      for i in masks}
+    other = {i: int(ShuffledMasks(store, list(masks), 4).mask(i).sum()) for i in masks}
+    assert other != {i: int(shuffled.mask(i).sum()) for i in masks}
+
+
+def test_shuffled_pairs_only_images_of_the_same_size(tmp_path):
+    masks = {**numbered_masks(3, (4, 6)),
+             **{f"{i:06d}_10": np.ones((5, 7), bool) for i in range(3, 5)}}
+    shuffled = ShuffledMasks(write_store(tmp_path / "m.h5", masks), list(masks), seed=0)
+    for image_id, mask in masks.items():
+        assert shuffled.mask(image_id).shape == mask.shape
+    lone = {**numbered_masks(2), "000009_10": np.ones((5, 7), bool)}
+    with pytest.raises(ValueError, match="000009_10.*only one of size"):
+        ShuffledMasks(write_store(tmp_path / "lone.h5", lone), list(lone), seed=0)
+
+
+def test_training_items_carry_the_chosen_source(tmp_path):
+    render_dataset(tmp_path / "data", SynthConfig(num_images=4, seed=5, height=48, width=128),
+                   progress=False)
+    reader = make_reader("kitti2015", tmp_path / "data")
+    truth = {image_id: reader.load(image_id).foreground for image_id in reader.ids}
+    # a cache unlike the truth (its inverse), so each source is told apart
+    store = write_store(tmp_path / "m.h5", {i: ~mask for i, mask in truth.items()})
+
+    def foregrounds(source: str) -> dict:
+        recipe = replace(TINY_TRAIN, masks=source)
+        dataset = StereoTrainingDataset(reader, crop_size=(48, 128), train=False,
+                                        **mask_source(recipe, store, reader.ids))
+        return {item["image_id"]: item["foreground"].numpy() for item in dataset}
+
+    detector, oracle, shuffled = (foregrounds(s) for s in ("detector", "oracle", "shuffled"))
+    for image_id in reader.ids:
+        assert np.array_equal(detector[image_id], ~truth[image_id])
+        assert np.array_equal(oracle[image_id], truth[image_id])
+        assert not np.array_equal(shuffled[image_id], ~truth[image_id])
+    cached = sorted(int((~m).sum()) for m in truth.values())
+    assert sorted(int(m.sum()) for m in shuffled.values()) == cached  # the same pixel shares
+
+
+def test_an_unknown_source_is_refused_naming_the_choices():
+    with pytest.raises(ValueError, match="masks 'gt'.*detector.*oracle.*shuffled"):
+        TrainConfig(masks="gt")

@@ -32,13 +32,13 @@ from params import (
 
 from pipeline.config_dicts import ConfigError, checked_value, config_from_dict
 from pipeline.datasets.training import StereoTrainingDataset
+from pipeline.engine.mask_sources import ShuffledMasks
 from pipeline.engine.trainer import TrainingLogger, TrainingResult, train
 from pipeline.engine.training_checkpoint import CHECKPOINT_NAME, CheckpointMismatchError
 from pipeline.engine.training_config import ModelConfig, TrainConfig
 from pipeline.errors import exit_code_of
 from pipeline.fingerprint import training_inputs
 from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig
-from pipeline.engine.mask_sources import ShuffledMasks
 from pipeline.masks.store import MaskStore
 
 PHASES = ("pretrain", "finetune")

@@ -18,8 +18,8 @@ from engine_train_helper import TINY_TRAIN
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
 from pipeline.datasets.training import StereoTrainingDataset
-from pipeline.engine.training_config import TrainConfig
 from pipeline.engine.mask_sources import ShuffledMasks
+from pipeline.engine.training_config import TrainConfig
 from pipeline.masks.store import MaskEntry, MaskStore, cache_attrs, write_mask_store
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stages"))

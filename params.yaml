@@ -27,10 +27,10 @@ synth:
   focal: 360.0
   baseline: 1.08
   camera_height: 1.65
-  sparse: false                # true: LiDAR-like scan lines instead of dense ground truth
   workers: 2                   # render processes; output bytes do not depend on it
-  pretrain: {images: 400, seed: 1}
-  finetune: {images: 200, seed: 2}
+  # sparse: true gives a set LiDAR-like scan lines instead of dense ground truth
+  pretrain: {images: 400, seed: 1, sparse: false}
+  finetune: {images: 200, seed: 2, sparse: false}
 
 # The Mask R-CNN whose masks split the depth loss into fg/bg (stage detector).
 detector:

@@ -1,10 +1,10 @@
 """Stage synth: render the embedded benchmark's pretraining and finetuning sets.
 
 Reads params `synth`: the rig and scene settings (pipeline.datasets.synthetic.SynthConfig),
-`workers`, and per set (`pretrain`, `finetune`) its number of images, seed and optionally its
-own `sparse` (e.g. `-S synth.finetune.sparse=true`: LiDAR-like ground truth for finetuning and
-evaluation only; the pretraining set's files, and so everything trained on them, stay as they
-are).
+`workers`, and per set (`pretrain`, `finetune`) its number of images, seed and whether its
+ground truth is sparse (e.g. `-S synth.finetune.sparse=true`: LiDAR-like ground truth for
+finetuning and evaluation only; the pretraining set's files, and so everything trained on
+them, stay as they are).
 """
 
 import sys
@@ -25,17 +25,17 @@ from pipeline.errors import exit_code_of
 
 OUTPUTS = {"pretrain": Path("data/synth/pretrain"), "finetune": Path("data/synth/kitti")}
 # SynthConfig fields that each set gives (synth.<set>), not the section itself
-PER_SET_FIELDS = ("num_images", "seed")
+PER_SET_FIELDS = ("num_images", "seed", "sparse")
 
 
 @dataclass(frozen=True)
 class SynthSet:
-    """`synth.pretrain` / `synth.finetune`: how many pairs, from which seed; sparse: this set's
-    ground truth on scan lines (true) or dense (false); null: the section's `sparse`."""
+    """`synth.pretrain` / `synth.finetune`: how many pairs, from which seed; sparse: ground
+    truth on LiDAR-like scan lines only (true) or wherever the scene is not sky (false)."""
 
     images: int
     seed: int
-    sparse: bool | None = None
+    sparse: bool = False
 
 
 def synth_configs(synth: dict) -> dict[str, SynthConfig]:
@@ -46,9 +46,9 @@ def synth_configs(synth: dict) -> dict[str, SynthConfig]:
     configs = {}
     for name in OUTPUTS:
         chosen = config_from_dict(SynthSet, synth.get(name), f"synth.{name}")
-        own = {} if chosen.sparse is None else {"sparse": chosen.sparse}
         configs[name] = config_from_dict(
-            SynthConfig, {**rig, "num_images": chosen.images, "seed": chosen.seed, **own}, "synth")
+            SynthConfig, {**rig, "num_images": chosen.images, "seed": chosen.seed,
+                          "sparse": chosen.sparse}, "synth")
     return configs
 
 

@@ -42,7 +42,7 @@ def test_a_set_may_have_its_own_sparse_ground_truth():
     synth = copy.deepcopy(COMMITTED["synth"])
     synth["finetune"]["sparse"] = True
     configs = synth_stage.synth_configs(synth)
-    assert configs["finetune"].sparse and configs["pretrain"].sparse == synth["sparse"]
+    assert configs["finetune"].sparse and not configs["pretrain"].sparse
     synth["pretrain"]["sparse"] = "yes"
     with pytest.raises(ConfigError, match="synth.pretrain"):
         synth_stage.synth_configs(synth)

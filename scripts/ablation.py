@@ -171,6 +171,9 @@ def main() -> int:
     parser.add_argument("--only", nargs="+", metavar="NAME",
                         help="of the parts' experiments, run these only (names as --list prints)")
     parser.add_argument("--list", action="store_true", help="print the experiments, run nothing")
+    parser.add_argument("--estimate", action="store_true",
+                        help="the decisive study's training cost at the default run's "
+                             "measured seconds per step; run nothing")
     args = parser.parse_args()
 
     profile = load_profile(args.profile)
@@ -194,6 +197,9 @@ def main() -> int:
         return planned
 
     planned = plan()
+    if args.estimate:
+        print(decisive.estimate(PROJECT, profile, decisive_parts or decisive.PARTS, args.only))
+        return 0
     if args.list:
         for name, overrides in planned:
             print(name, " ".join(f"{k}={set_value(v)}" for k, v in overrides.items()))

@@ -32,7 +32,7 @@ from params import (
 
 from pipeline.config_dicts import ConfigError, checked_value, config_from_dict
 from pipeline.datasets.training import StereoTrainingDataset
-from pipeline.engine.mask_sources import ShuffledMasks
+from pipeline.engine.mask_sources import DepthMatchedMasks, ShuffledMasks
 from pipeline.engine.trainer import TrainingLogger, TrainingResult, train
 from pipeline.engine.training_checkpoint import CHECKPOINT_NAME, CheckpointMismatchError
 from pipeline.engine.training_config import ModelConfig, TrainConfig
@@ -92,12 +92,14 @@ def init_weights(params: dict, phase: str, recipe: TrainConfig) -> Path | None:
     return None if path is None else Path(path)
 
 
-def mask_source(recipe: TrainConfig, masks: MaskStore, ids) -> dict:
+def mask_source(recipe: TrainConfig, masks: MaskStore, reader) -> dict:
     """The training dataset's mask arguments for `recipe.masks` (pipeline.engine.mask_sources)."""
     if recipe.masks == "oracle":
         return {"use_dataset_foreground": True}
+    if recipe.masks == "depth-matched":
+        return {"masks": DepthMatchedMasks(masks, reader, recipe.seed)}
     if recipe.masks == "shuffled":
-        return {"masks": ShuffledMasks(masks, ids, recipe.seed)}
+        return {"masks": ShuffledMasks(masks, reader.ids, recipe.seed)}
     return {"masks": masks}
 
 
@@ -118,8 +120,8 @@ def run_training_phase(reader, masks_path, model_config: ModelConfig, train_conf
     print(f"fingerprinted {len(reader)} samples and the mask cache in "
           f"{time.perf_counter() - started:.1f} s")
     dataset = StereoTrainingDataset(reader, crop_size=train_config.crop, train=True,
-                                    seed=train_config.seed, **mask_source(train_config, masks,
-                                                                          reader.ids))
+                                    seed=train_config.seed,
+                                    **mask_source(train_config, masks, reader))
     try:
         return train(model_config, train_config, loss_config, dataset, work_dir,
                      init_weights=init_weights, logger=logger, inputs=inputs)

@@ -14,8 +14,10 @@ loss and then finetuned with it, as the paper does, from several pretraining see
   PRETRAIN_SEEDS and finetuned from FINETUNE_SEEDS on the 160 training pairs, scored on the 40
   validation pairs.
 - controls: the fg/bg loss at the chosen lambda with the oracle's masks (the dataset's own
-  vehicles) and with shuffled masks (another image's detector mask: same pixel share, no
-  semantics), pretrained and finetuned like the main variants (pipeline.engine.mask_sources).
+  vehicles) and with depth-matched masks (random pixels of the image, as many and at the same
+  true depths as the detector's mask marks: its reweighting without its semantics), pretrained
+  and finetuned like the main variants (pipeline.engine.mask_sources; the shuffled source, another
+  image's mask, is not a control here: its pixels lie at other depths than vehicles do).
 - sparse: the main variants' pretrained models finetuned and scored on LiDAR-like sparse ground
   truth (synth.finetune.sparse), beside the dense one.
 
@@ -26,9 +28,13 @@ experiment reruns the pretrain stage whenever its params differ from the previou
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import dataclass
 from pathlib import Path
 
-from study.experiments import LAMBDA_GRID, lambda_name, run_name
+import yaml
+
+from study.experiments import LAMBDA_GRID, PAPER_LAMBDA, lambda_name, run_name
 
 # the parts, as scripts/ablation.py --parts names them
 PARTS = ("tuning", "main", "controls", "sparse")
@@ -40,7 +46,7 @@ TUNING_SPLIT = {"data.finetune.train_split": "data/splits/kitti2015_tune_train.t
 TUNING_PRETRAINED = "disp-depth"
 # lambda's criterion on the tuning split: (metric, group) of evaluate.json, lower is better
 SELECTION = ("d1", "all")
-MASK_CONTROLS = ("oracle", "shuffled")
+MASK_CONTROLS = ("oracle", "depth-matched")
 MAIN_VARIANTS = ("disp", "disp-depth", "fgbg")
 CONTROL_VARIANTS = tuple(f"fgbg-{source}" for source in MASK_CONTROLS)
 SPARSE = {"synth.finetune.sparse": True}
@@ -141,3 +147,82 @@ def experiments(parts, lam: float | None, pretrain_seeds=PRETRAIN_SEEDS,
     if "tuning" in parts and not any(name.startswith("tune-") for name, _ in planned):
         planned = tuning_runs(finetune_seeds) + planned
     return planned
+
+
+# --- cost ----------------------------------------------------------------------------------------
+
+def training_steps(planned, params: dict, pairs_of) -> tuple[int, int]:
+    """(pretraining steps, finetuning steps) that `planned` trains, each pretraining counted
+    once per block of runs that share it (as they run). `params`: params.yaml with the
+    profile's overrides; pairs_of(split or None) -> the number of training pairs it lists (None:
+    the whole pretraining set)."""
+    def value(overrides, key):
+        section, *rest = key.split(".")
+        found = params[section]
+        for part in rest:
+            found = found[part]
+        return overrides.get(key, found)
+
+    pretrain_steps = finetune_steps = 0
+    previous = None
+    for _, overrides in planned:
+        pretraining = sorted((k, str(v)) for k, v in overrides.items() if k.startswith("pretrain."))
+        if pretraining != previous:
+            pretrain_steps += value(overrides, "pretrain.epochs") * math.ceil(
+                pairs_of(value(overrides, "data.pretrain.train_split"))
+                / value(overrides, "pretrain.batch_size"))
+            previous = pretraining
+        finetune_steps += value(overrides, "finetune.epochs") * math.ceil(
+            pairs_of(value(overrides, "data.finetune.train_split"))
+            / value(overrides, "finetune.batch_size"))
+    return pretrain_steps, finetune_steps
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What a plan trains and how long that takes at measured seconds per step."""
+
+    runs: int
+    pretrain_steps: int
+    finetune_steps: int
+    pretrain_rate: float   # s per step
+    finetune_rate: float
+
+    @property
+    def hours(self) -> float:
+        return (self.pretrain_steps * self.pretrain_rate
+                + self.finetune_steps * self.finetune_rate) / 3600
+
+    def __str__(self) -> str:
+        return (f"{self.runs} runs: {self.pretrain_steps} pretraining steps at "
+                f"{self.pretrain_rate:.3f} s, {self.finetune_steps} finetuning steps at "
+                f"{self.finetune_rate:.3f} s (the default run's): {self.hours:.1f} h of training")
+
+
+def estimate(project: Path, profile: dict[str, object], parts=PARTS, names=None) -> Estimate:
+    """The training cost of the study's runs (`parts`, or the runs called `names`) on
+    project's params.yaml with a profile's (flattened) overrides, at the seconds per step of
+    the project's default run (results/<phase>/metrics.json: the same model and crops). The
+    fg/bg runs count at the paper's lambda while the tuning has chosen none (only their number
+    matters). Not counted: the detector, the masks, evaluation and DVC's own time."""
+    from pipeline.datasets.splits import read_split
+
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    for key, value in profile.items():
+        section = params
+        *path, last = key.split(".")
+        for part in path:
+            section = section[part]
+        section[last] = value
+    planned = experiments(parts, PAPER_LAMBDA)
+    if names:
+        planned = [(name, overrides) for name, overrides in planned if name in names]
+    images = params["synth"]["pretrain"]["images"]
+    pretrain_steps, finetune_steps = training_steps(
+        planned, params, lambda split: images if split is None else len(read_split(project / split)))
+    rates = {}
+    for phase in ("pretrain", "finetune"):
+        record = json.loads((project / "results" / phase / "metrics.json").read_text())
+        rates[phase] = record["seconds"] / record["steps"]
+    return Estimate(len(planned), pretrain_steps, finetune_steps, rates["pretrain"],
+                    rates["finetune"])

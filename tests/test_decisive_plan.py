@@ -47,10 +47,10 @@ def test_the_plan_has_the_seeds_and_parts_the_study_needs():
 
 def test_each_variant_pretrains_and_finetunes_with_its_own_loss_and_masks():
     planned = dict(decisive.experiments(decisive.PARTS, lam=0.4))
-    shuffled = planned["fgbg-shuffled-p1-seed0"]
-    assert shuffled["pretrain.masks"] == shuffled["finetune.masks"] == "shuffled"
-    assert shuffled["pretrain.loss.lambda"] == shuffled["loss.lambda"] == 0.4
-    assert shuffled["pretrain.seed"] == 1 and shuffled["finetune.seed"] == 0
+    matched = planned["fgbg-depth-matched-p1-seed0"]
+    assert matched["pretrain.masks"] == matched["finetune.masks"] == "depth-matched"
+    assert matched["pretrain.loss.lambda"] == matched["loss.lambda"] == 0.4
+    assert matched["pretrain.seed"] == 1 and matched["finetune.seed"] == 0
     assert planned["fgbg-oracle-p0-seed1"]["pretrain.masks"] == "oracle"
     assert planned["fgbg-p0-seed0"]["finetune.masks"] == "detector"
     disp = planned["disp-p0-seed0"]

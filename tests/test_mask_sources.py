@@ -1,5 +1,5 @@
-"""The mask sources of the study's controls: the cache's masks, the dataset's own (oracle), and
-another image's (shuffled).
+"""The mask sources of the study's controls: the cache's masks, the dataset's own (oracle),
+random pixels at the mask's depths (depth-matched), and another image's (shuffled).
 
 Real rendered images and a real HDF5 mask cache; the training dataset the stages build
 (stages/train.py `mask_source`) is read item by item, so what the loss would see is checked.
@@ -18,7 +18,12 @@ from engine_train_helper import TINY_TRAIN
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
 from pipeline.datasets.training import StereoTrainingDataset
-from pipeline.engine.mask_sources import ShuffledMasks
+from pipeline.engine.mask_sources import (
+    DEPTH_MATCH_BIN_PX,
+    DepthMatchedMasks,
+    ShuffledMasks,
+    depth_matched_mask,
+)
 from pipeline.engine.training_config import TrainConfig
 from pipeline.masks.store import MaskEntry, MaskStore, cache_attrs, write_mask_store
 
@@ -72,6 +77,24 @@ def test_shuffled_pairs_only_images_of_the_same_size(tmp_path):
         ShuffledMasks(write_store(tmp_path / "lone.h5", lone), list(lone), seed=0)
 
 
+def test_depth_matched_marks_as_many_pixels_per_depth_bin_elsewhere():
+    rng = np.random.default_rng(0)
+    disparity = rng.uniform(1, 40, (30, 50)).astype(np.float32)
+    valid = rng.random((30, 50)) > 0.2
+    mask = np.zeros((30, 50), bool)
+    mask[5:15, 10:25] = True  # a vehicle-like block
+    matched = depth_matched_mask(mask, disparity, valid, np.random.default_rng(1))
+
+    def per_bin(selected):
+        chosen = selected & valid
+        return np.bincount(np.floor(disparity[chosen] / DEPTH_MATCH_BIN_PX).astype(int),
+                           minlength=200)
+
+    assert np.array_equal(per_bin(matched), per_bin(mask))  # the same depths, bin by bin
+    assert not (matched & ~valid).any()  # only pixels with ground truth
+    assert (matched & ~mask).sum() > 0.5 * matched.sum()  # mostly not the mask's own pixels
+
+
 def test_training_items_carry_the_chosen_source(tmp_path):
     render_dataset(tmp_path / "data", SynthConfig(num_images=4, seed=5, height=48, width=128),
                    progress=False)
@@ -83,18 +106,23 @@ def test_training_items_carry_the_chosen_source(tmp_path):
     def foregrounds(source: str) -> dict:
         recipe = replace(TINY_TRAIN, masks=source)
         dataset = StereoTrainingDataset(reader, crop_size=(48, 128), train=False,
-                                        **mask_source(recipe, store, reader.ids))
+                                        **mask_source(recipe, store, reader))
         return {item["image_id"]: item["foreground"].numpy() for item in dataset}
 
-    detector, oracle, shuffled = (foregrounds(s) for s in ("detector", "oracle", "shuffled"))
+    detector, oracle, shuffled, matched = (
+        foregrounds(s) for s in ("detector", "oracle", "shuffled", "depth-matched"))
+    expected = DepthMatchedMasks(store, reader, TINY_TRAIN.seed)
     for image_id in reader.ids:
         assert np.array_equal(detector[image_id], ~truth[image_id])
         assert np.array_equal(oracle[image_id], truth[image_id])
         assert not np.array_equal(shuffled[image_id], ~truth[image_id])
+        assert np.array_equal(matched[image_id], expected.mask(image_id))
+        has_truth = reader.load(image_id).valid
+        assert matched[image_id].sum() == (~truth[image_id] & has_truth).sum()
     cached = sorted(int((~m).sum()) for m in truth.values())
     assert sorted(int(m.sum()) for m in shuffled.values()) == cached  # the same pixel shares
 
 
 def test_an_unknown_source_is_refused_naming_the_choices():
-    with pytest.raises(ValueError, match="masks 'gt'.*detector.*oracle.*shuffled"):
+    with pytest.raises(ValueError, match="masks 'gt'.*detector.*oracle.*depth-matched.*shuffled"):
         TrainConfig(masks="gt")

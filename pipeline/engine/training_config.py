@@ -53,8 +53,8 @@ class TrainConfig:
     recompute the 3D aggregation's activations in backward (less memory, more time, the same
     gradients; pipeline.models.activation_checkpointing).
     log_every: logging (the caller's logger and the progress bar) every this many steps.
-    masks: where the fg/bg split's vehicle masks come from (detector | oracle | shuffled,
-    pipeline.engine.mask_sources); the caller builds the dataset with them, the trainer records
+    masks: where the fg/bg split's vehicle masks come from (pipeline.engine.mask_sources:
+    MASK_SOURCES); the caller builds the dataset with them, the trainer records
     it in the checkpoint fingerprint.
     """
 

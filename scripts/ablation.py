@@ -24,7 +24,11 @@ Each experiment is `dvc exp run -n NAME -S <profile overrides> -S <its own>`, on
 as committed. Its metrics are then copied to results/ablation/<profile>/<NAME>/ with run.json
 (the params it ran with, its time and the machine it ran on): commit that folder (`git add
 results/ablation`), as the DVC experiments live only in this clone. An experiment whose folder
-is complete is skipped, so an interrupted study goes on where it stopped. At the end
+is complete is skipped, so an interrupted study goes on where it stopped. To stop a study
+between two experiments, create the file results/ablation/<profile>/STOP: the running
+experiment finishes and is exported, the next does not start (the file is removed). Interrupting
+`dvc exp run` itself (Ctrl-C) loses more: DVC puts the workspace's outputs back, persisted
+training checkpoints included, so the interrupted experiment trains from its start again. At the end
 params.yaml is put back as committed; dvc.lock and the outputs stay the last experiment's
 (`git checkout dvc.lock && dvc checkout` returns to the committed run), so that the next part
 finds the shared pretraining up to date (DVC's run cache skips stages with persistent outputs,
@@ -215,7 +219,13 @@ def main() -> int:
     try:
         # one run at a time, planning again after each: the tuning's end makes the decisive
         # study's fg/bg runs plannable, and they take their place in the order at once
+        stop = results_folder(PROJECT, args.profile) / "STOP"
         while todo := [run for run in planned if not is_done(run[0], args.profile)]:
+            if stop.is_file():
+                stop.unlink()
+                print(f"ablation: {stop.relative_to(PROJECT)} found: stopped before {todo[0][0]} "
+                      f"({len(todo)} experiment(s) left); run the same command to go on")
+                break
             name, overrides = todo[0]
             run_experiment(name, overrides, args.profile, shared_pretraining=not decisive_parts)
             planned = plan()

@@ -26,9 +26,7 @@ as committed. Its metrics are then copied to results/ablation/<profile>/<NAME>/ 
 results/ablation`), as the DVC experiments live only in this clone. An experiment whose folder
 is complete is skipped, so an interrupted study goes on where it stopped. To stop a study
 between two experiments, create the file results/ablation/<profile>/STOP: the running
-experiment finishes and is exported, the next does not start (the file is removed). Interrupting
-`dvc exp run` itself (Ctrl-C) loses more: DVC puts the workspace's outputs back, persisted
-training checkpoints included, so the interrupted experiment trains from its start again. At the end
+experiment finishes and is exported, the next does not start (the file is removed). At the end
 params.yaml is put back as committed; dvc.lock and the outputs stay the last experiment's
 (`git checkout dvc.lock && dvc checkout` returns to the committed run), so that the next part
 finds the shared pretraining up to date (DVC's run cache skips stages with persistent outputs,

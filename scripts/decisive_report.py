@@ -212,8 +212,10 @@ def mask_source_stats(params: dict, seed: int = 0) -> dict:
     return {"images": len(reader.ids), "shuffle_seed": seed, "sources": sources}
 
 
-def report(profile: str, out: Path) -> str:
-    folder = results_folder(PROJECT, profile)
+def report(profile: str, out: Path, folder: Path | None = None) -> str:
+    """The report's Markdown; draws its figures into figures/ next to `out`. `folder`: the
+    study's metrics (default results/ablation/<profile>)."""
+    folder = folder or results_folder(PROJECT, profile)
     study = read_study(folder)
     lam = decisive.chosen_lambda(folder)
     figures = {}
@@ -252,6 +254,9 @@ def main() -> int:
     parser.add_argument("--mask-stats", action="store_true",
                         help="write the mask sources' statistics (needs the data), no report")
     args = parser.parse_args()
+    if not (PROJECT / "profiles" / f"{args.profile}.yaml").is_file():
+        raise SystemExit(f"decisive_report: no profile profiles/{args.profile}.yaml (the study's "
+                         "profile is decisive)")
     if args.mask_stats:
         params = yaml.safe_load((PROJECT / "params.yaml").read_text())
         out = results_folder(PROJECT, args.profile) / "mask_sources.json"

@@ -6,11 +6,12 @@ is compared with the baseline's run of the same (p, f), which started from the s
 weights and saw the same crops in the same order; only the loss (and the masks) differ.
 
 The interval: Student's t over the paired differences of all (p, f) pairs (6 = 2 pretraining x
-3 finetuning seeds in the full study). The three finetunings of one pretraining are not
-independent of each other, so this interval is too narrow if the pretraining seed matters more
-than the finetuning seed. A direction therefore "holds" only when the interval excludes zero in
-that direction AND the mean difference of each pretraining seed has that sign; it is "reversed"
-when the same is true the other way, and "not shown" otherwise, whatever the mean says.
+3 finetuning seeds in the full study), taken as independent. The three finetunings of one
+pretraining share it, so if the pretraining seed moves a difference more than the finetuning
+seed does, this interval is too narrow; each difference therefore also keeps the mean of each
+pretraining seed, and the report shows them, so that a reader sees when the two pretrainings
+disagree. A direction is "shown" (lower / higher) only when the interval excludes zero;
+otherwise it is "not shown", whatever the mean says.
 
 A study is read by study.analysis.read_study (run name -> {"metrics", "run", ...}).
 """
@@ -127,14 +128,11 @@ class Difference:
         return tuple(100.0 * bound / self.base for bound in self.interval)
 
     def direction(self) -> int:
-        """-1 / +1 when the variant is shown lower / higher (module docstring), else 0."""
+        """-1 / +1 when the variant is shown lower / higher (its interval excludes zero), else 0."""
         if self.interval is None:
             return 0
-        for sign in (-1, 1):
-            if all(sign * bound > 0 for bound in self.interval) and \
-                    all(sign * value > 0 for value in self.by_pretraining.values()):
-                return sign
-        return 0
+        low, high = self.interval
+        return -1 if high < 0 else 1 if low > 0 else 0
 
 
 def difference(variant_runs: dict, base_runs: dict, measure_of) -> Difference | None:

@@ -142,10 +142,12 @@ def section_design(context: Context) -> str:
         "",
         ("Statistics: runs are paired by (pretraining seed, finetuning seed): the same initial "
          "weights and crops, only the loss and masks differ. Each difference has a 95 % "
-         "Student-t interval over its pairs. The finetunings of one pretraining are not "
-         "independent, so a direction counts as shown (**lower** / **higher**, * in the tables) "
-         "only when the interval excludes zero and each pretraining seed's mean difference has "
-         "the same sign; otherwise it is *not shown*, whatever the mean says."),
+         "Student-t interval over its pairs, taken as independent; a direction counts as shown "
+         "(**lower** / **higher**, * in the tables) only when the interval excludes zero, "
+         "otherwise it is *not shown*, whatever the mean says. The finetunings of one "
+         "pretraining share it, so where the pretraining seed matters more than the finetuning "
+         "seed the interval is too narrow: every sentence below also gives the mean difference "
+         "of each pretraining seed."),
         "",
         ("Ground truth: dense (every pixel with depth) unless a section says sparse "
          "(`synth.finetune.sparse`: LiDAR-like scan lines, 30 % of the rows, for finetuning "

@@ -1,6 +1,6 @@
 # The benchmark-long profile: the benchmark profile with twice its pretraining and an lr drop,
 # so that the L_disp baseline has converged before the ablations finetune from it
-# (scripts/ablation.py --profile benchmark-long; docs/RESULTS.md, "Convergence").
+# (scripts/ablation.py --profile benchmark-long; docs/RESULTS-benchmark-long.md, "Convergence").
 #
 # - one shared pretraining with L_disp only, 40 epochs of the 400 pretraining pairs (4000 steps
 #   of batch 4), lr 1e-3 then 1e-4 after epoch 30: at constant lr the benchmark profile's

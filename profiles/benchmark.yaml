@@ -1,4 +1,4 @@
-# The benchmark profile: params.yaml overrides for the ablation study of docs/RESULTS.md
+# The benchmark profile: params.yaml overrides for the ablation study of docs/RESULTS-benchmark.md
 # (scripts/ablation.py --profile benchmark). Larger than the quick default in training length:
 #
 # - one shared pretraining with L_disp only, 20 epochs of the 400 pretraining pairs (2000 steps
@@ -8,7 +8,7 @@
 #   (the paper's 2/3 rule, as in its 300-epoch schedule).
 #
 # Everything else (data, model, crop, evaluation) is params.yaml's. What a run costs on the
-# 2-core CPU: see docs/RESULTS.md ("Cost").
+# 2-core CPU: see docs/RESULTS-benchmark.md ("Cost").
 pretrain:
   loss: {variant: disp}
   epochs: 20

@@ -3,7 +3,7 @@
     python scripts/ablation.py [--profile benchmark-long] [--parts variants depth lambda sweep sgbm]
                                [--seeds 0 1 2] [--only NAME ...] [--list]
 
-Parts (the paper's tables; docs/RESULTS.md is made from them by scripts/report.py):
+Parts (the paper's tables; docs/RESULTS-<profile>.md is made from them by scripts/report.py):
   variants  L_disp, L_disp + L_depth, L_disp + lambda fg/bg (lambda 0.6), once per seed
             (Tables 3-5, as paired differences: the variants of one seed share everything
             but the loss)

@@ -267,7 +267,7 @@ def main() -> int:
     out = args.out.resolve()
     text = report(args.profile, out)
     out.write_text(text)
-    print(f"wrote {args.out}")
+    print(f"wrote {out.relative_to(PROJECT) if out.is_relative_to(PROJECT) else out}")
     return 0
 
 

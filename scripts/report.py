@@ -1,6 +1,6 @@
-"""Write docs/RESULTS.md (and its lambda-curve plot) from the ablation study's metrics files.
+"""Write docs/RESULTS-<profile>.md (and its lambda-curve plot) from the paper's ablations' metrics.
 
-    python scripts/report.py [--profile benchmark-long] [--compare benchmark] [--out docs/RESULTS.md]
+    python scripts/report.py [--profile benchmark-long] [--compare benchmark] [--out docs/RESULTS-<profile>.md]
 
 Reads results/ablation/<profile>/ as scripts/ablation.py writes it: one folder per experiment
 with evaluate.json (the metrics of `lrstereo evaluate` / the evaluate stage), run.json (the
@@ -28,7 +28,7 @@ from study.experiments import BASELINE, DEFAULT_PROFILE, results_folder, run_nam
 from study.report_text import Context, render
 
 PROJECT = Path(__file__).resolve().parents[1]
-DEFAULT_OUT = PROJECT / "docs" / "RESULTS.md"
+DOCS = PROJECT / "docs"
 
 
 def report(profile: str, out: Path, folder: Path | None = None,
@@ -67,9 +67,13 @@ def read_compared(name: str, folder: Path) -> dict:
     return study
 
 
+def default_out(profile: str) -> Path:
+    return DOCS / f"RESULTS-{profile}.md"
+
+
 def command_line(profile: str, others: dict, out: Path) -> str:
     """The command that makes this report, as its title says it."""
-    where = [] if out == DEFAULT_OUT else [
+    where = [] if out == default_out(profile) else [
         "--out", out.relative_to(PROJECT).as_posix() if out.is_relative_to(PROJECT) else str(out)]
     return " ".join(["python scripts/report.py --profile", profile,
                      *(["--compare", *others] if others else []), *where])
@@ -100,14 +104,14 @@ def main() -> int:
     parser.add_argument("--profile", default=DEFAULT_PROFILE)
     parser.add_argument("--compare", nargs="*", default=[], metavar="PROFILE",
                         help="other profiles whose studies to set beside this one")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--out", type=Path, help="default docs/RESULTS-<profile>.md")
     args = parser.parse_args()
-    out = args.out.resolve()
+    out = (args.out or default_out(args.profile)).resolve()
     text = report(args.profile, out,
                   compare={name: results_folder(PROJECT, name) for name in args.compare})
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
-    print(f"wrote {args.out}")
+    print(f"wrote {out.relative_to(PROJECT) if out.is_relative_to(PROJECT) else out}")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""The study's numbers: its metrics records read into plain data, and what docs/RESULTS.md says
+"""The study's numbers: its metrics records read into plain data, and what docs/RESULTS-<profile>.md says
 of them computed from that data: seed means, pixel-weighted pools of depth bins, paired
 differences against L_disp, the late trend of a training loss, the expected directions
 checked, the cost and the machine of the runs.

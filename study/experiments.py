@@ -13,7 +13,7 @@ import yaml
 
 # where the runs' records live, relative to the project: results/ablation/<profile>/<run>/
 RESULTS = Path("results") / "ablation"
-# the profile of the study of record (docs/RESULTS.md)
+# the profile of the paper's ablations of record (docs/RESULTS-benchmark-long.md)
 DEFAULT_PROFILE = "benchmark-long"
 PARTS = ("variants", "depth", "lambda", "sweep", "sgbm", "precision")
 # what scripts/ablation.py runs without --parts: the paper's ablations (precision is the speed
@@ -34,7 +34,7 @@ EXPORTS = {
     "finetune.json": "results/finetune/metrics.json",
     "pretrain.json": "results/pretrain/metrics.json",
     "finetune_loss.tsv": "results/finetune/live/plots/metrics/train/loss.tsv",
-    # L_disp's mean over each epoch: the convergence check of docs/RESULTS.md
+    # L_disp's mean over each epoch: the convergence check of docs/RESULTS-<profile>.md
     "finetune_disp_per_epoch.tsv": "results/finetune/live/plots/metrics/epoch/disp.tsv",
     # the run's pretrained model on the validation images (the decisive study's runs each
     # pretrain their own; the paper's ablations share one, also kept in pretrained/)

@@ -1,4 +1,4 @@
-"""The Markdown of docs/RESULTS.md: one function a section, from a study (study.analysis) and
+"""The Markdown of docs/RESULTS-<profile>.md (the paper's ablations): one function a section, from a study (study.analysis) and
 the few things the command line reads beside it (`Context`). Formatting only: every number
 shown is computed in study.analysis; the paper's are the ones of its tables (PAPER below).
 Experiments not run yet show as "-", so the report can be made from a study run in parts.

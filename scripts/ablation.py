@@ -108,23 +108,23 @@ def run_experiment(name: str, overrides: dict[str, object], profile: str,
     if run(command).returncode != 0:
         raise SystemExit(f"ablation: experiment {name} failed (see above); fix and run again")
     seconds = time.monotonic() - start
-    export(out, profile, shared_pretraining)
+    export(out, profile, shared_pretraining, error_map=decisive.pictured(name))
     record = run_record(name, profile, overrides, seconds,
                         json.loads((out / "finetune.json").read_text())["device"])
     (out / "run.json").write_text(json.dumps(record, indent=2) + "\n")
     print(f"ablation: {name}: {seconds:.0f} s, metrics in {out.relative_to(PROJECT)}")
 
 
-def export(out: Path, profile: str, shared_pretraining: bool) -> None:
-    """Copy the finished experiment's metrics and first error map into `out`, and, where the
-    profile's runs share one pretraining, the pretrained model's into its pretrained/ the
-    first time."""
+def export(out: Path, profile: str, shared_pretraining: bool, error_map: bool) -> None:
+    """Copy the finished experiment's metrics into `out` (and its first error map where the
+    report shows it), and, where the profile's runs share one pretraining, the pretrained
+    model's into its pretrained/ the first time."""
     out.mkdir(parents=True, exist_ok=True)
     for target, source in EXPORTS.items():
         shutil.copy(PROJECT / source, out / target)
     folder, suffix = ERROR_MAP
     maps = sorted((PROJECT / folder).glob(f"*{suffix}"))
-    if maps:
+    if error_map and maps:
         shutil.copy(maps[0], out / f"error_{maps[0].name.removesuffix(suffix)}.png")
     if not shared_pretraining:
         return

@@ -84,6 +84,12 @@ def main_name(variant: str, pretrain_seed: int, finetune_seed: int, sparse: bool
     return run_name(f"{variant}-p{pretrain_seed}{'-sparse' if sparse else ''}", finetune_seed)
 
 
+def pictured(name: str) -> bool:
+    """Whether the report shows the error map of run `name`: the main and control runs of the
+    first seed pair, dense ground truth (the same validation image across variants)."""
+    return name.endswith(f"-p{PRETRAIN_SEEDS[0]}-seed{FINETUNE_SEEDS[0]}")
+
+
 def tuning_variant(lam: float | None, reference: str | None = None) -> str:
     """tune-fgbg-l02 (a lambda of the grid) or tune-disp (a reference line)."""
     return f"tune-{reference}" if reference else f"tune-{lambda_name(lam)}"

@@ -57,6 +57,13 @@ def test_each_variant_pretrains_and_finetunes_with_its_own_loss_and_masks():
     assert disp["pretrain.loss.variant"] == disp["loss.variant"] == "disp"
 
 
+def test_error_maps_are_kept_for_the_first_seed_pair_only():
+    planned = [name for name, _ in decisive.experiments(decisive.PARTS, lam=0.4)]
+    pictured = sorted(name for name in planned if decisive.pictured(name))
+    assert pictured == sorted(f"{v}-p0-seed0" for v in (*decisive.MAIN_VARIANTS,
+                                                        *decisive.CONTROL_VARIANTS))
+
+
 def test_the_fgbg_runs_wait_for_lambda():
     planned = [name for name, _ in decisive.experiments(decisive.PARTS, lam=None)]
     assert planned[0].startswith("tune-") and not any(n.startswith("fgbg") for n in planned)

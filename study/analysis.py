@@ -51,7 +51,7 @@ def read_study(folder: Path) -> dict[str, dict]:
         for name in ("finetune_disp_per_epoch.tsv", "pretrain_disp_per_epoch.tsv"):
             if (path.parent / name).is_file():
                 entry[name] = read_loss(path.parent / name, "disp")
-        for name in ("pretrain.json", "finetune.json"):
+        for name in ("pretrain.json", "finetune.json", "pretrained_evaluate.json"):
             if (path.parent / name).is_file():
                 entry[name] = json.loads((path.parent / name).read_text())
         study[path.parent.name] = entry

@@ -19,6 +19,7 @@ from study.decisive import (
     PRETRAIN_SEEDS,
     SELECTION,
     TUNING_PRETRAINED,
+    main_name,
 )
 from study.decisive_analysis import (
     BASELINE,
@@ -232,6 +233,28 @@ def section_summary(study: dict, sparse: bool = False) -> str:
                       table(header, rows) if rows else "No run has finished yet."])
 
 
+def section_pretrained(study: dict) -> str:
+    """Each variant's pretrained models on the validation images, before finetuning."""
+    rows = []
+    for variant in VARIANTS:
+        models = {}
+        for p in PRETRAIN_SEEDS:
+            for f in FINETUNE_SEEDS:
+                entry = study.get(main_name(variant, p, f))
+                if entry and "pretrained_evaluate.json" in entry:
+                    models.setdefault(p, entry["pretrained_evaluate.json"])
+        if models:
+            rows.append([LABELS[variant], str(len(models))] + [
+                mean_sd_cell([v for v in (MEASURES[label][0](m) for m in models.values())
+                              if v is not None]) for label in SUMMARY_MEASURES])
+    header = ["pretrained with", "models",
+              *(f"{label} ({MEASURES[label][1]})" for label in SUMMARY_MEASURES)]
+    return "\n".join(["### Before finetuning: each variant's pretrained models", "",
+                      ("Mean +- sd over the pretraining seeds (validation images, dense ground "
+                      "truth); two models per variant, so no interval is given."), "",
+                      table(header, rows) if rows else "No run has finished yet."])
+
+
 def section_bins(study: dict, variant: str, baseline: str = BASELINE, sparse: bool = False) -> str:
     """Per-bin paired changes of depth and disparity error, all pixels and vehicles."""
     rows = bin_rows(study, variant, baseline, sparse)
@@ -338,6 +361,7 @@ def render(context: Context, study: dict) -> str:
         section_controls(study).replace("{controls}", context.figures.get("controls", "")),
         section_mask_stats(context),
         section_summary(study),
+        section_pretrained(study),
         "## Error per depth bin\n\n![per-bin change](" + context.figures.get("bins", "") + ")",
         section_bins(study, "disp-depth"),
         section_bins(study, "fgbg"),

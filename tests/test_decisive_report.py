@@ -162,6 +162,7 @@ def write_folder(folder: Path) -> None:
         (run / "run.json").write_text(json.dumps({"name": name, "seconds": 100,
                                                   "params": params}))
         (run / "finetune.json").write_text(json.dumps({"seconds": 90, "steps": 400}))
+        (run / "pretrained_evaluate.json").write_text(json.dumps(entry["metrics"]))
     image = (np.random.default_rng(0).random((16, 40, 3)) * 255).astype(np.uint8)
     import cv2
     cv2.imwrite(str(folder / decisive.main_name("disp", 0, 0) / "error_000160_10.png"), image)
@@ -180,6 +181,8 @@ def test_the_report_command_writes_a_report_of_the_finished_runs(tmp_path):
     for figure in ("bins", "lambda", "error_maps"):
         assert (out.parent / "figures" / f"decisive_{figure}.png").is_file()
     assert "figures/decisive_lambda.png" in report
+    pretrained = report[report.index("Before finetuning"):]
+    assert "| L_disp + L_depth | 2 |" in pretrained  # one model per pretraining seed
 
 
 def test_the_report_command_runs_as_a_script_on_an_empty_study(tmp_path):

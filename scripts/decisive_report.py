@@ -55,6 +55,8 @@ PROFILE = "decisive"
 DRAWN = {"disp-depth": "tab:blue", "fgbg": "tab:green", "fgbg-oracle": "tab:purple",
          "fgbg-depth-matched": "tab:orange"}
 FAR_DEPTH_M = 50.0
+# the paper's network's training step against the study's model (bench/bench_study_model.py)
+MODEL_COST = PROJECT / "bench" / "results" / "study_model.json"
 
 
 def errorbars(axis, x, differences, colour, label, offset=0.0) -> None:
@@ -235,8 +237,8 @@ def report(profile: str, out: Path, folder: Path | None = None) -> str:
         command=command_line(profile, out), profile=profile, params=params_of(study),
         planned=len(decisive.experiments(decisive.PARTS, lam)), lam=lam, figures=figures,
         mask_stats=json.loads(stats_file.read_text()) if stats_file.is_file() else None,
-        estimate=f"{decisive.estimate(PROJECT, profile_overrides)} (`python scripts/"
-                 f"ablation.py --profile {profile} --parts decisive --estimate`)")
+        estimate=decisive.estimate(PROJECT, profile_overrides),
+        model_cost=json.loads(MODEL_COST.read_text()) if MODEL_COST.is_file() else None)
     return render(context, study)
 
 

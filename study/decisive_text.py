@@ -39,6 +39,8 @@ from study.report_text import fmt, table
 # the measures of the controls' table and sentences
 CONTROL_MEASURES = ("D1 all", "D1 fg", "D1 bg", "depth EPE 60-80 m", "depth EPE 60-80 m, fg",
                     "disparity EPE 60-80 m", "disparity EPE > 80 m")
+# the issue's budget for the whole study, hours of this machine's CPU
+STUDY_BUDGET_HOURS = 10
 # the measures of each variant's summary table
 SUMMARY_MEASURES = ("D1 all", "D1 fg", "D1 bg", "EPE all", "depth EPE 0-20 m",
                     "depth EPE 60-80 m", "disparity EPE 60-80 m", "disparity EPE > 80 m")
@@ -55,7 +57,8 @@ class Context:
     lam: float | None           # the chosen lambda (None until the tuning is done)
     figures: dict[str, str]     # figure name -> path relative to the report
     mask_stats: dict | None     # the mask sources' pixel shares and depths (mask_source_stats)
-    estimate: str | None        # the plan's cost estimate (study.decisive.estimate) and its command
+    estimate: object | None     # the plan's cost estimate (study.decisive.Estimate)
+    model_cost: dict | None     # bench/results/study_model.json: the paper's network's step against ours
 
 
 # --- words from numbers ------------------------------------------------------------------------
@@ -325,32 +328,52 @@ def section_mask_stats(context: Context) -> str:
 def section_cost(study: dict, context: Context) -> str:
     runs = runs_of(study)
     if not runs:
-        return "## Cost\n\nNo run has finished yet."
+        return "## Cost\n\nNo run has finished yet. " + estimate_words(context)
     labels, _ = machines_of(study)
-    hours = sum(r["seconds"] for r in runs) / 3600
-    pretrain = [e["pretrain.json"] for e in study.values()
-                if "pretrain.json" in e and e["pretrain.json"].get("resumed_from_epoch") is None
-                and e["pretrain.json"].get("steps")]
-    finetune = [e["finetune.json"] for e in study.values() if "finetune.json" in e]
-    per_step = [p["seconds"] / p["steps"] for p in pretrain]
-    finetune_minutes = [f["seconds"] / 60 for f in finetune]
+    wall = sum(r["seconds"] for r in runs) / 3600
+    # each pretraining once: the runs that share one carry the same record (a resumed run's
+    # seconds are the whole training's, kept in its checkpoint)
+    pretrainings = {(e["pretrain.json"]["seconds"], e["pretrain.json"]["steps"])
+                    for e in study.values() if e.get("pretrain.json", {}).get("steps")}
+    finetunes = [e["finetune.json"] for e in study.values() if "finetune.json" in e]
+    training = (sum(seconds for seconds, _ in pretrainings)
+                + sum(f["seconds"] for f in finetunes)) / 3600
+    rates = [(f"a median {statistics.median(s / n for s, n in pretrainings):.3f} s per "
+             "pretraining step")] if pretrainings else []
+    rates += [(f"{statistics.median(f['seconds'] / 60 for f in finetunes):.1f} min per "
+              "finetuning")] if finetunes else []
     return "\n".join([
         "## Cost", "",
-        (f"On {'; '.join(labels) or 'an unrecorded machine'}: {len(runs)} runs took "
-         f"{hours:.1f} h (run.json's seconds, pretrainings included where they ran); "
-         f"{len(per_step)} pretrainings at a median {statistics.median(per_step):.3f} s per step"
-         if per_step else
-         f"On {'; '.join(labels) or 'an unrecorded machine'}: {len(runs)} runs took "
-         f"{hours:.1f} h"),
-        (f"; finetuning a median {statistics.median(finetune_minutes):.1f} min."
-         if finetune_minutes else "."),
+        (f"On {'; '.join(labels) or 'an unrecorded machine'}: {len(pretrainings)} pretraining(s) "
+         f"and {len(finetunes)} finetuning(s) trained for {training:.1f} h (their metrics' "
+         f"seconds, each pretraining once){', ' if rates else ''}{' and '.join(rates)}; the "
+         f"{len(runs)} exported runs took {wall:.1f} h of wall time (run.json, evaluation and "
+         "DVC included; a pretraining counts there only in the run that trained it)."),
         "",
-        (f"The estimate before running: {context.estimate}. "
-         "The paper's network (width 32, 3 hourglasses, maxdisp 192) costs several times as "
-         "much per step here (bench/README.md, section 10, at 256 x 512), so with the seeds the "
-         "study needs it would not fit the 10-hour budget; seeds, the loss in pretraining and "
-         "the controls came first."),
+        estimate_words(context),
     ])
+
+
+def estimate_words(context: Context) -> str:
+    """The plan's estimate and what the paper's network would have cost, from the benchmark."""
+    if context.estimate is None:
+        return ""
+    words = (f"The estimate before running (`python scripts/ablation.py --profile "
+             f"{context.profile} --parts decisive --estimate`): {context.estimate}.")
+    cost = context.model_cost
+    if not cost:
+        return words + (" What the paper's network (width 32, 3 hourglasses, maxdisp 192) would "
+                        "cost per step at these crops was not measured (`python "
+                        "bench/bench_study_model.py`).")
+    study, paper = cost["median_s"]["study model"], cost["median_s"]["paper network"]
+    hours = context.estimate.hours * cost["ratio"]
+    fits = "within" if hours <= STUDY_BUDGET_HOURS else "beyond"
+    return words + (
+        f" The paper's network (width 32, 3 hourglasses, maxdisp 192) takes {cost['ratio']:.1f}x "
+        f"this model's time per training step at the study's crops and batch ({paper:.2f} s "
+        f"against {study:.2f} s, {cost['precision']}, medians of {cost['repeats']} alternating "
+        f"steps, `python bench/bench_study_model.py`): about {hours:.0f} h of training for the "
+        f"same plan, {fits} the study's {STUDY_BUDGET_HOURS} h budget.")
 
 
 def render(context: Context, study: dict) -> str:

@@ -190,3 +190,18 @@ def test_the_report_command_runs_as_a_script_on_an_empty_study(tmp_path):
                              "no-such-profile", "--out", str(tmp_path / "R.md")],
                             cwd=PROJECT, capture_output=True, text=True, check=False)
     assert result.returncode != 0 and "profiles/no-such-profile.yaml" in result.stderr
+
+
+def test_the_paper_networks_cost_is_read_from_the_benchmark():
+    estimate = decisive.Estimate(runs=72, pretrain_steps=40000, finetune_steps=26880,
+                                 pretrain_rate=0.35, finetune_rate=0.35)
+    cost = {"median_s": {"study model": 0.35, "paper network": 1.4}, "ratio": 4.0,
+            "precision": "bf16", "repeats": 5}
+    context = text.Context(command="", profile="decisive", params=None, planned=72, lam=None,
+                           figures={}, mask_stats=None, estimate=estimate, model_cost=cost)
+    words = text.estimate_words(context)
+    assert f"{estimate.hours:.1f} h of training" in words and "takes 4.0x" in words
+    assert f"about {4 * estimate.hours:.0f} h" in words and "beyond the study's 10 h" in words
+    cheap = {**cost, "ratio": 1.2}
+    assert "within the study's 10 h" in text.estimate_words(
+        text.Context(**{**context.__dict__, "model_cost": cheap}))

@@ -259,22 +259,27 @@ def expected_directions(study: dict, lam: float | None, sparse: bool = False) ->
 
 
 def lambda_checks(study: dict, lam: float | None) -> list[Verdict]:
-    """The tuning split's optimum inside (0, 1): the chosen lambda is interior and its D1 all
-    shown lower than at both ends of the grid (paired by finetuning seed, one pretraining)."""
+    """The tuning split's optimum inside (0, 1). Chosen inside: holds when its D1 all is shown
+    lower than at both ends of the grid. Chosen at an end: fails when that end is shown lower
+    than every lambda inside; otherwise neither is shown. Paired by finetuning seed (one
+    pretraining)."""
     if lam is None:
         return []
-    ends = [end for end in (LAMBDA_GRID[0], LAMBDA_GRID[-1]) if end != lam]
-    if len(ends) < 2:
-        return [Verdict("lambda's optimum on the tuning split inside (0, 1)",
-                        f"chosen lambda {lam:g}, an end of the grid", "fails")]
+    expectation = "lambda's optimum on the tuning split inside (0, 1)"
+    ends = (LAMBDA_GRID[0], LAMBDA_GRID[-1])
     chosen = tuning_runs_of(study, tuning_variant(lam))
-    against = [difference(chosen, tuning_runs_of(study, tuning_variant(end)),
-                          MEASURES["D1 all"][0]) for end in ends]
-    shown = all(d is not None and d.direction() == -1 for d in against)
-    words = "; ".join(f"against lambda {end:g}: {interval_words(d, 'points')}"
-                      for end, d in zip(ends, against) if d is not None)
-    return [Verdict("lambda's optimum on the tuning split inside (0, 1), lower D1 all than both "
-                    "ends", f"chosen lambda {lam:g}; {words}", "holds" if shown else "not shown")]
+    others = [end for end in ends if end != lam] if lam not in ends else \
+        [inner for inner in LAMBDA_GRID if inner not in ends]
+    against = {other: difference(chosen, tuning_runs_of(study, tuning_variant(other)),
+                                 MEASURES["D1 all"][0]) for other in others}
+    shown = all(d is not None and d.direction() == -1 for d in against.values())
+    words = "; ".join(f"against lambda {other:g}: {interval_words(d, 'points')}"
+                      for other, d in against.items() if d is not None)
+    if lam in ends:
+        return [Verdict(f"{expectation} (chosen at an end: is it lower than every lambda inside?)",
+                        f"chosen lambda {lam:g}; {words}", "fails" if shown else "not shown")]
+    return [Verdict(f"{expectation}, lower D1 all than both ends",
+                    f"chosen lambda {lam:g}; {words}", "holds" if shown else "not shown")]
 
 
 # --- the lambda curve (tuning split) -------------------------------------------------------------

@@ -113,8 +113,15 @@ def test_the_lambda_optimum_inside_the_grid():
     write_tuning(study, lambda lam: 5.0 + abs(lam - 0.4))
     check, = analysis.lambda_checks(study, 0.4)
     assert check.verdict == "holds" and "chosen lambda 0.4" in check.measured
-    check, = analysis.lambda_checks(study, 1.0)
-    assert check.verdict == "fails"
+    # an end of the grid chosen: fails only when it is shown lower than every lambda inside
+    ends = {}
+    write_tuning(ends, lambda lam: 5.0 + (1 - lam))
+    check, = analysis.lambda_checks(ends, 1.0)
+    assert check.verdict == "fails" and "against lambda 0.8" in check.measured
+    flat = {}
+    write_tuning(flat, lambda lam: 5.0 + (0.3 if lam == 0.6 else 0.0))  # 1.0 ties 0.2, 0.4, 0.8
+    check, = analysis.lambda_checks(flat, 1.0)
+    assert check.verdict == "not shown"
     curve = analysis.lambda_curve(study, "D1 all")
     assert curve["0.4"].mean == pytest.approx(5.01) and curve["0.4"].seeds == 3
     assert curve["disp"] is None  # no reference run yet

@@ -229,7 +229,8 @@ def main() -> int:
             planned = plan()
     finally:
         (PROJECT / "params.yaml").write_text(committed("params.yaml"))
-    print(f"ablation: done; commit results/ablation/{args.profile}, then: python scripts/report.py")
+    report = "decisive_report.py" if decisive_parts else f"report.py --profile {args.profile}"
+    print(f"ablation: done; commit results/ablation/{args.profile}, then: python scripts/{report}")
     return 0
 
 

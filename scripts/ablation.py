@@ -95,9 +95,6 @@ def is_done(name: str, profile: str) -> bool:
 def run_experiment(name: str, overrides: dict[str, object], profile: str,
                    shared_pretraining: bool = True) -> None:
     out = results_folder(PROJECT, profile) / name
-    if is_done(name, profile):
-        print(f"ablation: {name}: done before ({out.relative_to(PROJECT)}), skipped")
-        return
     (PROJECT / "params.yaml").write_text(committed("params.yaml"))
     # a DVC experiment of this name left by an interrupted study would refuse the new one
     run(["dvc", "exp", "remove", name], capture_output=True)
@@ -218,6 +215,11 @@ def main() -> int:
         # one run at a time, planning again after each: the tuning's end makes the decisive
         # study's fg/bg runs plannable, and they take their place in the order at once
         stop = results_folder(PROJECT, args.profile) / "STOP"
+        for name, _ in planned:
+            if is_done(name, args.profile):
+                print(f"ablation: {name}: done before "
+                      f"({results_folder(PROJECT, args.profile).relative_to(PROJECT)}/{name}), "
+                      "skipped")
         while todo := [run for run in planned if not is_done(run[0], args.profile)]:
             if stop.is_file():
                 stop.unlink()

@@ -196,6 +196,13 @@ def test_ablation_runs_paired_experiments_on_one_pretraining_and_exports_metrics
     assert refused.returncode != 0 and "uncommitted" in refused.stderr
     run(["git", "checkout", "--", "params.yaml"], root, env)
 
+    stop = root / "results" / "ablation" / "tiny" / "STOP"
+    stop.parent.mkdir(parents=True)
+    stop.touch()
+    stopped = run(ablation, root, env)  # a STOP file: nothing runs, and it is used up
+    assert "stopped before disp-seed0" in stopped and "Running stage" not in stopped
+    assert not stop.exists()
+
     log = run(ablation, root, env)
     assert log.count("Running stage 'pretrain'") == 1  # shared by the three variants
     assert log.count("Running stage 'finetune'") == 3

@@ -57,8 +57,8 @@ from study.experiments import (
     PARTS,
     PRETRAINED_EXPORTS,
     experiments,
-    flatten,
     only,
+    profile_overrides,
     results_folder,
     set_value,
     with_profile,
@@ -67,15 +67,6 @@ from study.experiments import (
 PROJECT = Path(__file__).resolve().parents[1]
 # `--parts decisive`: all of the decisive study's parts
 DECISIVE = "decisive"
-
-
-def load_profile(name: str) -> dict[str, object]:
-    """profiles/<name>.yaml's overrides as `dvc exp run -S` keys."""
-    path = PROJECT / "profiles" / f"{name}.yaml"
-    if not path.is_file():
-        known = sorted(p.stem for p in (PROJECT / "profiles").glob("*.yaml"))
-        raise SystemExit(f"ablation: no profile {path}; profiles: {known}")
-    return flatten(yaml.safe_load(path.read_text()) or {})
 
 
 def run(args: list[str], **kwargs) -> subprocess.CompletedProcess:
@@ -175,7 +166,10 @@ def main() -> int:
                              "measured seconds per step; run nothing")
     args = parser.parse_args()
 
-    profile = load_profile(args.profile)
+    try:
+        profile = profile_overrides(PROJECT, args.profile)
+    except FileNotFoundError as missing:
+        raise SystemExit(f"ablation: {missing}") from None
     paper_parts = [part for part in args.parts if part in PARTS]
     decisive_parts = decisive.PARTS if DECISIVE in args.parts else \
         [part for part in args.parts if part in decisive.PARTS]

@@ -46,7 +46,7 @@ from study.decisive_analysis import (
     lambda_curve,
 )
 from study.decisive_text import CONTROL_MEASURES, Context, render
-from study.experiments import LAMBDA_GRID, flatten, results_folder
+from study.experiments import LAMBDA_GRID, profile_overrides, results_folder
 
 PROJECT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = PROJECT / "docs" / "RESULTS.md"
@@ -230,14 +230,12 @@ def report(profile: str, out: Path, folder: Path | None = None) -> str:
         path = figure_dir / f"{profile}_{name}.png"
         if draw(path):
             figures[name] = path.relative_to(out.parent).as_posix()
-    profile_overrides = flatten(yaml.safe_load((PROJECT / "profiles" / f"{profile}.yaml")
-                                               .read_text()) or {})
     stats_file = folder / "mask_sources.json"
     context = Context(
         command=command_line(profile, out), profile=profile, params=params_of(study),
         planned=len(decisive.experiments(decisive.PARTS, lam)), lam=lam, figures=figures,
         mask_stats=json.loads(stats_file.read_text()) if stats_file.is_file() else None,
-        estimate=decisive.estimate(PROJECT, profile_overrides),
+        estimate=decisive.estimate(PROJECT, profile_overrides(PROJECT, profile)),
         model_cost=json.loads(MODEL_COST.read_text()) if MODEL_COST.is_file() else None)
     return render(context, study)
 
@@ -256,9 +254,10 @@ def main() -> int:
     parser.add_argument("--mask-stats", action="store_true",
                         help="write the mask sources' statistics (needs the data), no report")
     args = parser.parse_args()
-    if not (PROJECT / "profiles" / f"{args.profile}.yaml").is_file():
-        raise SystemExit(f"decisive_report: no profile profiles/{args.profile}.yaml (the study's "
-                         "profile is decisive)")
+    try:
+        profile_overrides(PROJECT, args.profile)
+    except FileNotFoundError as missing:
+        raise SystemExit(f"decisive_report: {missing}") from None
     if args.mask_stats:
         params = yaml.safe_load((PROJECT / "params.yaml").read_text())
         out = results_folder(PROJECT, args.profile) / "mask_sources.json"

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import yaml
 
-from study.experiments import LAMBDA_GRID, PAPER_LAMBDA, lambda_name, run_name
+from study.experiments import LAMBDA_GRID, PAPER_LAMBDA, lambda_name, run_name, with_profile
 
 # the parts, as scripts/ablation.py --parts names them
 PARTS = ("tuning", "main", "controls", "sparse")
@@ -159,8 +159,8 @@ def experiments(parts, lam: float | None, pretrain_seeds=PRETRAIN_SEEDS,
 
 def training_steps(planned, params: dict, pairs_of) -> tuple[int, int]:
     """(pretraining steps, finetuning steps) that `planned` trains, each pretraining counted
-    once per block of runs that share it (as they run). `params`: params.yaml with the
-    profile's overrides; pairs_of(split or None) -> the number of training pairs it lists (None:
+    once per block of runs that share it (as they run). Settings are read from
+    `planned`'s overrides (the profile's among them) over `params`; pairs_of(split or None) -> the number of training pairs it lists (None:
     the whole pretraining set)."""
     def value(overrides, key):
         section, *rest = key.split(".")
@@ -214,13 +214,7 @@ def estimate(project: Path, profile: dict[str, object], parts=PARTS, names=None)
     from pipeline.datasets.splits import read_split
 
     params = yaml.safe_load((project / "params.yaml").read_text())
-    for key, value in profile.items():
-        section = params
-        *path, last = key.split(".")
-        for part in path:
-            section = section[part]
-        section[last] = value
-    planned = experiments(parts, PAPER_LAMBDA)
+    planned = with_profile(experiments(parts, PAPER_LAMBDA), profile)
     if names:
         planned = [(name, overrides) for name, overrides in planned if name in names]
     images = params["synth"]["pretrain"]["images"]

@@ -309,11 +309,3 @@ def lambda_curve(study: dict, label: str) -> dict[str, CurvePoint | None]:
         curve[reference] = curve_point(tuning_runs_of(study, tuning_variant(None, reference)),
                                        measure_of)
     return curve
-
-
-# --- cost --------------------------------------------------------------------------------------
-
-def seconds_per_step(record: dict) -> float | None:
-    """A training phase's seconds per optimizer step, from its metrics (pretrain.json, ...)."""
-    steps = record.get("steps")
-    return record["seconds"] / steps if steps else None

@@ -30,6 +30,7 @@ from study.decisive_analysis import (
     bin_rows,
     compare,
     expected_directions,
+    group_key,
     lambda_curve,
 )
 from study.decisive_analysis import runs_of as variant_runs
@@ -174,7 +175,7 @@ def section_verdicts(study: dict, context: Context) -> str:
     return "\n".join(lines).rstrip()
 
 
-def section_controls(study: dict) -> str:
+def section_controls(study: dict, figure: str) -> str:
     rows = []
     for variant in ("fgbg", "fgbg-oracle", "fgbg-depth-matched", "disp-depth"):
         rows.append([LABELS[variant]] + [cell(compare(study, variant, BASELINE, label))
@@ -182,7 +183,7 @@ def section_controls(study: dict) -> str:
     lines = ["## Semantics or reweighting: the mask controls", "",
              "Change against L_disp (%, [95 % interval], * shown), dense ground truth:", "",
              table(["variant", *CONTROL_MEASURES], rows), "",
-             "![controls](" + "{controls}" + ")", ""]
+             f"![controls]({figure})", ""]
     for label in ("D1 fg", "D1 all", "depth EPE 60-80 m"):
         lines.append("- " + comparison("detector masks", "depth-matched masks", label,
                                        compare(study, "fgbg", "fgbg-depth-matched", label)))
@@ -254,7 +255,8 @@ def section_pretrained(study: dict) -> str:
               *(f"{label} ({MEASURES[label][1]})" for label in SUMMARY_MEASURES)]
     return "\n".join(["### Before finetuning: each variant's pretrained models", "",
                       ("Mean +- sd over the pretraining seeds (validation images, dense ground "
-                      "truth); two models per variant, so no interval is given."), "",
+                      f"truth); {len(PRETRAIN_SEEDS)} models per variant in the full study, too "
+                      "few for an interval."), "",
                       table(header, rows) if rows else "No run has finished yet."])
 
 
@@ -268,7 +270,7 @@ def section_bins(study: dict, variant: str, baseline: str = BASELINE, sparse: bo
     base = variant_runs(study, baseline, sparse)
 
     def base_mean(figure, group, b):
-        key = figure if group == "all" else f"{figure}_{group}"
+        key = group_key(figure, group)
         values = [m[key][b] for m in base.values() if m[key][b] is not None]
         return fmt(statistics.fmean(values)) if values else "-"
 
@@ -381,7 +383,7 @@ def render(context: Context, study: dict) -> str:
         section_title(context, study),
         section_design(context),
         section_verdicts(study, context),
-        section_controls(study).replace("{controls}", context.figures.get("controls", "")),
+        section_controls(study, context.figures.get("controls", "")),
         section_mask_stats(context),
         section_summary(study),
         section_pretrained(study),

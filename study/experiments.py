@@ -154,6 +154,16 @@ def experiments(parts, seeds) -> list[tuple[str, dict[str, object]]]:
     return planned
 
 
+def profile_overrides(project: Path, name: str) -> dict[str, object]:
+    """profiles/<name>.yaml's overrides as `dvc exp run -S` keys; FileNotFoundError naming the
+    profiles there when it does not exist."""
+    path = project / "profiles" / f"{name}.yaml"
+    if not path.is_file():
+        known = sorted(p.stem for p in (project / "profiles").glob("*.yaml"))
+        raise FileNotFoundError(f"no profile {path}; profiles: {known}")
+    return flatten(yaml.safe_load(path.read_text()) or {})
+
+
 def with_profile(planned, profile: dict[str, object]) -> list[tuple[str, dict[str, object]]]:
     """Each planned run's overrides on top of the profile's (flattened) ones."""
     return [(name, {**profile, **overrides}) for name, overrides in planned]

@@ -175,6 +175,11 @@ def section_verdicts(study: dict, context: Context) -> str:
     return "\n".join(lines).rstrip()
 
 
+def image(alt: str, path: str) -> str:
+    """A figure's Markdown, or a note where the report drew none (no runs to draw yet)."""
+    return f"![{alt}]({path})" if path else f"*({alt}: no figure yet, its runs have not finished)*"
+
+
 def section_controls(study: dict, figure: str) -> str:
     rows = []
     for variant in ("fgbg", "fgbg-oracle", "fgbg-depth-matched", "disp-depth"):
@@ -183,7 +188,7 @@ def section_controls(study: dict, figure: str) -> str:
     lines = ["## Semantics or reweighting: the mask controls", "",
              "Change against L_disp (%, [95 % interval], * shown), dense ground truth:", "",
              table(["variant", *CONTROL_MEASURES], rows), "",
-             f"![controls]({figure})", ""]
+             image("controls", figure), ""]
     for label in ("D1 fg", "D1 all", "depth EPE 60-80 m"):
         lines.append("- " + comparison("detector masks", "depth-matched masks", label,
                                        compare(study, "fgbg", "fgbg-depth-matched", label)))
@@ -307,7 +312,7 @@ def section_lambda(study: dict, context: Context) -> str:
     rows = [[name] + [point(curves[label][key]) for label in curves]
             for name, key in zip(names, keys)]
     lines += [table(["finetuned with", *(f"{label} (%)" for label in curves)], rows), "",
-              "![lambda curve](" + context.figures.get("lambda", "") + ")"]
+              image("lambda curve", context.figures.get("lambda", ""))]
     return "\n".join(lines)
 
 
@@ -387,7 +392,7 @@ def render(context: Context, study: dict) -> str:
         section_mask_stats(context),
         section_summary(study),
         section_pretrained(study),
-        "## Error per depth bin\n\n![per-bin change](" + context.figures.get("bins", "") + ")",
+        "## Error per depth bin\n\n" + image("per-bin change", context.figures.get("bins", "")),
         section_bins(study, "disp-depth"),
         section_bins(study, "fgbg"),
         section_bins(study, "fgbg", "disp-depth"),
@@ -396,8 +401,8 @@ def render(context: Context, study: dict) -> str:
         section_bins(study, "disp-depth", sparse=True),
         section_bins(study, "fgbg", sparse=True),
         ("## Error maps\n\nThe first validation image, pretraining seed 0, finetuning seed 0, "
-         "each variant (error of the final model):\n\n![error maps]("
-         + context.figures.get("error_maps", "") + ")"),
+         "each variant (error of the final model):\n\n"
+         + image("error maps", context.figures.get("error_maps", ""))),
         section_cost(study, context),
     ]
     return "\n\n".join(part for part in parts if part) + "\n"

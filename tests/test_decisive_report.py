@@ -188,8 +188,14 @@ def test_the_report_command_writes_a_report_of_the_finished_runs(tmp_path):
     for figure in ("bins", "lambda", "error_maps"):
         assert (out.parent / "figures" / f"decisive_{figure}.png").is_file()
     assert "figures/decisive_lambda.png" in report
+    assert "]()" not in report  # every figure drawn and linked
     pretrained = report[report.index("Before finetuning"):]
     assert "| L_disp + L_depth | 2 |" in pretrained  # one model per pretraining seed
+
+
+def test_a_figure_not_drawn_is_named_not_linked_empty():
+    assert text.image("controls", "figures/c.png") == "![controls](figures/c.png)"
+    assert text.image("controls", "") == "*(controls: no figure yet, its runs have not finished)*"
 
 
 def test_the_report_command_runs_as_a_script_on_an_empty_study(tmp_path):

@@ -204,7 +204,7 @@ class Verdict:
 
     expectation: str
     measured: str
-    verdict: str   # holds | not shown | fails
+    verdict: str   # holds | not shown | fails, with the direction where a band is missed
 
 
 def interval_words(d: Difference, unit: str) -> str:
@@ -240,8 +240,10 @@ def expected_directions(study: dict, lam: float | None, sparse: bool = False) ->
     near = compare(study, "disp-depth", BASELINE, "depth EPE 0-20 m", sparse)
     if near is not None and near.relative_interval is not None:
         low, high = near.relative_interval
+        # outside the band either way fails the expectation; say which way (lower is better)
         verdict = ("holds" if -NEAR_RANGE_BAND <= low and high <= NEAR_RANGE_BAND else
-                   "fails" if low > NEAR_RANGE_BAND or high < -NEAR_RANGE_BAND else "not shown")
+                   "fails (higher)" if low > NEAR_RANGE_BAND else
+                   "fails (lower)" if high < -NEAR_RANGE_BAND else "not shown")
         checks.append(Verdict(f"L_disp + L_depth: 0-20 m depth EPE within +-{NEAR_RANGE_BAND:.0f} "
                               "% of L_disp's (the whole interval)", relative_words(near), verdict))
     check = lower_check(compare(study, "fgbg", "disp-depth", "D1 fg", sparse),

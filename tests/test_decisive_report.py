@@ -99,6 +99,9 @@ def test_the_near_range_band_and_the_d1_limit():
     assert verdict_of(study, "D1 all") == "fails"
     # fg/bg against the unsplit loss on D1 fg: 9.0 against 10.0 on every pair
     assert verdict_of(study, "D1 fg") == "holds"
+    # a near-range error 20 % lower misses the band too, and the verdict says which way
+    add(study, "disp-depth", lambda j, p: metrics(depth_epe={b: 0.8 + j / 100 for b in analysis.NEAR}))
+    assert verdict_of(study, "0-20 m") == "fails (lower)"
 
 
 def write_tuning(study: dict, d1_of_lambda) -> None:

@@ -26,11 +26,16 @@ import time
 from pathlib import Path
 
 import torch
-from bench_vs_original import VsCase, build_ours, command_line, make_step, random_inputs
+from bench_vs_original import (
+    PAPER_CASE,
+    TINY_CASE,
+    VsCase,
+    build_ours,
+    command_line,
+    make_step,
+    random_inputs,
+)
 from common import PROJECT, machine_description, write_report
-
-PAPER = VsCase(height=256, width=512, maxdisp=192, batch=1)
-TINY = VsCase(height=256, width=256, maxdisp=48, batch=2)
 
 
 def measure(case: VsCase, precision: str, repeats: int) -> dict:
@@ -76,7 +81,7 @@ def parse_args():
 
 def main() -> None:
     args = parse_args()
-    case = TINY if args.tiny else PAPER
+    case = TINY_CASE if args.tiny else PAPER_CASE
     results_dir = Path(tempfile.gettempdir()) if args.tiny else PROJECT / "bench" / "results"
     report = {"machine": machine_description(), "command": command_line(), "results": []}
     for precision in args.precision:

@@ -90,6 +90,13 @@ class VsCase:
         return f"{self.height}x{self.width} maxdisp {self.maxdisp} batch {self.batch}"
 
 
+PAPER_CASE = VsCase(height=256, width=512, maxdisp=192, batch=1)
+# The smoke tests' case: 256 x 256 is the smallest input the original takes (its SPP pools
+# 64-px windows at 1/4); there a batch of 1 leaves one value per channel for the SPP's
+# BatchNorm, which fails in train mode: batch 2.
+TINY_CASE = VsCase(height=256, width=256, maxdisp=48, batch=2)
+
+
 # --- the two networks -----------------------------------------------------------------------
 
 def import_original(code_dir: Path, device: torch.device):
@@ -369,8 +376,9 @@ def command_line() -> str:
 def parse_args():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="timed alternations per case")
-    parser.add_argument("--size", type=int, nargs=2, default=[256, 512], metavar=("H", "W"))
-    parser.add_argument("--maxdisp", type=int, default=192)
+    parser.add_argument("--size", type=int, nargs=2, metavar=("H", "W"),
+                        default=[PAPER_CASE.height, PAPER_CASE.width])
+    parser.add_argument("--maxdisp", type=int, default=PAPER_CASE.maxdisp)
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--memory-steps", type=int, default=2,
                         help="steps of each fresh memory process")
@@ -395,10 +403,8 @@ def parse_args():
                              "(--tiny: a file in the temp folder)")
     args = parser.parse_args()
     if args.tiny:
-        # 256 x 256 is the smallest input the original takes (its SPP pools 64-px windows at
-        # 1/4); there a batch of 1 leaves one value per channel for the SPP's BatchNorm,
-        # which fails in train mode: batch 2.
-        args.size, args.maxdisp, args.batches, args.repeats = [256, 256], 48, [2], 1
+        args.size, args.maxdisp = [TINY_CASE.height, TINY_CASE.width], TINY_CASE.maxdisp
+        args.batches, args.repeats = [TINY_CASE.batch], 1
     if args.output is None:
         args.output = (Path(tempfile.gettempdir()) / "vs_original_tiny.json" if args.tiny
                        else DEFAULT_OUTPUT)

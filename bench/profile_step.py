@@ -17,6 +17,7 @@ step times, each category's seconds and share, the 25 largest operators).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import tempfile
 import time
@@ -26,6 +27,8 @@ from pathlib import Path
 import torch
 from bench_vs_original import (
     ORIGINAL_CODE,
+    PAPER_CASE,
+    TINY_CASE,
     VsCase,
     build_ours,
     build_pair,
@@ -35,9 +38,6 @@ from bench_vs_original import (
 )
 from common import PROJECT, machine_description, write_report
 from torch.profiler import ProfilerActivity, profile
-
-PAPER = VsCase(height=256, width=512, maxdisp=192, batch=1)
-TINY = VsCase(height=256, width=256, maxdisp=48, batch=2)
 
 # (category, operator-name fragments): the first category with a fragment in the name wins.
 CATEGORIES = (
@@ -124,7 +124,7 @@ def print_summary(label: str, summary: dict) -> None:
 def parse_args():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
-    parser.add_argument("--batch", type=int, default=PAPER.batch)
+    parser.add_argument("--batch", type=int, default=PAPER_CASE.batch)
     parser.add_argument("--steps", type=int, default=2,
                         help="steps timed without and then with the profiler")
     parser.add_argument("--original", action="store_true",
@@ -139,7 +139,7 @@ def parse_args():
 def main() -> None:
     args = parse_args()
     torch.set_num_threads(args.threads)
-    case = TINY if args.tiny else VsCase(PAPER.height, PAPER.width, PAPER.maxdisp, args.batch)
+    case = TINY_CASE if args.tiny else dataclasses.replace(PAPER_CASE, batch=args.batch)
     results_dir = Path(tempfile.gettempdir()) if args.tiny else PROJECT / "bench" / "results"
     report = {"machine": machine_description(), "threads": args.threads,
               "command": command_line(), "case": case.name, "precision": args.precision}

@@ -159,9 +159,9 @@ def experiments(parts, lam: float | None, pretrain_seeds=PRETRAIN_SEEDS,
 
 def training_steps(planned, params: dict, pairs_of) -> tuple[int, int]:
     """(pretraining steps, finetuning steps) that `planned` trains, each pretraining counted
-    once per block of runs that share it (as they run). Settings are read from
-    `planned`'s overrides (the profile's among them) over `params`; pairs_of(split or None) -> the number of training pairs it lists (None:
-    the whole pretraining set)."""
+    once per block of runs that share it (as they run). Settings are read from `planned`'s
+    overrides (the profile's among them) over `params`; pairs_of(split or None) -> the number
+    of training pairs it lists (None: the whole pretraining set)."""
     def value(overrides, key):
         section, *rest = key.split(".")
         found = params[section]

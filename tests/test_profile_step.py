@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-profile_step = pytest.importorskip("profile_step")
+import profile_step  # bench/ is not a package: on the path first
 
 
 @pytest.mark.parametrize(("name", "rank", "category"), [

@@ -74,7 +74,7 @@ def comparison(subject: str, other: str, label: str, d: Difference | None) -> st
     ci = "" if d.interval is None else f" [{d.interval[0]:+.2f}, {d.interval[1]:+.2f}]"
     rel = "" if d.relative is None else f", {d.relative:+.1f} %"
     seeds = ", ".join(f"{v:+.2f}" for _, v in sorted(d.by_pretraining.items()))
-    verdict = {-1: f"{subject} is lower", 1: f"{subject} is higher",
+    verdict = {-1: f"lower with {subject}", 1: f"higher with {subject}",
                0: "not shown to differ"}[d.direction()]
     return (f"{subject} against {other}: {label} {d.mean:+.2f} {unit}{ci}{rel} "
             f"({len(d.pairs)} pairs; per pretraining seed {seeds}): **{verdict}**.")

@@ -70,7 +70,7 @@ def test_a_consistent_gain_holds_and_noise_is_not_shown():
     noise = analysis.compare(study, "fgbg", "disp", "depth EPE 60-80 m")
     assert noise.direction() == 0
     assert verdict_of(study, "60-80 m depth EPE") == "holds"
-    assert "**L_disp + L_depth is lower**" in text.comparison(
+    assert "**lower with L_disp + L_depth**" in text.comparison(
         "L_disp + L_depth", "L_disp", "depth EPE 60-80 m", gain)
     assert "**not shown to differ**" in text.comparison("fg/bg", "L_disp", "depth EPE 60-80 m",
                                                         noise)

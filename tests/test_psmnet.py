@@ -282,6 +282,30 @@ def test_channels_last_volumes_give_the_values_of_contiguous_ones():
     torch.testing.assert_close(channels_last, contiguous, rtol=1e-4, atol=1e-4)
 
 
+def test_every_3d_convolution_gets_a_channels_last_volume_on_the_cpu():
+    """At batch 1 PyTorch runs small volumes through its own kernel, which returns the default
+    layout (the 1/16 volume here); the aggregation's convolutions put their output back into
+    channels-last (pipeline.models.volume_layout), so that no later one runs on the slower
+    layout."""
+    model = small_model(num_hourglasses=3, maxdisp=64).eval()
+    channels_last = {}
+
+    def record(name):
+        def hook(module, args, output):
+            channels_last[name] = args[0].is_contiguous(memory_format=torch.channels_last_3d)
+        return hook
+
+    convolutions = {name: module for name, module in model.named_modules()
+                    if isinstance(module, (nn.Conv3d, nn.ConvTranspose3d))}
+    for name, module in convolutions.items():
+        module.register_forward_hook(record(name))
+    image = torch.randn(1, 3, 128, 416)
+    with torch.no_grad():
+        model(image, image)
+    assert set(channels_last) == set(convolutions)
+    assert [name for name, is_last in channels_last.items() if not is_last] == []
+
+
 # --- checkpoints ---------------------------------------------------------------------------
 
 def assert_same_state(model_a: nn.Module, model_b: nn.Module):

@@ -1,6 +1,7 @@
 """3D cost-aggregation blocks: conv+BN and PSMNet's hourglass (encoder-decoder).
 
 Names and order follow the original release (JiaRenChang/PSMNet, models/stackhourglass.py).
+The convolutions keep the volume channels-last on the CPU (pipeline.models.volume_layout).
 """
 
 from __future__ import annotations
@@ -9,12 +10,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pipeline.models.volume_layout import ChannelsLastConv3d, ChannelsLastConvTranspose3d
+
 
 def convbn_3d(in_channels: int, out_channels: int, kernel_size: int, stride: int,
               padding: int) -> nn.Sequential:
     """Conv3d (no bias) + BatchNorm3d."""
     return nn.Sequential(
-        nn.Conv3d(in_channels, out_channels, kernel_size=kernel_size, stride=stride,
+        ChannelsLastConv3d(in_channels, out_channels, kernel_size=kernel_size, stride=stride,
                   padding=padding, bias=False),
         nn.BatchNorm3d(out_channels),
     )
@@ -37,12 +40,12 @@ class Hourglass(nn.Module):
         self.conv3 = nn.Sequential(convbn_3d(wide, wide, 3, 2, 1), nn.ReLU(inplace=True))
         self.conv4 = nn.Sequential(convbn_3d(wide, wide, 3, 1, 1), nn.ReLU(inplace=True))
         self.conv5 = nn.Sequential(
-            nn.ConvTranspose3d(wide, wide, kernel_size=3, padding=1, output_padding=1, stride=2,
+            ChannelsLastConvTranspose3d(wide, wide, kernel_size=3, padding=1, output_padding=1, stride=2,
                                bias=False),
             nn.BatchNorm3d(wide),
         )
         self.conv6 = nn.Sequential(
-            nn.ConvTranspose3d(wide, channels, kernel_size=3, padding=1, output_padding=1,
+            ChannelsLastConvTranspose3d(wide, channels, kernel_size=3, padding=1, output_padding=1,
                                stride=2, bias=False),
             nn.BatchNorm3d(channels),
         )

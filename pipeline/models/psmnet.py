@@ -29,6 +29,7 @@ from pipeline.models.cost_volume import build_concat_cost_volume
 from pipeline.models.feature_extraction import FeatureExtraction
 from pipeline.models.hourglass import Hourglass, convbn_3d
 from pipeline.models.upsampling import upsample_trilinear
+from pipeline.models.volume_layout import ChannelsLastConv3d, channels_last_on_cpu
 
 VARIANTS = ("stackhourglass", "basic")
 MAX_HOURGLASSES = 3
@@ -49,7 +50,7 @@ def _classifier(channels: int) -> nn.Sequential:
     """3D conv head: aggregated volume (B, C, D, H, W) -> one cost per level (B, 1, D, H, W)."""
     return nn.Sequential(
         convbn_3d(channels, channels, 3, 1, 1), nn.ReLU(inplace=True),
-        nn.Conv3d(channels, 1, kernel_size=3, padding=1, stride=1, bias=False),
+        ChannelsLastConv3d(channels, 1, kernel_size=3, padding=1, stride=1, bias=False),
     )
 
 
@@ -175,12 +176,9 @@ class PSMNet(nn.Module):
         """The cost volume through dres0 and dres1 (B, C, D/4, H/4, W/4)."""
         cost = build_concat_cost_volume(left_features, right_features,
                                         self.maxdisp // FEATURE_STRIDE)
-        if cost.device.type == "cpu":
-            # oneDNN's 3D convolutions run faster on channels-last volumes on the CPU
-            # (bench/README.md section 8 times the step); the layout changes no value beyond
-            # rounding. CUDA keeps the default layout (not measured there).
-            cost = cost.contiguous(memory_format=torch.channels_last_3d)
-        cost0 = self.dres0(cost)
+        # the concatenation is in the default layout: the first convolution's input is made
+        # channels-last here, every later one's by the convolutions (volume_layout)
+        cost0 = self.dres0(channels_last_on_cpu(cost))
         return self.dres1(cost0) + cost0
 
     def _cost_to_disparity(self, cost: torch.Tensor, height: int, width: int) -> torch.Tensor:

@@ -72,8 +72,13 @@ class ConvCall:
                 f"{stride}{dilation} at {size}{layout}")
 
 
+def channels_last_format(rank: int) -> torch.memory_format:
+    """The channels-last memory format of a 5D (volume) or 4D (image) tensor."""
+    return torch.channels_last_3d if rank == 5 else torch.channels_last
+
+
 def call_of(module: nn.Module, inputs: torch.Tensor) -> ConvCall:
-    layout = (torch.channels_last_3d if inputs.dim() == 5 else torch.channels_last)
+    layout = channels_last_format(inputs.dim())
     return ConvCall(
         # the base class: ours are subclasses that also set the output's layout (volume_layout)
         kind=next(base.__name__ for base in CONVOLUTIONS if isinstance(module, base)),
@@ -110,8 +115,8 @@ def record_convolutions(model: nn.Module, case: VsCase) -> dict[ConvCall, tuple[
 def time_call(call: ConvCall, module: nn.Module, repeats: int) -> dict:
     """Forward and forward + backward of `module` alone on a random input shaped as `call`."""
     module = copy.deepcopy(module)
-    layout = ((torch.channels_last_3d if len(call.input_shape) == 5 else torch.channels_last)
-              if call.channels_last else torch.contiguous_format)
+    layout = (channels_last_format(len(call.input_shape)) if call.channels_last
+              else torch.contiguous_format)
     inputs = torch.randn(call.input_shape).contiguous(memory_format=layout)
     inputs.requires_grad_(call.input_requires_grad)
     with torch.no_grad():

@@ -52,8 +52,6 @@ from common import (
 
 from pipeline.models import volume_layout
 
-CONTENDERS = ("kept", "earlier")
-
 
 @contextlib.contextmanager
 def layout(contender: str):
@@ -122,7 +120,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--tiny", action="store_true",
-                        help="smoke test: small crops, no inference, written to the temp folder")
+                        help="smoke test: a small network at batch 1, no inference, written to "
+                             "the temp folder")
     args = parser.parse_args()
     repeats = 1 if args.tiny else args.repeats
     results = []

@@ -18,7 +18,7 @@ def convbn_3d(in_channels: int, out_channels: int, kernel_size: int, stride: int
     """Conv3d (no bias) + BatchNorm3d."""
     return nn.Sequential(
         ChannelsLastConv3d(in_channels, out_channels, kernel_size=kernel_size, stride=stride,
-                  padding=padding, bias=False),
+                           padding=padding, bias=False),
         nn.BatchNorm3d(out_channels),
     )
 
@@ -40,13 +40,13 @@ class Hourglass(nn.Module):
         self.conv3 = nn.Sequential(convbn_3d(wide, wide, 3, 2, 1), nn.ReLU(inplace=True))
         self.conv4 = nn.Sequential(convbn_3d(wide, wide, 3, 1, 1), nn.ReLU(inplace=True))
         self.conv5 = nn.Sequential(
-            ChannelsLastConvTranspose3d(wide, wide, kernel_size=3, padding=1, output_padding=1, stride=2,
-                               bias=False),
+            ChannelsLastConvTranspose3d(wide, wide, kernel_size=3, padding=1, output_padding=1,
+                                        stride=2, bias=False),
             nn.BatchNorm3d(wide),
         )
         self.conv6 = nn.Sequential(
-            ChannelsLastConvTranspose3d(wide, channels, kernel_size=3, padding=1, output_padding=1,
-                               stride=2, bias=False),
+            ChannelsLastConvTranspose3d(wide, channels, kernel_size=3, padding=1,
+                                        output_padding=1, stride=2, bias=False),
             nn.BatchNorm3d(channels),
         )
 

@@ -29,9 +29,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
-import statistics
 import tempfile
-import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -43,6 +41,7 @@ from bench_vs_original import command_line
 from common import (
     PROJECT,
     StepCase,
+    alternate,
     build_model,
     machine_description,
     random_batch,
@@ -65,23 +64,11 @@ def layout(contender: str):
         volume_layout.channels_last_on_cpu = conversion
 
 
-def alternate(functions: dict, repeats: int) -> dict:
-    """Each contender's first result and step times, alternating in one process."""
-    first = {}
-    for contender, function in functions.items():
-        with layout(contender):
-            first[contender] = function()
-    seconds = {contender: [] for contender in functions}
-    for repeat in range(repeats):
-        order = list(functions) if repeat % 2 == 0 else list(reversed(functions))
-        for contender in order:
-            with layout(contender):
-                start = time.perf_counter()
-                functions[contender]()
-                seconds[contender].append(time.perf_counter() - start)
-    medians = {contender: statistics.median(times) for contender, times in seconds.items()}
-    return {"first": first, "median_s": medians, "all_s": seconds,
-            "earlier_over_kept": medians["earlier"] / medians["kept"]}
+def compared(functions: dict, repeats: int) -> dict:
+    """common.alternate under `layout`, with the ratio of the two medians."""
+    result = alternate(functions, repeats, layout)
+    result["earlier_over_kept"] = result["median_s"]["earlier"] / result["median_s"]["kept"]
+    return result
 
 
 def training_case(case: StepCase, repeats: int) -> dict:
@@ -90,14 +77,14 @@ def training_case(case: StepCase, repeats: int) -> dict:
     steps = {"kept": make_step(model, case, device),
              "earlier": make_step(copy.deepcopy(model), case, device)}
     batch = random_batch(case, device)
-    result = alternate({name: (lambda step=step: step(batch)) for name, step in steps.items()},
+    result = compared({name: (lambda step=step: step(batch)) for name, step in steps.items()},
                        repeats)
     return {"kind": "training step", **asdict(case), **result}
 
 
 def inference_case(name: str, model, left, right, repeats: int) -> dict:
     models = {"kept": model, "earlier": copy.deepcopy(model)}
-    result = alternate({contender: (lambda m=m: predict(m, left, right, "fp32"))
+    result = compared({contender: (lambda m=m: predict(m, left, right, "fp32"))
                         for contender, m in models.items()}, repeats)
     maps = result.pop("first")
     result["first_map_max_abs_px"] = float(np.abs(maps["kept"] - maps["earlier"]).max())

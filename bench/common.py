@@ -23,9 +23,23 @@ import yaml
 from pipeline.machine import cpu_flags, cpu_model, machine_description, machine_label
 
 __all__ = [
-    "FOCAL_BASELINE", "PROJECT", "TRAINING_STEP_RESULTS", "StepCase", "build_model", "cpu_flags",
-    "cpu_model", "default_device", "machine_description", "machine_label", "median_time",
-    "peak_memory_mb", "random_batch", "read_params", "run_in_fresh_process", "synchronize",
+    "FOCAL_BASELINE",
+    "PROJECT",
+    "TRAINING_STEP_RESULTS",
+    "StepCase",
+    "alternate",
+    "build_model",
+    "cpu_flags",
+    "cpu_model",
+    "default_device",
+    "machine_description",
+    "machine_label",
+    "median_time",
+    "peak_memory_mb",
+    "random_batch",
+    "read_params",
+    "run_in_fresh_process",
+    "synchronize",
 ]
 
 PROJECT = Path(__file__).resolve().parents[1]
@@ -77,6 +91,26 @@ def median_time(function, repeats: int, device: torch.device, warmup: int = 1) -
         synchronize(device)
         seconds.append(time.perf_counter() - start)
     return {"median_s": statistics.median(seconds), "all_s": seconds}
+
+
+def alternate(functions: dict, repeats: int, setting) -> dict:
+    """Contenders timed in one process: each one's first result (its warm-up call), then
+    `repeats` rounds, the order flipping every round. `setting(contender)` is a context manager
+    each call of that contender runs inside (the code switch being compared)."""
+    first = {}
+    for contender, function in functions.items():
+        with setting(contender):
+            first[contender] = function()
+    seconds = {contender: [] for contender in functions}
+    for repeat in range(repeats):
+        order = list(functions) if repeat % 2 == 0 else list(reversed(functions))
+        for contender in order:
+            with setting(contender):
+                start = time.perf_counter()
+                functions[contender]()
+                seconds[contender].append(time.perf_counter() - start)
+    return {"first": first, "all_s": seconds,
+            "median_s": {contender: statistics.median(times) for contender, times in seconds.items()}}
 
 
 def run_in_fresh_process(function, *args):

@@ -9,8 +9,11 @@ from. Params are compared as values; files are compared by content:
   root, the size and the sha256 of every file the samples are read from: another dataset at the
   same path, or one changed image, changes it). Reading every byte once costs about a second per
   few hundred MB (bench/bench_manifest.py measures it on the pretraining set);
-- `training_inputs(reader, masks_path)`: both of a training set and its mask cache, keyed as
-  a training checkpoint records them.
+- `source_fingerprint(folder)`: the Python source under a folder (names and contents);
+- `training_inputs(reader, masks_path)`: a training set, its mask cache and the code of this
+  package, keyed as a training checkpoint records them. The code is among them because DVC
+  reruns a training stage when its code changes: a finished checkpoint of the old code must then
+  be trained again, not handed back as the new code's model.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import hashlib
 from pathlib import Path
 
 READ_BLOCK = 1 << 20
+PACKAGE = Path(__file__).resolve().parent  # pipeline/
 
 
 def file_sha256(path) -> str:
@@ -44,9 +48,21 @@ def dataset_manifest(reader) -> dict[str, str]:
     return {"image_ids": ids_digest, "files": files_digest.hexdigest()}
 
 
+def source_fingerprint(folder) -> str:
+    """sha256 of every .py file under `folder`: its name relative to the folder and its
+    content, in sorted order (bytecode caches and other files do not count)."""
+    folder = Path(folder)
+    digest = hashlib.sha256()
+    for path in sorted(folder.rglob("*.py")):
+        digest.update(f"{path.relative_to(folder).as_posix()}\t{file_sha256(path)}\n".encode())
+    return digest.hexdigest()
+
+
 def training_inputs(reader, masks_path) -> dict[str, str]:
     """Content fingerprints of a training run's inputs: which images (the split), their files,
-    and the mask cache. Keys name the input in a checkpoint-mismatch message."""
+    the mask cache, and the code of this package (pipeline/). Keys name the input in a
+    checkpoint-mismatch message."""
     manifest = dataset_manifest(reader)
     return {"input.image_ids": manifest["image_ids"], "input.image_files": manifest["files"],
-            "input.mask_cache": file_sha256(masks_path)}
+            "input.mask_cache": file_sha256(masks_path),
+            "input.code": source_fingerprint(PACKAGE)}

@@ -11,8 +11,8 @@ section; pretraining with its own pretrain.loss, so that an experiment on the lo
 (`dvc exp run -S loss.lambda=...`) can reuse one pretrained model.
 
 models/<phase>/checkpoint.pt is a DVC `persist` output: it outlives a change of params, code
-or data. A checkpoint of the same settings and inputs is resumed; one of others is deleted and
-the phase starts over (`run_training_phase`).
+or data. A checkpoint of the same settings and inputs (the pipeline package's code among them)
+is resumed; one of others is deleted and the phase starts over (`run_training_phase`).
 """
 
 import json

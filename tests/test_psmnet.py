@@ -29,7 +29,12 @@ from pipeline.models import (
 )
 from pipeline.models.cost_volume import build_concat_cost_volume_loop
 from pipeline.models.feature_extraction import ClampedAvgPool2d, FeatureExtraction
-from pipeline.models.upsampling import linear_interpolation_matrix, upsample_trilinear
+from pipeline.models.soft_argmax import upsampled_soft_argmax
+from pipeline.models.upsampling import (
+    linear_interpolation_matrix,
+    upsample_height_width,
+    upsample_trilinear,
+)
 
 SMALL = {"maxdisp": 48, "width": 8, "num_hourglasses": 1}
 HEIGHT, WIDTH = 64, 128
@@ -271,6 +276,57 @@ def test_upsampling_stays_float32_under_autocast():
     torch.testing.assert_close(out, reference, rtol=0, atol=1e-5)
 
 
+def whole_volume_soft_argmax(cost: torch.Tensor, align_corners: bool, size) -> torch.Tensor:
+    """What the banded soft-argmax replaces: the whole volume upsampled, softmax, expectation."""
+    volume = F.interpolate(cost, size=size, mode="trilinear", align_corners=align_corners)
+    return disparity_regression(F.softmax(volume.squeeze(1), dim=1))
+
+
+@pytest.mark.parametrize("align_corners", [False, True])
+@pytest.mark.parametrize("band_elements", [1 << 20, 700])  # one band; bands of 2 rows + a rest
+def test_banded_soft_argmax_equals_the_whole_volume_one_in_values_and_gradients(
+        align_corners, band_elements):
+    cost = (3 * torch.randn(2, 1, 6, 5, 8, dtype=torch.float64)).requires_grad_()
+    size = (24, 20, 32)
+    reference = whole_volume_soft_argmax(cost, align_corners, size)
+    along_depth = linear_interpolation_matrix(6, 24, align_corners)
+    ours = upsampled_soft_argmax(upsample_height_width(cost, size[1:], align_corners).squeeze(1),
+                                 along_depth, band_elements)
+    assert ours.shape == (2, 20, 32) and ours.dtype == torch.float32
+    torch.testing.assert_close(ours.double(), reference, rtol=0, atol=1e-4)
+    weights = torch.randn_like(reference)
+    grad_reference, = torch.autograd.grad((reference * weights).sum(), cost)
+    grad_ours, = torch.autograd.grad((ours.double() * weights).sum(), cost)
+    torch.testing.assert_close(grad_ours, grad_reference, rtol=0, atol=1e-4)
+
+
+def test_banded_soft_argmax_gradient_passes_gradcheck():
+    """The hand-written backward against finite differences, in float64, over several bands."""
+    from pipeline.models.soft_argmax import _BandedSoftArgmax
+
+    cost = torch.randn(5, 4, 3, dtype=torch.float64, requires_grad=True)
+    along_depth = linear_interpolation_matrix(3, 12, False).double()
+    assert torch.autograd.gradcheck(
+        lambda c: _BandedSoftArgmax.apply(c, along_depth, 2 * 4 * 12), (cost,))
+
+
+def test_the_training_path_gives_the_inference_path_disparity():
+    """Train mode with autograd takes the banded soft-argmax, inference the whole volume: the
+    same map to float rounding, also under bf16 autocast (both stay float32)."""
+    model = small_model(negate_cost=True)
+    cost = torch.randn(1, 1, SMALL["maxdisp"] // 4, 8, 16)
+    with torch.no_grad():
+        inference = model._cost_to_disparity(cost, 32, 64)
+    training = model._cost_to_disparity(cost.clone().requires_grad_(), 32, 64)
+    assert "BandedSoftArgmax" in type(training.grad_fn.next_functions[0][0]).__name__
+    torch.testing.assert_close(training.detach(), inference, rtol=0, atol=1e-4)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        under_autocast = model._cost_to_disparity(cost.bfloat16().requires_grad_(), 32, 64)
+    assert under_autocast.dtype == torch.float32
+    torch.testing.assert_close(under_autocast.detach(), model._cost_to_disparity(
+        cost.bfloat16().float(), 32, 64).detach(), rtol=0, atol=1e-4)
+
+
 def test_channels_last_volumes_give_the_values_of_contiguous_ones():
     """The CPU forward makes the cost volume channels-last for speed: no value may change."""
     model = small_model().eval()
@@ -304,6 +360,40 @@ def test_every_3d_convolution_gets_a_channels_last_volume_on_the_cpu():
         model(image, image)
     assert set(channels_last) == set(convolutions)
     assert [name for name, is_last in channels_last.items() if not is_last] == []
+
+
+@pytest.mark.parametrize("transposed", [False, True])
+def test_small_batch_1_volumes_are_convolved_by_onednn_with_the_same_values(transposed):
+    """PyTorch gives a float32 volume at batch 1 with batch x channels x depth x height <= 20480
+    its own, slower kernel (the paper network's 1/16 volume, this shape); our convolutions run it
+    with depth and width swapped, which oneDNN takes: same values and gradients, and none of
+    PyTorch's slow_conv kernels in the forward or the backward."""
+    from pipeline.models.volume_layout import ChannelsLastConv3d, ChannelsLastConvTranspose3d
+
+    torch.manual_seed(0)
+    options = {"kernel_size": (3, 1, 5), "padding": (1, 0, 2), "stride": (1, 2, 1)}
+    if transposed:
+        ours = ChannelsLastConvTranspose3d(64, 64, **options, output_padding=(0, 1, 0))
+        plain = nn.ConvTranspose3d(64, 64, **options, output_padding=(0, 1, 0))
+    else:
+        ours, plain = ChannelsLastConv3d(64, 64, **options), nn.Conv3d(64, 64, **options)
+    plain.load_state_dict(ours.state_dict())
+    volume = torch.randn(1, 64, 12, 16, 32)
+    outputs, gradients = [], []
+    for module in (ours, plain):
+        x = volume.clone().requires_grad_()
+        with torch.profiler.profile() as profile:
+            out = module(x)
+            out.square().sum().backward()
+        kernels = {event.name for event in profile.events() if "slow_conv" in event.name}
+        outputs.append(out)
+        gradients.append((x.grad, module.weight.grad, module.bias.grad))
+        assert bool(kernels) == (module is plain), kernels  # the plain one shows the rule holds
+    torch.testing.assert_close(outputs[0], outputs[1], rtol=1e-5, atol=1e-5)
+    for ours_grad, plain_grad in zip(*gradients):  # sums over the volume: rounding to scale
+        torch.testing.assert_close(ours_grad, plain_grad, rtol=1e-4,
+                                   atol=1e-5 * plain_grad.abs().max().item())
+    assert outputs[0].is_contiguous(memory_format=torch.channels_last_3d)
 
 
 # --- checkpoints ---------------------------------------------------------------------------

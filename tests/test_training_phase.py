@@ -2,8 +2,8 @@
 
 Real rendered images, real HDF5 mask caches, the tiny PSMNet of the engine tests: a finished
 phase run again with the same inputs trains no step; with another mask cache, another split of
-the same size, or another dataset of the same size at the same path, it starts over and says
-which input changed; a cache made with other mask settings is refused.
+the same size, another dataset of the same size at the same path, or a checkpoint of other code,
+it starts over and says which input changed; a cache made with other mask settings is refused.
 
 The phase is the training stages' (stages/train.py: the restart policy is theirs); the stage
 scripts import their modules by name, so the tests put stages/ on sys.path as test_params does.
@@ -23,9 +23,11 @@ from engine_train_helper import TINY_LOSS, TINY_MODEL, TINY_TRAIN
 
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
+from pipeline.fingerprint import source_fingerprint
 from pipeline.masks.store import MaskCacheError, MaskEntry, cache_attrs, write_mask_store
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stages"))
+PROJECT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(PROJECT / "stages"))
 from train import run_training_phase  # stages/train.py
 
 RECIPE = replace(TINY_TRAIN, epochs=1, steps_per_epoch=1)
@@ -123,9 +125,46 @@ def test_the_checkpoint_records_the_input_fingerprints(phase):
     run, root = phase
     run()
     settings = torch.load(root / "work" / "checkpoint.pt", weights_only=True)["settings"]
-    assert {"input.image_ids", "input.image_files", "input.mask_cache"} <= set(settings)
+    assert {"input.image_ids", "input.image_files", "input.mask_cache",
+            "input.code"} <= set(settings)
     assert all(len(settings[key]) == 64 for key in ("input.image_files", "input.mask_cache"))
+    assert settings["input.code"] == source_fingerprint(PROJECT / "pipeline")
     json.dumps(settings)  # plain values only
+
+
+def test_a_finished_checkpoint_of_other_code_is_trained_again(phase, capsys):
+    """DVC reruns a training stage when its code changed; the finished checkpoint of the old
+    code must not come back as the new code's model."""
+    import torch
+
+    run, root = phase
+    run()
+    path = root / "work" / "checkpoint.pt"
+    checkpoint = torch.load(path, weights_only=True)
+    assert "input.code" in checkpoint["settings"]
+    checkpoint["settings"]["input.code"] = "0" * 64  # as written by other code
+    torch.save(checkpoint, path)
+    capsys.readouterr()
+    result = run()
+    out = capsys.readouterr().out
+    assert "input.code" in out and "Starting this phase over" in out
+    assert result.resumed_from_epoch is None and result.steps == 1
+
+
+def test_the_code_fingerprint_follows_the_python_sources(tmp_path):
+    package = tmp_path / "package"
+    (package / "sub").mkdir(parents=True)
+    (package / "a.py").write_text("x = 1\n")
+    (package / "sub" / "b.py").write_text("y = 2\n")
+    first = source_fingerprint(package)
+    (package / "notes.txt").write_text("not code")
+    (package / "sub" / "b.cpython-311.pyc").write_bytes(b"\0")
+    assert source_fingerprint(package) == first  # only .py files count
+    (package / "sub" / "b.py").write_text("y = 3\n")
+    assert source_fingerprint(package) != first
+    (package / "sub" / "b.py").write_text("y = 2\n")
+    (package / "sub" / "b.py").rename(package / "sub" / "c.py")
+    assert source_fingerprint(package) != first  # a renamed module too
 
 
 def test_zero_epochs_keep_the_init_weights(phase, tmp_path):

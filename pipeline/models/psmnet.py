@@ -28,7 +28,12 @@ from pipeline.models.activation_checkpointing import checkpointed
 from pipeline.models.cost_volume import build_concat_cost_volume
 from pipeline.models.feature_extraction import FeatureExtraction
 from pipeline.models.hourglass import Hourglass, convbn_3d
-from pipeline.models.upsampling import upsample_trilinear
+from pipeline.models.soft_argmax import upsampled_soft_argmax
+from pipeline.models.upsampling import (
+    linear_interpolation_matrix,
+    upsample_height_width,
+    upsample_trilinear,
+)
 from pipeline.models.volume_layout import ChannelsLastConv3d, channels_last_on_cpu
 
 VARIANTS = ("stackhourglass", "basic")
@@ -185,11 +190,17 @@ class PSMNet(nn.Module):
         """Cost (B, 1, D/4, H/4, W/4) -> trilinear to (maxdisp, H, W) -> soft-argmax (B, H, W)."""
         # Upsampled and soft-maxed in float32: under autocast a half-precision cost loses
         # sub-pixel precision.
-        cost = upsample_trilinear(cost, (self.maxdisp, height, width), self.align_corners)
-        logits = cost.squeeze(1)
         if self.negate_cost:
-            logits = -logits
-        return disparity_regression(F.softmax(logits, dim=1))
+            cost = -cost
+        if torch.is_grad_enabled() and cost.requires_grad:
+            # training: the full-resolution volume is made a band of rows at a time and not
+            # kept for the backward (soft_argmax); the result is the same to float rounding
+            cost = upsample_height_width(cost, (height, width), self.align_corners).squeeze(1)
+            along_depth = linear_interpolation_matrix(cost.shape[1], self.maxdisp,
+                                                      self.align_corners, cost.device)
+            return upsampled_soft_argmax(cost, along_depth)
+        cost = upsample_trilinear(cost, (self.maxdisp, height, width), self.align_corners)
+        return disparity_regression(F.softmax(cost.squeeze(1), dim=1))
 
     def forward(self, left: torch.Tensor, right: torch.Tensor):
         self._check_inputs(left, right)

@@ -33,15 +33,26 @@ def upsample_trilinear(volume: torch.Tensor, size: tuple[int, int, int],
     if volume.dim() != 5:
         raise ValueError(f"volume must be (B, C, D, H, W), got {tuple(volume.shape)}")
     out_depth, out_height, out_width = size
-    _, _, depth, height, width = volume.shape
+    along_depth = linear_interpolation_matrix(volume.shape[2], out_depth, align_corners,
+                                              volume.device)
+    with torch.autocast(device_type=volume.device.type, enabled=False):
+        # The small axes first: the volume grows to its full size only in the last product.
+        out = torch.einsum("Dd,bcdhw->bcDhw", along_depth, volume.float())
+    return upsample_height_width(out, (out_height, out_width), align_corners)
+
+
+def upsample_height_width(volume: torch.Tensor, size: tuple[int, int],
+                          align_corners: bool) -> torch.Tensor:
+    """(B, C, D, H, W) -> (B, C, D, *size) in float32: the bilinear part of the trilinear
+    upsampling, each of the D levels on its own."""
+    if volume.dim() != 5:
+        raise ValueError(f"volume must be (B, C, D, H, W), got {tuple(volume.shape)}")
+    out_height, out_width = size
+    _, _, _, height, width = volume.shape
     device = volume.device
-    along_depth = linear_interpolation_matrix(depth, out_depth, align_corners, device)
     along_height = linear_interpolation_matrix(height, out_height, align_corners, device)
     along_width = linear_interpolation_matrix(width, out_width, align_corners, device)
     with torch.autocast(device_type=device.type, enabled=False):
-        out = volume.float()
-        # The small axes first: the volume grows to its full size only in the last product.
-        out = torch.einsum("Dd,bcdhw->bcDhw", along_depth, out)
-        out = torch.einsum("Hh,bcDhw->bcDHw", along_height, out)
-        out = torch.einsum("bcDHw,Ww->bcDHW", out, along_width)
+        out = torch.einsum("Hh,bcdhw->bcdHw", along_height, volume.float())
+        out = torch.einsum("bcdHw,Ww->bcdHW", out, along_width)
     return out

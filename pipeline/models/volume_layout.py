@@ -10,14 +10,28 @@ did so, and with it the rest of the network). So the convolutions of the aggrega
 output back into channels-last. The layout changes no value beyond rounding; CUDA keeps the
 default layout (not measured there).
 
-The two classes are nn.Conv3d and nn.ConvTranspose3d with that one step added: the same
+The same rule costs its small volumes more than the layout: PyTorch's own kernel ran the 1/16
+volume's Conv3d 64->64 at 18 % and ConvTranspose3d at 13 % of the machine's matmul rate
+(section 17). Width is not in ATen's product, so where a volume falls under the rule only for
+its depth and height, the convolutions run it with its depth and width axes swapped (the
+kernel, stride, padding and dilation swapped alike): the same convolution, run by oneDNN
+(bench/README.md section 18).
+
+The two classes are nn.Conv3d and nn.ConvTranspose3d with these steps added: the same
 parameters under the same names, so checkpoints load into them unchanged.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
+
+# ATen's use_mkldnn (aten/src/ATen/native/Convolution.cpp): a float32 CPU input at batch 1 with
+# batch * channels * depth * height at most this goes to PyTorch's own kernel, not oneDNN.
+NATIVE_KERNEL_LIMIT = 20480
+# (B, C, D, H, W) <-> (B, C, W, H, D); also a weight's (out, in, kD, kH, kW) axes
+SWAP_DEPTH_WIDTH = (0, 1, 4, 3, 2)
 
 
 def channels_last_on_cpu(volume: torch.Tensor) -> torch.Tensor:
@@ -27,15 +41,47 @@ def channels_last_on_cpu(volume: torch.Tensor) -> torch.Tensor:
     return volume
 
 
+def swap_gets_onednn(volume: torch.Tensor) -> bool:
+    """Whether PyTorch would give this volume its own kernel and would not with depth and
+    width swapped (float32 on the CPU, batch 1, outside autocast)."""
+    batch, channels, depth, height, width = volume.shape
+    return (volume.device.type == "cpu" and volume.dtype == torch.float32
+            and not torch.is_autocast_enabled("cpu") and batch == 1
+            and batch * channels * depth * height <= NATIVE_KERNEL_LIMIT
+            < batch * channels * width * height)
+
+
+def swapped(values: tuple) -> tuple:
+    """A module's per-axis (depth, height, width) setting for the swapped axes."""
+    return tuple(reversed(values))
+
+
 class ChannelsLastConv3d(nn.Conv3d):
-    """nn.Conv3d whose output is channels-last on the CPU."""
+    """nn.Conv3d whose output is channels-last on the CPU, run by oneDNN where PyTorch would
+    not (see the module's doc)."""
 
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
-        return channels_last_on_cpu(super().forward(volume))
+        if self.padding_mode == "zeros" and not isinstance(self.padding, str) \
+                and swap_gets_onednn(volume):
+            out = F.conv3d(volume.permute(SWAP_DEPTH_WIDTH), self.weight.permute(SWAP_DEPTH_WIDTH),
+                           self.bias, swapped(self.stride), swapped(self.padding),
+                           swapped(self.dilation), self.groups).permute(SWAP_DEPTH_WIDTH)
+        else:
+            out = super().forward(volume)
+        return channels_last_on_cpu(out)
 
 
 class ChannelsLastConvTranspose3d(nn.ConvTranspose3d):
-    """nn.ConvTranspose3d whose output is channels-last on the CPU."""
+    """nn.ConvTranspose3d whose output is channels-last on the CPU, run by oneDNN where PyTorch
+    would not (see the module's doc)."""
 
     def forward(self, volume: torch.Tensor, output_size=None) -> torch.Tensor:
-        return channels_last_on_cpu(super().forward(volume, output_size))
+        if output_size is None and swap_gets_onednn(volume):
+            out = F.conv_transpose3d(
+                volume.permute(SWAP_DEPTH_WIDTH), self.weight.permute(SWAP_DEPTH_WIDTH),
+                self.bias, swapped(self.stride), swapped(self.padding),
+                swapped(self.output_padding), self.groups,
+                swapped(self.dilation)).permute(SWAP_DEPTH_WIDTH)
+        else:
+            out = super().forward(volume, output_size)
+        return channels_last_on_cpu(out)

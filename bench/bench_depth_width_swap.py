@@ -27,29 +27,26 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import copy
 import tempfile
 from dataclasses import asdict, replace
 from pathlib import Path
 
-import numpy as np
 import torch
-from bench_inference import kitti_size_pair, networks, predict
-from bench_training_step import make_step, paper_case
+from bench_inference import alternating_inference, kitti_size_pair, networks
+from bench_training_step import alternating_steps, paper_case
 from bench_vs_original import command_line
 from common import (
     PROJECT,
     StepCase,
     alternate,
-    build_model,
     machine_description,
-    random_batch,
     read_params,
     write_report,
 )
 
 from pipeline.models import volume_layout
 
+CONTENDERS = ("swapped", "plain")
 SIXTEENTH_VOLUME = (1, 64, 12, 16, 32)  # the paper network's 1/16 volume at 256x512
 
 
@@ -65,9 +62,7 @@ def swap(contender: str):
         volume_layout.swap_gets_onednn = rule
 
 
-def compared(functions: dict, repeats: int) -> dict:
-    """common.alternate under `swap`, with the ratio of the two medians."""
-    result = alternate(functions, repeats, swap)
+def with_ratio(result: dict) -> dict:
     result["plain_over_swapped"] = result["median_s"]["plain"] / result["median_s"]["swapped"]
     return result
 
@@ -82,27 +77,18 @@ def layer_case(name: str, layer: torch.nn.Module, repeats: int) -> dict:
         out.square().sum().backward()
         return float(layer.weight.grad.abs().sum())
 
-    result = compared(dict.fromkeys(("swapped", "plain"), forward_backward), repeats)
+    result = with_ratio(alternate(dict.fromkeys(CONTENDERS, forward_backward), repeats, swap))
     return {"kind": "layer forward + backward", "name": name, "volume": SIXTEENTH_VOLUME,
             **result}
 
 
 def training_case(case: StepCase, repeats: int) -> dict:
-    device = torch.device("cpu")
-    model = build_model(case, device)
-    steps = {"swapped": make_step(model, case, device),
-             "plain": make_step(copy.deepcopy(model), case, device)}
-    batch = random_batch(case, device)
-    result = compared({name: (lambda step=step: step(batch)) for name, step in steps.items()},
-                      repeats)
+    result = with_ratio(alternating_steps(case, CONTENDERS, swap, repeats))
     return {"kind": "training step", **asdict(case), **result}
 
 
 def inference_case(name: str, model, left, right, repeats: int) -> dict:
-    result = compared({contender: (lambda: predict(model, left, right, "fp32"))
-                       for contender in ("swapped", "plain")}, repeats)
-    maps = result.pop("first")
-    result["first_map_max_abs_px"] = float(np.abs(maps["swapped"] - maps["plain"]).max())
+    result = with_ratio(alternating_inference(model, left, right, CONTENDERS, swap, repeats))
     return {"kind": "inference 375x1242", "name": name, "precision": "fp32", **result}
 
 

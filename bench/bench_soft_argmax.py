@@ -27,14 +27,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import copy
 import tempfile
 from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
-from bench_training_step import default_case, make_step, paper_case
+from bench_training_step import alternating_steps, default_case, make_step, paper_case
 from bench_vs_original import command_line, vm_hwm_mb
 from common import (
     PROJECT,
@@ -75,9 +74,7 @@ def soft_argmax(contender: str):
         PSMNet._cost_to_disparity = banded
 
 
-def compared(functions: dict, repeats: int) -> dict:
-    """common.alternate under `soft_argmax`, with the ratio of the two medians."""
-    result = alternate(functions, repeats, soft_argmax)
+def with_ratio(result: dict) -> dict:
     result["whole_over_banded"] = result["median_s"]["whole"] / result["median_s"]["banded"]
     return result
 
@@ -96,18 +93,13 @@ def head_case(case: StepCase, repeats: int) -> dict:
         gradient, = torch.autograd.grad((disparity * weights).sum(), cost)
         return float(gradient.abs().sum())
 
-    result = compared(dict.fromkeys(CONTENDERS, forward_backward), repeats)
+    result = with_ratio(alternate(dict.fromkeys(CONTENDERS, forward_backward), repeats,
+                                  soft_argmax))
     return {"kind": "one head's cost to disparity, forward + backward", **asdict(case), **result}
 
 
 def training_case(case: StepCase, repeats: int) -> dict:
-    device = torch.device("cpu")
-    model = build_model(case, device)
-    steps = {"banded": make_step(model, case, device),
-             "whole": make_step(copy.deepcopy(model), case, device)}
-    batch = random_batch(case, device)
-    result = compared({name: (lambda step=step: step(batch)) for name, step in steps.items()},
-                       repeats)
+    result = with_ratio(alternating_steps(case, CONTENDERS, soft_argmax, repeats))
     return {"kind": "training step", **asdict(case), **result}
 
 

@@ -26,6 +26,7 @@ random batch and model of a step case) is in bench/common.py.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import statistics
 from dataclasses import asdict, replace
@@ -37,6 +38,7 @@ from common import (
     PROJECT,
     TRAINING_STEP_RESULTS,
     StepCase,
+    alternate,
     build_model,
     default_device,
     machine_description,
@@ -91,6 +93,19 @@ def make_step(model, case: StepCase, device: torch.device):
         return float(total.detach())
 
     return step
+
+
+def alternating_steps(case: StepCase, contenders: tuple[str, ...], setting,
+                      repeats: int) -> dict:
+    """Training steps of copies of one model (the same weights and batch), one per contender,
+    timed alternating in one process under setting(contender) (common.alternate)."""
+    device = torch.device("cpu")
+    model = build_model(case, device)
+    steps = {contender: make_step(model if k == 0 else copy.deepcopy(model), case, device)
+             for k, contender in enumerate(contenders)}
+    batch = random_batch(case, device)
+    return alternate({name: (lambda step=step: step(batch)) for name, step in steps.items()},
+                     repeats, setting)
 
 
 def measure_step_case(case: StepCase, repeats: int, device_name: str, threads: int) -> dict:

@@ -28,28 +28,24 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import copy
 import tempfile
 from dataclasses import asdict, replace
 from pathlib import Path
 
-import numpy as np
-import torch
-from bench_inference import kitti_size_pair, networks, predict
-from bench_training_step import default_case, make_step, paper_case
+from bench_inference import alternating_inference, kitti_size_pair, networks
+from bench_training_step import alternating_steps, default_case, paper_case
 from bench_vs_original import command_line
 from common import (
     PROJECT,
     StepCase,
-    alternate,
-    build_model,
     machine_description,
-    random_batch,
     read_params,
     write_report,
 )
 
 from pipeline.models import volume_layout
+
+CONTENDERS = ("kept", "earlier")
 
 
 @contextlib.contextmanager
@@ -64,30 +60,18 @@ def layout(contender: str):
         volume_layout.channels_last_on_cpu = conversion
 
 
-def compared(functions: dict, repeats: int) -> dict:
-    """common.alternate under `layout`, with the ratio of the two medians."""
-    result = alternate(functions, repeats, layout)
+def with_ratio(result: dict) -> dict:
     result["earlier_over_kept"] = result["median_s"]["earlier"] / result["median_s"]["kept"]
     return result
 
 
 def training_case(case: StepCase, repeats: int) -> dict:
-    device = torch.device("cpu")
-    model = build_model(case, device)
-    steps = {"kept": make_step(model, case, device),
-             "earlier": make_step(copy.deepcopy(model), case, device)}
-    batch = random_batch(case, device)
-    result = compared({name: (lambda step=step: step(batch)) for name, step in steps.items()},
-                       repeats)
+    result = with_ratio(alternating_steps(case, CONTENDERS, layout, repeats))
     return {"kind": "training step", **asdict(case), **result}
 
 
 def inference_case(name: str, model, left, right, repeats: int) -> dict:
-    models = {"kept": model, "earlier": copy.deepcopy(model)}
-    result = compared({contender: (lambda m=m: predict(m, left, right, "fp32"))
-                        for contender, m in models.items()}, repeats)
-    maps = result.pop("first")
-    result["first_map_max_abs_px"] = float(np.abs(maps["kept"] - maps["earlier"]).max())
+    result = with_ratio(alternating_inference(model, left, right, CONTENDERS, layout, repeats))
     return {"kind": "inference 375x1242", "name": name, "precision": "fp32", **result}
 
 

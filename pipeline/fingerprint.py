@@ -11,9 +11,9 @@ from. Params are compared as values; files are compared by content:
   few hundred MB (bench/bench_manifest.py measures it on the pretraining set);
 - `source_fingerprint(folder)`: the Python source under a folder (names and contents);
 - `training_inputs(reader, masks_path)`: a training set, its mask cache and the code of this
-  package, keyed as a training checkpoint records them. The code is among them because DVC
-  reruns a training stage when its code changes: a finished checkpoint of the old code must then
-  be trained again, not handed back as the new code's model.
+  package, keyed as a training checkpoint records them. The code is among them so that a
+  training run after a code change trains again instead of handing back the finished
+  checkpoint of the old code as the new code's model.
 """
 
 from __future__ import annotations

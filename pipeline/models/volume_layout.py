@@ -2,20 +2,21 @@
 
 oneDNN's 3D convolutions, plain and transposed, run up to 2x faster forward + backward on
 channels-last volumes than on the default layout on the CPU (1.1-2.0x per layer of the paper
-network, bench/README.md section 17), and they keep that layout from input to output. PyTorch does not always call them: at batch 1 it
-runs volumes with batch x channels x depth x height <= 20480 through its own kernel ("native is
-faster" there, ATen's use_mkldnn), which returns the default layout, and every convolution after
-it would then run on that slower layout (at the paper's size the 1/16 volume of each hourglass
-did so, and with it the rest of the network). So the convolutions of the aggregation put their
-output back into channels-last. The layout changes no value beyond rounding; CUDA keeps the
-default layout (not measured there).
+network, bench/README.md section 17), and they keep that layout from input to output. PyTorch
+does not always call them: at batch 1 it runs volumes with batch x channels x depth x height
+<= 20480 through its own kernel ("native is faster" there, ATen's use_mkldnn), which returns
+the default layout, and every convolution after it would then run on that slower layout (at
+the paper's size the 1/16 volume of each hourglass did so, and with it the rest of the
+network). So the convolutions of the aggregation put their output back into channels-last.
+The layout changes no value beyond rounding; CUDA keeps the default layout (not measured
+there).
 
 The same rule costs its small volumes more than the layout: PyTorch's own kernel ran the 1/16
 volume's Conv3d 64->64 at 18 % and ConvTranspose3d at 13 % of the machine's matmul rate
 (section 17). Width is not in ATen's product, so where a volume falls under the rule only for
 its depth and height, the convolutions run it with its depth and width axes swapped (the
 kernel, stride, padding and dilation swapped alike): the same convolution, run by oneDNN
-(bench/README.md section 18).
+(bench/README.md section 19).
 
 The two classes are nn.Conv3d and nn.ConvTranspose3d with these steps added: the same
 parameters under the same names, so checkpoints load into them unchanged.

@@ -7,7 +7,7 @@ next to the repository (`--original-code`); it is never copied into the project.
 original's random weights load into it with `load_state_dict(strict=True)` (checked), and both
 start from identical weights. Our default align_corners=False is what the original's
 `F.upsample` calls mean in today's PyTorch (tests/test_published_weights.py: with the
-published weights ours gives the original's maps within 1e-3 px).
+published weights ours gives the original's maps within 1e-2 px: 2.7e-3 px today).
 
 Training step, the same for both: forward in train mode (three outputs), PSMNet's loss
 (smooth-L1 over pixels with 0 < gt < maxdisp, weights 0.5 / 0.7 / 1.0, as its main.py),
@@ -16,7 +16,10 @@ images and a random valid disparity map, the same tensors for both and for every
 
 Timing: both models in ONE process, alternating step by step (the order flips every repeat),
 so that a busy machine slows both alike; one warm-up step each, then `--repeats` timed
-alternations; the median of each. The warm-up step also checks that both compute the same
+alternations; the median of each. The ratio original / ours comes with a 95 % t interval over
+the alternations: each alternation's two adjacent steps give one ratio, and the interval is
+that of the mean log ratio (exponentiated), so a target such as 2x holds only when the
+interval's lower end clears it. The warm-up step also checks that both compute the same
 thing: its loss and its final disparity map, original against ours.
 
 Peak memory: one process cannot tell the two apart, so each model gets a fresh process that
@@ -42,6 +45,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import math
 import os
 import shlex
 import statistics
@@ -64,6 +68,8 @@ from common import (
     run_in_fresh_process,
     synchronize,
 )
+
+from study.analysis import t_interval
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "vs_original.json"
 # Next to the repository (the shared anchors of this workplace and of CI checkouts).
@@ -255,6 +261,8 @@ def measure_case(case: VsCase, repeats: int, device: torch.device, code_dir: Pat
             + ", ".join(f"{name} {seconds[name][-1]:.3f} s" for name in names))
 
     medians = {name: statistics.median(values) for name, values in seconds.items()}
+    paired_ratio = {name: paired_ratio_of(seconds["original"], seconds[name])
+                    for name in names if name != "original"}
     result = {
         "case": asdict(case),
         "name": case.name,
@@ -267,11 +275,22 @@ def measure_case(case: VsCase, repeats: int, device: torch.device, code_dir: Pat
         "losses": losses,
         "ratio_original_over_ours": medians["original"] / medians["ours"],
         "ratio_original_over": {name: medians["original"] / medians[name] for name in names},
+        "paired_ratio_original_over": paired_ratio,
         "samples_per_s": {name: case.batch / value for name, value in medians.items()},
     }
     if flops:
         result["flops"] = {name: count_step_flops(steps[name], inputs) for name in names}
     return result
+
+
+def paired_ratio_of(original_s: list[float], ours_s: list[float]) -> dict:
+    """original / ours over the alternations: the geometric mean of each alternation's ratio
+    and its 95 % t interval (of the mean log ratio; None below two alternations)."""
+    logs = [math.log(original / ours) for original, ours in zip(original_s, ours_s, strict=True)]
+    interval = t_interval(logs)
+    return {"per_alternation": [math.exp(value) for value in logs],
+            "geometric_mean": math.exp(statistics.fmean(logs)),
+            "interval_95": None if interval is None else [math.exp(end) for end in interval]}
 
 
 def count_step_flops(step, inputs: dict) -> int:
@@ -474,6 +493,11 @@ def main() -> None:
               f"{result['ratio_original_over_ours']:.2f}"
               + (f", ours bf16 {medians[OURS_BF16]:.3f} s/step, original/ours bf16 "
                  f"{result['ratio_original_over'][OURS_BF16]:.2f}" if args.bf16 else "")
+              + "; paired ratio " + ", ".join(
+                  f"{name} {ratio['geometric_mean']:.2f}"
+                  + ("" if ratio["interval_95"] is None else
+                     " [{:.2f}, {:.2f}]".format(*ratio["interval_95"]))
+                  for name, ratio in result["paired_ratio_original_over"].items())
               + f"; first step: loss difference "
               f"{result['first_step']['loss_difference']:.2e}, final map max difference "
               f"{result['first_step']['final_map_max_abs_difference_px']:.2e} px")

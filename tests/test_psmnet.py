@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import io
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -28,7 +30,11 @@ from pipeline.models import (
     predict_full_image,
 )
 from pipeline.models.cost_volume import build_concat_cost_volume_loop
-from pipeline.models.feature_extraction import ClampedAvgPool2d, FeatureExtraction
+from pipeline.models.feature_extraction import (
+    ClampedAvgPool2d,
+    FeatureExtraction,
+    SubsampledPointwiseConv2d,
+)
 from pipeline.models.soft_argmax import upsampled_soft_argmax
 from pipeline.models.upsampling import (
     linear_interpolation_matrix,
@@ -130,19 +136,23 @@ def test_bad_constructor_arguments_are_rejected(arguments):
 
 # --- cost volume -------------------------------------------------------------------------
 
+@pytest.mark.parametrize("channels_last", [False, True])
 @pytest.mark.parametrize("num_levels", [1, 6, 20])  # 20 > feature width: all-zero levels
-def test_vectorised_cost_volume_equals_the_loop_in_values_and_gradients(num_levels):
+def test_vectorised_cost_volume_equals_the_loop_in_values_and_gradients(num_levels,
+                                                                        channels_last):
     generator = torch.Generator().manual_seed(1)
     left = torch.randn(2, 3, 5, 17, generator=generator, requires_grad=True)
     right = torch.randn(2, 3, 5, 17, generator=generator, requires_grad=True)
     weights = torch.randn(2, 6, num_levels, 5, 17, generator=generator)
 
-    fast = build_concat_cost_volume(left, right, num_levels)
+    fast = build_concat_cost_volume(left, right, num_levels, channels_last=channels_last)
     fast_grads = torch.autograd.grad((fast * weights).sum(), (left, right))
     loop = build_concat_cost_volume_loop(left, right, num_levels)
     loop_grads = torch.autograd.grad((loop * weights).sum(), (left, right))
 
     assert fast.shape == (2, 6, num_levels, 5, 17)
+    layout = torch.channels_last_3d if channels_last else torch.contiguous_format
+    assert fast.is_contiguous(memory_format=layout)
     torch.testing.assert_close(fast, loop, rtol=0, atol=0)
     for fast_grad, loop_grad in zip(fast_grads, loop_grads, strict=True):
         torch.testing.assert_close(fast_grad, loop_grad)
@@ -200,6 +210,45 @@ def test_spp_works_on_small_crops():
     features = FeatureExtraction(width=8)
     image = torch.randn(2, 3, HEIGHT, WIDTH)
     assert features(image).shape == (2, 8, HEIGHT // 4, WIDTH // 4)
+
+
+@pytest.mark.parametrize("size", [(64, 64), (33, 47)])  # odd sizes: the last row and column
+def test_subsampled_pointwise_conv_is_the_strided_1x1_conv(size):
+    generator = torch.Generator().manual_seed(0)
+    strided = nn.Conv2d(8, 16, kernel_size=1, stride=2, bias=False).double()
+    subsampled = SubsampledPointwiseConv2d(8, 16, stride=2).double()
+    subsampled.load_state_dict(strided.state_dict(), strict=True)
+    x = torch.randn(2, 8, *size, generator=generator, dtype=torch.float64, requires_grad=True)
+    weights = torch.randn(2, 16, (size[0] + 1) // 2, (size[1] + 1) // 2, generator=generator,
+                          dtype=torch.float64)
+
+    expected = strided(x)
+    expected_grads = torch.autograd.grad((expected * weights).sum(), (x, strided.weight))
+    actual = subsampled(x)
+    actual_grads = torch.autograd.grad((actual * weights).sum(), (x, subsampled.weight))
+    torch.testing.assert_close(actual, expected)
+    for actual_grad, expected_grad in zip(actual_grads, expected_grads, strict=True):
+        torch.testing.assert_close(actual_grad, expected_grad)
+
+
+def test_width_8_features_train_channels_last_without_onednn_crashing():
+    """oneDNN's weight gradient of a strided 1x1 conv on a channels-last input of 8 channels
+    corrupts memory (torch 2.14.1, CPU): the shortcut of layer2 must not run it. A fresh
+    process, so that a crash fails this test instead of ending the run."""
+    script = (
+        "import torch\n"
+        "from pipeline.models.feature_extraction import FeatureExtraction\n"
+        "torch.manual_seed(0)\n"
+        "features = FeatureExtraction(width=8)\n"
+        "for _ in range(3):\n"
+        "    features(torch.randn(2, 3, 128, 256)).square().mean().backward()\n"
+        "assert features.layer2[0].downsample[0].weight.grad.abs().sum() > 0\n"
+        "print('trained')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=300, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "trained"
 
 
 def test_clamped_pooling_is_the_original_pooling_where_that_works():
@@ -338,21 +387,24 @@ def test_channels_last_volumes_give_the_values_of_contiguous_ones():
     torch.testing.assert_close(channels_last, contiguous, rtol=1e-4, atol=1e-4)
 
 
-def test_every_3d_convolution_gets_a_channels_last_volume_on_the_cpu():
-    """At batch 1 PyTorch runs small volumes through its own kernel, which returns the default
-    layout (the 1/16 volume here); the aggregation's convolutions put their output back into
-    channels-last (pipeline.models.volume_layout), so that no later one runs on the slower
-    layout."""
+def test_every_convolution_gets_a_channels_last_input_on_the_cpu():
+    """The 2D features and the cost volume are channels-last on the CPU from the first
+    convolution on. At batch 1 PyTorch runs small volumes through its own kernel, which returns
+    the default layout (the 1/16 volume here); the aggregation's convolutions put their output
+    back into channels-last (pipeline.models.volume_layout), so that no later one runs on the
+    slower layout."""
     model = small_model(num_hourglasses=3, maxdisp=64).eval()
     channels_last = {}
 
     def record(name):
         def hook(module, args, output):
-            channels_last[name] = args[0].is_contiguous(memory_format=torch.channels_last_3d)
+            layout = torch.channels_last if args[0].dim() == 4 else torch.channels_last_3d
+            channels_last[name] = args[0].is_contiguous(memory_format=layout)
         return hook
 
     convolutions = {name: module for name, module in model.named_modules()
-                    if isinstance(module, (nn.Conv3d, nn.ConvTranspose3d))}
+                    if isinstance(module, (nn.Conv2d, nn.Conv3d, nn.ConvTranspose3d))}
+    assert any(isinstance(module, nn.Conv2d) for module in convolutions.values())
     for name, module in convolutions.items():
         module.register_forward_hook(record(name))
     image = torch.randn(1, 3, 128, 416)

@@ -14,11 +14,13 @@ of the published 192 keeps the CPU time down (a checkpoint's tensors do not depe
 maxdisp): one pass at 256 x 512 takes ~1.3 s on 2 idle cores, ~7 s with another process busy
 on one of them.
 
-Tolerance 1e-3 px. Today the outputs are bit-identical (max difference 0.0): the same kernels
-on the same tensors in the same order. The tolerance leaves room for summation-order changes of
-another CPU, thread count or torch build (float32 resolves ~4e-6 px at 48 px), and lies more
-than four orders of magnitude below what the other align_corners setting misses by on these
-inputs: up to 43 px, 4.6 px on average.
+Tolerance 1e-2 px. Today the outputs differ by up to 2.7e-3 px: on the CPU our network runs
+its features and cost volume channels-last (pipeline.models.volume_layout), where oneDNN sums
+in another order than on the original's layout (run in float64, where oneDNN takes no part,
+the two layouts give identical maps). The tolerance leaves room for such summation-order
+changes, of another CPU, thread count or torch build too, and lies more than three orders of
+magnitude below what the other align_corners setting misses by on these inputs: up to 43 px,
+4.6 px on average.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ ORIGINAL_PACKAGE = "models"
 MAXDISP = 48
 HEIGHT, WIDTH = 256, 512  # the original's SPP pools with fixed 64-px windows at 1/4: >= 256
 HALF_WIDTH = 256  # the torch 0.3 comparison runs on the left half, to save time
-TOLERANCE_PX = 1e-3
+TOLERANCE_PX = 1e-2
 
 pytestmark = pytest.mark.skipif(
     not ORIGINAL_CODE.is_dir(),

@@ -12,13 +12,17 @@ import torch.nn.functional as F
 
 
 def build_concat_cost_volume(left: torch.Tensor, right: torch.Tensor,
-                             num_levels: int) -> torch.Tensor:
+                             num_levels: int, channels_last: bool = False) -> torch.Tensor:
     """Concatenation cost volume (B, 2C, num_levels, H, W), built without a loop over levels.
 
     The right features, zero-padded by num_levels - 1 columns on the left, are cut into
     num_levels overlapping windows of width W with `unfold` (a strided view): window j is the
     right image shifted by num_levels - 1 - j columns. The original writes each level in place
     in a Python loop, whose backward is far slower (bench/bench_cost_volume.py measures it).
+
+    With `channels_last` the volume is written in channels-last layout (memory order B, L, H,
+    W, 2C), the layout the 3D convolutions take on the CPU (volume_layout), instead of being
+    written in the default layout and copied once more; the values are the same.
     """
     if left.shape != right.shape or left.dim() != 4:
         raise ValueError(f"left and right features must be (B, C, H, W) of one shape, got "
@@ -34,9 +38,15 @@ def build_concat_cost_volume(left: torch.Tensor, right: torch.Tensor,
 
     levels = torch.arange(num_levels, device=left.device).view(num_levels, 1)
     columns = torch.arange(width, device=left.device).view(1, width)
-    has_partner = (columns >= levels).to(left.dtype).view(1, 1, num_levels, 1, width)
-    left_repeated = left.unsqueeze(2) * has_partner            # (B, C, L, H, W)
+    has_partner = (columns >= levels).to(left.dtype)           # (L, W)
 
+    if channels_last:
+        # every piece with channels moved last: (B, L, H, W, C)
+        left_repeated = left.permute(0, 2, 3, 1).unsqueeze(1) * has_partner.view(
+            1, num_levels, 1, width, 1)
+        volume = torch.cat([left_repeated, right_shifted.permute(0, 2, 3, 4, 1)], dim=4)
+        return volume.permute(0, 4, 1, 2, 3)                   # (B, 2C, L, H, W), a view
+    left_repeated = left.unsqueeze(2) * has_partner.view(1, 1, num_levels, 1, width)
     return torch.cat([left_repeated, right_shifted], dim=1).contiguous()
 
 

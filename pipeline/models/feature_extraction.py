@@ -12,6 +12,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pipeline.models.volume_layout import channels_last_on_cpu
+
 # Pooling windows of the four SPP branches at 1/4 resolution, branch1 to branch4 (original).
 SPP_POOL_SIZES = (64, 32, 16, 8)
 
@@ -44,13 +46,31 @@ class BasicBlock(nn.Module):
         return out + shortcut
 
 
+class SubsampledPointwiseConv2d(nn.Conv2d):
+    """A 1x1 nn.Conv2d with a stride, run as the stride-1 convolution of every stride-th pixel:
+    the same values, the same parameters.
+
+    On channels-last inputs with few channels, oneDNN's weight gradient of the strided 1x1
+    convolution corrupts memory and crashes the process (torch 2.14.1 on the CPU: 3 to 12
+    input and 8 or 16 output channels, as the default network's width 8 has; bench/README.md
+    section 20); its stride-1 form does not.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int):
+        super().__init__(in_channels, out_channels, kernel_size=1, stride=stride, bias=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        row_step, column_step = self.stride
+        return F.conv2d(x[:, :, ::row_step, ::column_step], self.weight, self.bias)
+
+
 def make_residual_layer(in_channels: int, channels: int, num_blocks: int, stride: int,
                         dilation: int) -> nn.Sequential:
     """`num_blocks` BasicBlocks; the first one strides and gets a 1x1 conv shortcut if needed."""
     downsample = None
     if stride != 1 or in_channels != channels:
         downsample = nn.Sequential(
-            nn.Conv2d(in_channels, channels, kernel_size=1, stride=stride, bias=False),
+            SubsampledPointwiseConv2d(in_channels, channels, stride=stride),
             nn.BatchNorm2d(channels),
         )
     blocks = [BasicBlock(in_channels, channels, stride, downsample, dilation)]
@@ -112,7 +132,9 @@ class FeatureExtraction(nn.Module):
         )
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        out = self.layer1(self.firstconv(image))
+        # channels-last on the CPU (volume_layout); every layer after the first keeps the
+        # layout, and so do the features returned, from which the cost volume is written
+        out = self.layer1(self.firstconv(channels_last_on_cpu(image)))
         out_raw = self.layer2(out)
         out_skip = self.layer4(self.layer3(out_raw))
 
@@ -122,5 +144,7 @@ class FeatureExtraction(nn.Module):
         for branch in (self.branch4, self.branch3, self.branch2, self.branch1):
             pooled.append(F.interpolate(branch(out_skip), size=size, mode="bilinear",
                                         align_corners=self.align_corners))
-        features = torch.cat([out_raw, out_skip, *pooled], dim=1)
+        # the pooled maps of 1x1 pooling windows may come back in the default layout, and then
+        # so does the concatenation
+        features = channels_last_on_cpu(torch.cat([out_raw, out_skip, *pooled], dim=1))
         return self.lastconv(features)

@@ -34,7 +34,7 @@ from pipeline.models.upsampling import (
     upsample_height_width,
     upsample_trilinear,
 )
-from pipeline.models.volume_layout import ChannelsLastConv3d, channels_last_on_cpu
+from pipeline.models.volume_layout import ChannelsLastConv3d
 
 VARIANTS = ("stackhourglass", "basic")
 MAX_HOURGLASSES = 3
@@ -179,11 +179,12 @@ class PSMNet(nn.Module):
     def _first_aggregation(self, left_features: torch.Tensor,
                            right_features: torch.Tensor) -> torch.Tensor:
         """The cost volume through dres0 and dres1 (B, C, D/4, H/4, W/4)."""
+        # channels-last on the CPU from the start (volume_layout); every later volume is kept
+        # so by the convolutions
+        on_cpu = left_features.device.type == "cpu"
         cost = build_concat_cost_volume(left_features, right_features,
-                                        self.maxdisp // FEATURE_STRIDE)
-        # the concatenation is in the default layout: the first convolution's input is made
-        # channels-last here, every later one's by the convolutions (volume_layout)
-        cost0 = self.dres0(channels_last_on_cpu(cost))
+                                        self.maxdisp // FEATURE_STRIDE, channels_last=on_cpu)
+        cost0 = self.dres0(cost)
         return self.dres1(cost0) + cost0
 
     def _cost_to_disparity(self, cost: torch.Tensor, height: int, width: int) -> torch.Tensor:

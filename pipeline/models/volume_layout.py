@@ -1,4 +1,4 @@
-"""The cost volume's memory layout on the CPU: channels-last, from the first 3D convolution on.
+"""Memory layout on the CPU: channels-last images and cost volumes, from the first convolution on.
 
 oneDNN's 3D convolutions, plain and transposed, run up to 2x faster forward + backward on
 channels-last volumes than on the default layout on the CPU (1.1-2.0x per layer of the paper
@@ -18,6 +18,11 @@ its depth and height, the convolutions run it with its depth and width axes swap
 kernel, stride, padding and dilation swapped alike): the same convolution, run by oneDNN
 (bench/README.md section 19).
 
+The 2D feature extractor runs channels-last too, and its channels-last features let the
+concatenation volume be written in channels-last layout at once (cost_volume) instead of being
+copied into it: the paper network's training step under bf16 ran 1.14x faster so, in fp32 no
+difference was shown (bench/README.md section 20).
+
 The two classes are nn.Conv3d and nn.ConvTranspose3d with these steps added: the same
 parameters under the same names, so checkpoints load into them unchanged.
 """
@@ -35,11 +40,13 @@ NATIVE_KERNEL_LIMIT = 20480
 SWAP_DEPTH_WIDTH = (0, 1, 4, 3, 2)
 
 
-def channels_last_on_cpu(volume: torch.Tensor) -> torch.Tensor:
-    """A volume (B, C, D, H, W) in channels-last layout on the CPU; a no-op when it already is."""
-    if volume.device.type == "cpu":
-        return volume.contiguous(memory_format=torch.channels_last_3d)
-    return volume
+def channels_last_on_cpu(tensor: torch.Tensor) -> torch.Tensor:
+    """Images (B, C, H, W) or a volume (B, C, D, H, W) in channels-last layout on the CPU; a
+    no-op when it already is."""
+    if tensor.device.type == "cpu":
+        layout = torch.channels_last if tensor.dim() == 4 else torch.channels_last_3d
+        return tensor.contiguous(memory_format=layout)
+    return tensor
 
 
 def swap_gets_onednn(volume: torch.Tensor) -> bool:

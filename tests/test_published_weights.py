@@ -16,8 +16,8 @@ on one of them.
 
 Tolerance 1e-2 px. Today the outputs differ by up to 2.7e-3 px: on the CPU our network runs
 its features and cost volume channels-last (pipeline.models.volume_layout), where oneDNN sums
-in another order than on the original's layout (run in float64, where oneDNN takes no part,
-the two layouts give identical maps). The tolerance leaves room for such summation-order
+in another order than on the original's layout (a one-off run in float64, where oneDNN takes
+no part, gave identical maps for the two layouts). The tolerance leaves room for such summation-order
 changes, of another CPU, thread count or torch build too, and lies more than three orders of
 magnitude below what the other align_corners setting misses by on these inputs: up to 43 px,
 4.6 px on average.

@@ -12,9 +12,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+from original_psmnet import ORIGINAL_CODE, ORIGINAL_MAP_TOLERANCE_PX
+
 PROJECT = Path(__file__).resolve().parents[1]
 SCRIPT = PROJECT / "bench" / "device_check.py"
-ORIGINAL_CODE = PROJECT.parent / "shared" / "anchors" / "psmnet-official"
 
 
 def test_cpu_smoke_runs_every_section_and_records_the_machine(tmp_path):
@@ -45,8 +46,10 @@ def test_cpu_smoke_runs_every_section_and_records_the_machine(tmp_path):
     if statuses["vs_original"] == "ok":
         case = sections["vs_original"]["cases"][0]
         assert case["weights"]["identical_after_load"]
-        # identical weights and inputs: the first step computes the same map
-        assert case["first_step"]["final_map_max_abs_difference_px"] < 1e-3
+        # identical weights and inputs: the first step computes the same map, to the layout's
+        # summation order
+        difference = case["first_step"]["final_map_max_abs_difference_px"]
+        assert difference < ORIGINAL_MAP_TOLERANCE_PX
         assert all(memory["peak_memory_mb"] > 0 for memory in case["peak_memory"].values())
     ddp = sections["ddp"]
     assert ddp["helper"]["returncode"] == 0 and ddp["worker"]["result"]["ok"]

@@ -14,13 +14,7 @@ of the published 192 keeps the CPU time down (a checkpoint's tensors do not depe
 maxdisp): one pass at 256 x 512 takes ~1.3 s on 2 idle cores, ~7 s with another process busy
 on one of them.
 
-Tolerance 1e-2 px. Today the outputs differ by up to 2.7e-3 px: on the CPU our network runs
-its features and cost volume channels-last (pipeline.models.volume_layout), where oneDNN sums
-in another order than on the original's layout (a one-off run in float64, where oneDNN takes
-no part, gave identical maps for the two layouts). The tolerance leaves room for such summation-order
-changes, of another CPU, thread count or torch build too, and lies more than three orders of
-magnitude below what the other align_corners setting misses by on these inputs: up to 43 px,
-4.6 px on average.
+Tolerance: tests/original_psmnet.py says why 1e-2 px.
 """
 
 from __future__ import annotations
@@ -34,18 +28,17 @@ from pathlib import Path
 import pytest
 import torch
 import torch.nn.functional as F
+from original_psmnet import ORIGINAL_CODE, ORIGINAL_MAP_TOLERANCE_PX
 from torch import nn
 
 from pipeline.models import PSMNet, load_psmnet_checkpoint
 
-ORIGINAL_CODE = Path(__file__).resolve().parents[2] / "shared" / "anchors" / "psmnet-official"
 # The original's package name; generic enough that it must not stay in sys.modules.
 ORIGINAL_PACKAGE = "models"
 
 MAXDISP = 48
 HEIGHT, WIDTH = 256, 512  # the original's SPP pools with fixed 64-px windows at 1/4: >= 256
 HALF_WIDTH = 256  # the torch 0.3 comparison runs on the left half, to save time
-TOLERANCE_PX = 1e-2
 
 pytestmark = pytest.mark.skipif(
     not ORIGINAL_CODE.is_dir(),
@@ -128,7 +121,7 @@ def test_original_checkpoint_reproduces_the_original_under_todays_torch(publishe
     with torch.no_grad():
         disparity = _ours(checkpoint, align_corners=False)(left, right)
     assert disparity.shape == original["today"].shape == (1, HEIGHT, WIDTH)
-    assert _max_difference(disparity, original["today"]) <= TOLERANCE_PX
+    assert _max_difference(disparity, original["today"]) <= ORIGINAL_MAP_TOLERANCE_PX
 
 
 def test_align_corners_true_reproduces_the_original_as_torch_0_3_ran_it(published):
@@ -139,4 +132,4 @@ def test_align_corners_true_reproduces_the_original_as_torch_0_3_ran_it(publishe
         disparity = _ours(checkpoint, align_corners=True)(left[..., :HALF_WIDTH],
                                                           right[..., :HALF_WIDTH])
     assert disparity.shape == original["old_torch"].shape == (1, HEIGHT, HALF_WIDTH)
-    assert _max_difference(disparity, original["old_torch"]) <= TOLERANCE_PX
+    assert _max_difference(disparity, original["old_torch"]) <= ORIGINAL_MAP_TOLERANCE_PX

@@ -80,6 +80,28 @@ LEARNING_RATE, ADAM_BETAS = 1e-3, (0.9, 0.999)  # PSMNet's main.py
 MODELS = ("original", "ours")
 # ours again under bf16 autocast (runtime.precision bf16), from the same weights and inputs
 OURS_BF16 = "ours_bf16"
+# ours again with runtime.activation_checkpointing on (fp32, and bf16 with --bf16)
+OURS_CHECKPOINTED = "ours_checkpointed"
+OURS_BF16_CHECKPOINTED = "ours_bf16_checkpointed"
+# each of our variants: (runtime.precision, runtime.activation_checkpointing)
+OUR_VARIANTS = {
+    "ours": ("fp32", False),
+    OURS_BF16: ("bf16", False),
+    OURS_CHECKPOINTED: ("fp32", True),
+    OURS_BF16_CHECKPOINTED: ("bf16", True),
+}
+
+
+def model_names(bf16: bool = False, activation_checkpointing: bool = False) -> tuple[str, ...]:
+    """The models a run compares: the original and ours, plus the variants asked for."""
+    names = [*MODELS]
+    if bf16:
+        names.append(OURS_BF16)
+    if activation_checkpointing:
+        names.append(OURS_CHECKPOINTED)
+        if bf16:
+            names.append(OURS_BF16_CHECKPOINTED)
+    return tuple(names)
 
 
 @dataclass(frozen=True)
@@ -137,13 +159,12 @@ def build_ours(maxdisp: int, activation_checkpointing: bool = False):
     return model
 
 
-def build_pair(case: VsCase, device: torch.device, code_dir: Path, seed: int = 0,
-               activation_checkpointing: bool = False):
+def build_pair(case: VsCase, device: torch.device, code_dir: Path, seed: int = 0):
     """(original, ours, load report): ours holds the original's random weights, loaded strictly."""
     original_class = import_original(code_dir, device)
     torch.manual_seed(seed)
     original = original_class(case.maxdisp)
-    ours = build_ours(case.maxdisp, activation_checkpointing)
+    ours = build_ours(case.maxdisp)
     state = original.state_dict()
     result = ours.load_state_dict(state, strict=True)  # raises on any missing/unexpected key
     ours_state = ours.state_dict()
@@ -218,16 +239,19 @@ def measure_case(case: VsCase, repeats: int, device: torch.device, code_dir: Pat
                  flops: bool = False, log=print, bf16: bool = False,
                  activation_checkpointing: bool = False) -> dict:
     """Both networks in this process, identical weights and inputs, steps alternating (with
-    `bf16`, ours a second time under bf16 autocast, in the same alternation)."""
-    original, ours, load_report = build_pair(case, device, code_dir,
-                                             activation_checkpointing=activation_checkpointing)
+    `bf16` and/or `activation_checkpointing`, ours again under bf16 autocast and/or with
+    activation checkpointing, each a copy of the same weights, in the same alternation)."""
+    original, ours, load_report = build_pair(case, device, code_dir)
     inputs = random_inputs(case, device)
+    names = model_names(bf16, activation_checkpointing)
     models = {"original": original, "ours": ours}
-    steps = {name: make_step(model, case.maxdisp) for name, model in models.items()}
-    if bf16:
-        models[OURS_BF16] = copy.deepcopy(ours)
-        steps[OURS_BF16] = make_step(models[OURS_BF16], case.maxdisp, "bf16")
-    names = tuple(models)
+    steps = {"original": make_step(original, case.maxdisp)}
+    for name in names[1:]:
+        precision, checkpointing = OUR_VARIANTS[name]
+        if name != "ours":
+            models[name] = copy.deepcopy(ours)
+        models[name].activation_checkpointing = checkpointing
+        steps[name] = make_step(models[name], case.maxdisp, precision)
 
     warmup, first_maps = {}, {}
     for name in names:
@@ -263,6 +287,11 @@ def measure_case(case: VsCase, repeats: int, device: torch.device, code_dir: Pat
     medians = {name: statistics.median(values) for name, values in seconds.items()}
     paired_ratio = {name: paired_ratio_of(seconds["original"], seconds[name])
                     for name in names if name != "original"}
+    # what checkpointing costs: its step against the same precision's plain step, paired
+    checkpointing_cost = {
+        name: paired_ratio_of(seconds[name], seconds[plain])
+        for name, plain in ((OURS_CHECKPOINTED, "ours"), (OURS_BF16_CHECKPOINTED, OURS_BF16))
+        if name in names}
     result = {
         "case": asdict(case),
         "name": case.name,
@@ -276,6 +305,7 @@ def measure_case(case: VsCase, repeats: int, device: torch.device, code_dir: Pat
         "ratio_original_over_ours": medians["original"] / medians["ours"],
         "ratio_original_over": {name: medians["original"] / medians[name] for name in names},
         "paired_ratio_original_over": paired_ratio,
+        "checkpointing_time_cost": checkpointing_cost,
         "samples_per_s": {name: case.batch / value for name, value in medians.items()},
     }
     if flops:
@@ -331,7 +361,7 @@ def vm_hwm_mb() -> float | None:
 
 
 def measure_memory(model_name: str, case: VsCase, device_name: str, code_dir: str,
-                   threads: int, steps: int = 2, activation_checkpointing: bool = False) -> dict:
+                   threads: int, steps: int = 2) -> dict:
     """Peak memory of a process that builds `model_name` alone and runs `steps` steps.
 
     Run in a fresh process by the caller (run_in_fresh_process). On the CPU the peak is the
@@ -343,12 +373,14 @@ def measure_memory(model_name: str, case: VsCase, device_name: str, code_dir: st
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     torch.manual_seed(0)
+    precision = "fp32"
     if model_name == "original":
         model = import_original(Path(code_dir), device)(case.maxdisp)
     else:
-        model = build_ours(case.maxdisp, activation_checkpointing)
+        precision, checkpointing = OUR_VARIANTS[model_name]
+        model = build_ours(case.maxdisp, checkpointing)
     model = model.to(device).train()
-    step = make_step(model, case.maxdisp, "bf16" if model_name == OURS_BF16 else "fp32")
+    step = make_step(model, case.maxdisp, precision)
     inputs = random_inputs(case, device)
     seconds = [timed(lambda: step(inputs), device)[0] for _ in range(steps)]
     if device.type == "cuda":
@@ -366,9 +398,9 @@ def memory_of_both(case: VsCase, device_name: str, code_dir: Path, threads: int,
                    steps: int = 2, log=print, bf16: bool = False,
                    activation_checkpointing: bool = False) -> dict:
     results = {}
-    for name in (*MODELS, OURS_BF16) if bf16 else MODELS:
+    for name in model_names(bf16, activation_checkpointing):
         result = run_in_fresh_process(measure_memory, name, case, device_name, str(code_dir),
-                                      threads, steps, activation_checkpointing)
+                                      threads, steps)
         results[name] = result
         if "error" in result:
             log(f"  memory {name}: {result['error']}")
@@ -404,8 +436,9 @@ def parse_args():
     parser.add_argument("--no-memory", action="store_true", help="skip the memory processes")
     parser.add_argument("--no-flops", action="store_true", help="skip the FLOP count")
     parser.add_argument("--activation-checkpointing", action="store_true",
-                        help="ours with runtime.activation_checkpointing on (the original "
-                             "unchanged)")
+                        help="also ours with runtime.activation_checkpointing on (fp32, and "
+                             "bf16 with --bf16), in the same alternation: its time cost "
+                             "against the plain step, its memory")
     parser.add_argument("--bf16", action="store_true",
                         help="also ours under bf16 autocast (runtime.precision bf16), in the "
                              "same alternation, against the bf16 matmul peak")
@@ -479,7 +512,8 @@ def main() -> None:
                               activation_checkpointing=args.activation_checkpointing)
         result["peak_memory"] = memory[case]
         if "flops" in result:
-            peaks = {name: report["matmul_bf16" if name == OURS_BF16 else "matmul_fp32"]["gflops"]
+            peaks = {name: report["matmul_bf16" if OUR_VARIANTS.get(name, ("fp32",))[0] == "bf16"
+                                  else "matmul_fp32"]["gflops"]
                      for name in result["flops"]}
             result["gflops_per_s"] = {name: result["flops"][name] / result["median_s"][name] / 1e9
                                       for name in result["flops"]}
@@ -501,6 +535,10 @@ def main() -> None:
               + f"; first step: loss difference "
               f"{result['first_step']['loss_difference']:.2e}, final map max difference "
               f"{result['first_step']['final_map_max_abs_difference_px']:.2e} px")
+        for name, cost in result["checkpointing_time_cost"].items():
+            print(f"  {name}: {cost['geometric_mean']:.2f}x the plain step's time"
+                  + ("" if cost["interval_95"] is None else
+                     " [{:.2f}, {:.2f}]".format(*cost["interval_95"])))
         if "flops" in result:
             print("  " + ", ".join(
                 f"{name} {result['flops'][name] / 1e9:.0f} GFLOP/step, "

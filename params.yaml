@@ -111,6 +111,7 @@ runtime:
   # and the detector. auto: fp16 on CUDA, bf16 on a CPU with bf16 in hardware (avx512_bf16 or
   # AMX), fp32 on other CPUs; the training metrics record which (docs/PRECISION.md: why)
   precision: auto
-  # true: training recomputes the 3D aggregation's activations in backward instead of keeping
-  # them: the same weights, about 0.7x the memory for about 1.2x the time (bench/README.md, 8)
+  # true: training recomputes the feature extraction's and the 3D aggregation's activations in
+  # backward instead of keeping them: the same weights, about 0.55x the memory for about 1.3x
+  # the time (bench/README.md, 8)
   activation_checkpointing: false

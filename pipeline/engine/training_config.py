@@ -50,8 +50,8 @@ class TrainConfig:
     optimizer steps per epoch (None: the whole dataset). workers: DataLoader processes.
     device: "auto" (CUDA when available), "cpu" or "cuda". precision: "fp32", "bf16" or "fp16"
     (autocast; fp16 on CUDA only, with a GradScaler; pipeline.runtime). activation_checkpointing:
-    recompute the 3D aggregation's activations in backward (less memory, more time, the same
-    gradients; pipeline.models.activation_checkpointing).
+    recompute the feature extraction's and the 3D aggregation's activations in backward (less
+    memory, more time, the same gradients; pipeline.models.activation_checkpointing).
     log_every: logging (the caller's logger and the progress bar) every this many steps.
     masks: where the fg/bg split's vehicle masks come from (pipeline.engine.mask_sources:
     MASK_SOURCES); the caller builds the dataset with them, the trainer records

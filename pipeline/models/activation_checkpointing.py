@@ -1,8 +1,10 @@
 """Activation checkpointing for training: keep a block's input, recompute its inside in backward.
 
-The 3D cost aggregation holds most of a training step's memory (full-resolution volumes of C
-channels after every convolution, BatchNorm and ReLU). Checkpointed, a block keeps only its
-input and output and runs its forward a second time during backward: less memory for more
+A training step's memory is mostly what autograd keeps for backward: the 3D cost aggregation's
+volumes of C channels after every convolution, BatchNorm and ReLU, and the 2D feature
+extractor's 25 residual blocks per image. PSMNet checkpoints each image's feature extraction
+and each block of the aggregation (pipeline/models/psmnet.py). Checkpointed, a block keeps only
+its input and output and runs its forward a second time during backward: less memory for more
 time (bench/README.md, section 8). The gradients are those of the plain run.
 
 One catch: BatchNorm in training mode updates its running statistics on every forward, so the

@@ -206,8 +206,8 @@ class PSMNet(nn.Module):
     def forward(self, left: torch.Tensor, right: torch.Tensor):
         self._check_inputs(left, right)
         height, width = left.shape[-2:]
-        left_features = self.feature_extraction(left)
-        right_features = self.feature_extraction(right)
+        left_features = self._run(self.feature_extraction, left)
+        right_features = self._run(self.feature_extraction, right)
         cost0 = self._run(self._first_aggregation, left_features, right_features)
         if self.variant == "stackhourglass":
             costs = self._aggregate_stacked(cost0)

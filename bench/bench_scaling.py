@@ -13,14 +13,17 @@ pools the 1/4-size features in 64x64 windows (clamped to the input), and BatchNo
 mode needs at least two pooled values per channel, which 256x512 gives (1x2). Smaller crops
 train at batch 2 and up.
 
-Each case runs in a fresh process (its own peak memory, VmHWM on the CPU): one warm-up step,
-then `--repeats` timed steps; the median is reported. The cost volume and the 3D aggregation
+Time: every case in ONE process, alternating (common.alternate: one warm-up step each, then
+`--repeats` rounds, the order flipping every round), so that the machine's noise, which moves
+a figure taken minutes apart by tens of percent here, slows all cases alike; the median of each
+is reported. One model per maxdisp (the same seed) serves every crop of it. Peak memory: each
+case in a fresh process (its own VmHWM on the CPU) that builds the model and takes two steps. The cost volume and the 3D aggregation
 are linear in H x W x D by construction and the 2D feature network in H x W, so the model to
 test is cost = a * (H x W) + b * (H x W x D): a least-squares fit of it over every case gives
 each case's ratio measured / model (1.0 = the model holds), for time and for peak memory, and
 the share of the paper case's cost that grows with D.
 
-    .venv/bin/python bench/bench_scaling.py [--repeats 3]        # ~12 min on 2 cores
+    .venv/bin/python bench/bench_scaling.py [--repeats 5]        # ~18 min on 2 cores
     .venv/bin/python bench/bench_scaling.py --tiny                # smoke test, about a minute
 
 Results: bench/results/scaling.json and bench/results/scaling.png (time and peak memory
@@ -30,13 +33,13 @@ against the work, both sweeps).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
-import statistics
 from pathlib import Path
 
 import torch
-from bench_vs_original import VsCase, build_ours, make_step, random_inputs, timed, vm_hwm_mb
-from common import PROJECT, machine_description, machine_label, run_in_fresh_process
+from bench_vs_original import VsCase, build_ours, make_step, random_inputs, vm_hwm_mb
+from common import PROJECT, alternate, machine_description, machine_label, run_in_fresh_process
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "scaling.json"
 AREA_SWEEP = ((256, 512), (320, 640), (256, 1024), (320, 1024), (384, 1248))  # at maxdisp 192
@@ -56,21 +59,38 @@ def cases(tiny: bool) -> list[tuple[str, VsCase]]:
     return chosen
 
 
-def measure(case: VsCase, repeats: int, threads: int) -> dict:
-    """One case in this (fresh) process: step times and the process's peak memory."""
+MEMORY_STEPS = 2  # steps of each fresh memory process: Adam's state exists from the first
+
+
+def case_name(case: VsCase) -> str:
+    return f"{case.height}x{case.width} D{case.maxdisp}"
+
+
+def peak_memory(case: VsCase, threads: int) -> dict:
+    """One case alone in this (fresh) process: its peak memory after MEMORY_STEPS steps."""
     if threads > 0:
         torch.set_num_threads(threads)
-    device = torch.device("cpu")
     baseline = vm_hwm_mb()
     torch.manual_seed(0)
-    model = build_ours(case.maxdisp).train()
-    step = make_step(model, case.maxdisp)
-    inputs = random_inputs(case, device)
-    warmup, _ = timed(lambda: step(inputs), device)
-    seconds = [timed(lambda: step(inputs), device)[0] for _ in range(repeats)]
-    return {"warmup_s": warmup, "all_s": seconds, "median_s": statistics.median(seconds),
-            "peak_memory_mb": vm_hwm_mb(), "baseline_mb": baseline,
-            "threads": torch.get_num_threads()}
+    step = make_step(build_ours(case.maxdisp).train(), case.maxdisp)
+    inputs = random_inputs(case, torch.device("cpu"))
+    for _ in range(MEMORY_STEPS):
+        step(inputs)
+    return {"peak_memory_mb": vm_hwm_mb(), "baseline_mb": baseline}
+
+
+def alternating_step_times(chosen: list[VsCase], repeats: int) -> dict:
+    """Every case's training step in this process, alternating (common.alternate)."""
+    steps = {}
+    for maxdisp in sorted({case.maxdisp for case in chosen}):
+        torch.manual_seed(0)
+        steps[maxdisp] = make_step(build_ours(maxdisp).train(), maxdisp)
+    functions = {}
+    for case in chosen:
+        inputs = random_inputs(case, torch.device("cpu"))
+        functions[case_name(case)] = (lambda step=steps[case.maxdisp], inputs=inputs:
+                                      step(inputs))
+    return alternate(functions, repeats, lambda _: contextlib.nullcontext())
 
 
 def work(case: VsCase) -> int:
@@ -123,7 +143,7 @@ def plot(rows: list[dict], path: Path, label: str) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--tiny", action="store_true", help="small sizes, a smoke test")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUTPUT)
@@ -131,18 +151,29 @@ def main() -> None:
 
     machine = machine_description(torch.device("cpu"))
     print(f"machine: {machine_label(machine)}")
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
     rows: dict[str, dict] = {}
     for sweep, case in cases(args.tiny):
-        name = f"{case.height}x{case.width} D{case.maxdisp}"
+        name = case_name(case)
         if name in rows:
             rows[name]["sweeps"].append(sweep)
             continue
-        result = run_in_fresh_process(measure, case, args.repeats, args.threads)
+        # memory first, each case in a fresh process, while this one holds nothing big
+        result = run_in_fresh_process(peak_memory, case, args.threads)
         if "error" in result:
             raise SystemExit(f"{name}: {result['error']}")
         rows[name] = {"name": name, "sweeps": [sweep], "height": case.height,
                       "width": case.width, "maxdisp": case.maxdisp, "work": work(case), **result}
-        print(f"{name}: {result['median_s']:.2f} s per step, peak {result['peak_memory_mb']:.0f} MB")
+        print(f"{name}: peak {result['peak_memory_mb']:.0f} MB")
+    chosen = [case for _, case in cases(args.tiny)]
+    chosen = [case for index, case in enumerate(chosen) if case not in chosen[:index]]
+    timing = alternating_step_times(chosen, args.repeats)
+    for name, seconds in timing["all_s"].items():
+        rows[name].update(all_s=seconds, median_s=timing["median_s"][name],
+                          threads=torch.get_num_threads())
+        print(f"{name}: {rows[name]['median_s']:.2f} s per step "
+              f"({min(seconds):.2f}-{max(seconds):.2f})")
     # the paper's case sits in both sweeps
     paper = rows.get(f"{PAPER_CROP[0]}x{PAPER_CROP[1]} D{PAPER_MAXDISP}")
     if paper is not None and "maxdisp" not in paper["sweeps"]:

@@ -105,14 +105,21 @@ def main() -> None:
     parser.add_argument("--tiny", action="store_true",
                         help="smoke test: a small network at the paper's crop, 1 round of 1 "
                              "step, written to the temp folder")
+    parser.add_argument("--crop", type=int, nargs=2, metavar=("H", "W"), default=[256, 512],
+                        help="the paper network's crop (another than 256x512 is written to "
+                             "allocator_<H>x<W>.json)")
+    parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS),
+                        metavar="SETTING", help=f"of {list(SETTINGS)}")
     args = parser.parse_args()
     rounds, steps = (1, 1) if args.tiny else (args.rounds, args.steps)
     # the tiny case at batch 2: at 256x256 and batch 1 the SPP's BatchNorm sees one value
-    crop, width, maxdisp, batch = ((256, 256), 8, 48, 2) if args.tiny else ((256, 512), 32, 192, 1)
+    crop, width, maxdisp, batch = (((256, 256), 8, 48, 2) if args.tiny else
+                                   (tuple(args.crop), 32, 192, 1))
+    suffix = "" if args.tiny or crop == (256, 512) else f"_{crop[0]}x{crop[1]}"
 
-    processes = {setting: [] for setting in SETTINGS}
+    processes = {setting: [] for setting in args.settings}
     for round_index in range(rounds):
-        order = list(SETTINGS) if round_index % 2 == 0 else list(reversed(SETTINGS))
+        order = list(processes) if round_index % 2 == 0 else list(reversed(processes))
         for setting in order:
             result = run_process(setting, steps, crop, width, maxdisp, batch)
             processes[setting].append(result)
@@ -136,7 +143,7 @@ def main() -> None:
               f"{figures['system_s_per_step']:.3f} s/step, "
               f"{figures['minor_faults_per_step']:.0f} faults/step, peak {figures['peak_rss_gb']:.2f} GB")
     results_dir = Path(tempfile.gettempdir()) if args.tiny else PROJECT / "bench" / "results"
-    write_report(results_dir / "allocator.json",
+    write_report(results_dir / f"allocator{suffix}.json",
                  {"machine": machine_description(), "command": command_line(),
                   "case": {"crop": list(crop), "width": width, "maxdisp": maxdisp, "batch": batch,
                            "precision": "fp32", "steps": steps, "rounds": rounds},

@@ -8,6 +8,7 @@ aggregation, a 4D one the 2D feature extraction). The profiler adds its own over
 operators' total is above the plain step time beside it: read the shares, not the seconds.
 
     .venv/bin/python bench/profile_step.py [--precision fp32|bf16] [--original] [--batch 1]
+                                           [--size 256 512]
     .venv/bin/python bench/profile_step.py --tiny     # smoke test, 256x256 / maxdisp 48
 
 Results: bench/results/profile_step_<precision>.json (the machine, the command, the plain
@@ -125,6 +126,10 @@ def parse_args():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
     parser.add_argument("--batch", type=int, default=PAPER_CASE.batch)
+    parser.add_argument("--size", type=int, nargs=2, metavar=("H", "W"),
+                        default=[PAPER_CASE.height, PAPER_CASE.width],
+                        help="crop (multiples of 16); another than the paper's 256x512 is "
+                             "written to profile_step_<precision>_<H>x<W>.json")
     parser.add_argument("--steps", type=int, default=2,
                         help="steps timed without and then with the profiler")
     parser.add_argument("--original", action="store_true",
@@ -139,7 +144,11 @@ def parse_args():
 def main() -> None:
     args = parse_args()
     torch.set_num_threads(args.threads)
-    case = TINY_CASE if args.tiny else dataclasses.replace(PAPER_CASE, batch=args.batch)
+    height, width = args.size
+    case = TINY_CASE if args.tiny else dataclasses.replace(PAPER_CASE, batch=args.batch,
+                                                           height=height, width=width)
+    paper_crop = (case.height, case.width) == (PAPER_CASE.height, PAPER_CASE.width)
+    suffix = "" if args.tiny or paper_crop else f"_{case.height}x{case.width}"
     results_dir = Path(tempfile.gettempdir()) if args.tiny else PROJECT / "bench" / "results"
     report = {"machine": machine_description(), "threads": args.threads,
               "command": command_line(), "case": case.name, "precision": args.precision}
@@ -154,7 +163,7 @@ def main() -> None:
         ours = build_ours(case.maxdisp).train()
     report["ours"] = summarise(profile_step(ours, case, args.precision, args.steps))
     print_summary(f"ours ({args.precision})", report["ours"])
-    write_report(results_dir / f"profile_step_{args.precision}.json", report)
+    write_report(results_dir / f"profile_step_{args.precision}{suffix}.json", report)
 
 
 if __name__ == "__main__":

@@ -154,11 +154,13 @@ def main() -> None:
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     rows: dict[str, dict] = {}
+    timed_cases: list[VsCase] = []
     for sweep, case in cases(args.tiny):
         name = case_name(case)
         if name in rows:
             rows[name]["sweeps"].append(sweep)
             continue
+        timed_cases.append(case)
         # memory first, each case in a fresh process, while this one holds nothing big
         result = run_in_fresh_process(peak_memory, case, args.threads)
         if "error" in result:
@@ -166,9 +168,7 @@ def main() -> None:
         rows[name] = {"name": name, "sweeps": [sweep], "height": case.height,
                       "width": case.width, "maxdisp": case.maxdisp, "work": work(case), **result}
         print(f"{name}: peak {result['peak_memory_mb']:.0f} MB")
-    chosen = [case for _, case in cases(args.tiny)]
-    chosen = [case for index, case in enumerate(chosen) if case not in chosen[:index]]
-    timing = alternating_step_times(chosen, args.repeats)
+    timing = alternating_step_times(timed_cases, args.repeats)
     for name, seconds in timing["all_s"].items():
         rows[name].update(all_s=seconds, median_s=timing["median_s"][name],
                           threads=torch.get_num_threads())

@@ -11,6 +11,7 @@ stages:
       - pipeline/config_dicts.py
       - pipeline/errors.py
       - pipeline/geometry.py
+      - pipeline/host_memory.py
       - pipeline/io.py
       - pipeline/machine.py
       - pipeline/runtime.py
@@ -32,6 +33,7 @@ stages:
       - pipeline/errors.py
       - pipeline/fingerprint.py
       - pipeline/geometry.py
+      - pipeline/host_memory.py
       - pipeline/io.py
       - pipeline/machine.py
       - pipeline/runtime.py
@@ -44,6 +46,7 @@ stages:
       - detector
       - runtime.device
       - runtime.precision
+      - runtime.keep_freed_memory
     outs:
       - models/detector/model.pt
     metrics:
@@ -63,6 +66,7 @@ stages:
         - pipeline/errors.py
         - pipeline/fingerprint.py
         - pipeline/geometry.py
+        - pipeline/host_memory.py
         - pipeline/io.py
         - pipeline/machine.py
         - pipeline/runtime.py
@@ -78,6 +82,7 @@ stages:
         - masks
         - runtime.device
         - runtime.precision
+        - runtime.keep_freed_memory
       outs:
         - data/masks/${key}.h5
       metrics:
@@ -93,6 +98,7 @@ stages:
       - pipeline/config_dicts.py
       - pipeline/errors.py
       - pipeline/geometry.py
+      - pipeline/host_memory.py
       - pipeline/io.py
       - pipeline/machine.py
       - pipeline/runtime.py
@@ -117,6 +123,7 @@ stages:
       - pipeline/errors.py
       - pipeline/fingerprint.py
       - pipeline/geometry.py
+      - pipeline/host_memory.py
       - pipeline/io.py
       - pipeline/losses.py
       - pipeline/machine.py
@@ -159,6 +166,7 @@ stages:
       - pipeline/errors.py
       - pipeline/fingerprint.py
       - pipeline/geometry.py
+      - pipeline/host_memory.py
       - pipeline/io.py
       - pipeline/losses.py
       - pipeline/machine.py
@@ -202,6 +210,7 @@ stages:
       - pipeline/prediction_scoring.py
       - pipeline/fingerprint.py
       - pipeline/geometry.py
+      - pipeline/host_memory.py
       - pipeline/io.py
       - pipeline/metrics.py
       - pipeline/machine.py
@@ -223,6 +232,7 @@ stages:
       - eval
       - runtime.device
       - runtime.precision
+      - runtime.keep_freed_memory
     outs:
       - results/evaluate/disp_0
       - results/evaluate/pretrained/disp_0

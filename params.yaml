@@ -115,3 +115,7 @@ runtime:
   # backward instead of keeping them: the same weights, about 0.55x the memory for about 1.3x
   # the time (bench/README.md, 8)
   activation_checkpointing: false
+  # true: glibc keeps freed memory in the process instead of handing big tensors' pages back
+  # to the kernel and faulting them in again every step (pipeline/host_memory.py): no value
+  # changes; bench/README.md, 21-22
+  keep_freed_memory: true

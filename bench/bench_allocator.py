@@ -12,7 +12,11 @@ the environment at process start:
   MALLOC_TOP_PAD_=256 MB: allocations up to 32 MB come from the heap, which is never given back;
 - "no mmap": MALLOC_MMAP_MAX_=0 and the same trim and pad: every allocation from the heap;
 - "THP": PyTorch's THP_MEM_ALLOC_ENABLE=1 (allocations of 2 MB and more on transparent huge
-  pages, where the kernel allows them on request).
+  pages, where the kernel allows them on request);
+- "keep_freed_memory": the pipeline's `runtime.keep_freed_memory`, glibc's mallopt called at
+  run time by pipeline.host_memory (as "no mmap", trimming off altogether), after the imports.
+
+`--model default` times params.yaml's model and pretraining step (crop, batch, loss) instead.
 
 Each process builds the model, runs one warm-up step and `--steps` timed steps, and reports
 their median, its system and user CPU seconds and minor page faults per step (getrusage), and
@@ -21,8 +25,10 @@ round, `--rounds` rounds; the medians over rounds are reported.
 
     .venv/bin/python bench/bench_allocator.py [--rounds 2] [--steps 3]   # about 5 min on 2 cores
     .venv/bin/python bench/bench_allocator.py --tiny                     # smoke test (1 min)
+    .venv/bin/python bench/bench_allocator.py --model default --settings "glibc default" keep_freed_memory
 
-Results: bench/results/allocator.json (the machine, the command, every process's figures).
+Results: bench/results/allocator[_<H>x<W>|_default].json, or `--output` (the machine, the
+command, every process's figures).
 """
 
 from __future__ import annotations
@@ -47,7 +53,11 @@ SETTINGS = {
     "no mmap": {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(16 * GIB),
                 "MALLOC_TOP_PAD_": str(256 * 2**20)},
     "THP": {"THP_MEM_ALLOC_ENABLE": "1"},
+    # the pipeline's own setting: glibc told at run time, by pipeline.host_memory
+    "keep_freed_memory": {},
 }
+# settings the child applies itself, after its imports, as a stage does
+AT_RUN_TIME = ("keep_freed_memory",)
 # the environment variables any setting touches: removed from the child's environment first
 SETTING_VARIABLES = sorted({name for setting in SETTINGS.values() for name in setting})
 
@@ -57,11 +67,17 @@ import json, resource, statistics, sys, time, argparse
 from dataclasses import replace
 sys.path.insert(0, {bench!r})
 import torch
-from bench_training_step import make_step, paper_case
+from bench_training_step import default_case, make_step, paper_case
 from common import build_model, random_batch, read_params
+from pipeline.host_memory import keep_freed_memory
+if {keep_freed!r}:
+    assert keep_freed_memory()
 settings = argparse.Namespace(params=read_params(), paper_crop={crop!r})
-case = replace(paper_case(settings, batch={batch}, loss_variant="disp+fgbg"), width={width},
-               maxdisp={maxdisp})
+if {model!r} == "default":
+    case = default_case(settings)
+else:
+    case = replace(paper_case(settings, batch={batch}, loss_variant="disp+fgbg"), width={width},
+                   maxdisp={maxdisp})
 device = torch.device("cpu")
 model = build_model(case, device)
 step = make_step(model, case, device)
@@ -85,12 +101,14 @@ print(json.dumps({{"median_s": statistics.median(seconds), "all_s": seconds,
 """
 
 
-def run_process(setting: str, steps: int, crop, width: int, maxdisp: int, batch: int) -> dict:
+def run_process(setting: str, steps: int, model: str, crop, width: int, maxdisp: int,
+                batch: int) -> dict:
     environment = {name: value for name, value in os.environ.items()
                    if name not in SETTING_VARIABLES}
     environment.update(SETTINGS[setting])
-    code = CHILD.format(bench=str(PROJECT / "bench"), crop=list(crop), width=width,
-                        maxdisp=maxdisp, steps=steps, batch=batch)
+    code = CHILD.format(bench=str(PROJECT / "bench"), keep_freed=setting in AT_RUN_TIME,
+                        model=model, crop=list(crop), width=width, maxdisp=maxdisp, steps=steps,
+                        batch=batch)
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           env=environment, cwd=PROJECT, check=False)
     if done.returncode != 0:
@@ -110,18 +128,26 @@ def main() -> None:
                              "allocator_<H>x<W>.json)")
     parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS),
                         metavar="SETTING", help=f"of {list(SETTINGS)}")
+    parser.add_argument("--model", choices=("paper", "default"), default="paper",
+                        help="default: params.yaml's model and pretraining step (crop, batch, "
+                             "loss) instead of the paper network, written to "
+                             "allocator_default.json")
+    parser.add_argument("--output", type=Path, help="the JSON file (default: by case, above)")
     args = parser.parse_args()
     rounds, steps = (1, 1) if args.tiny else (args.rounds, args.steps)
     # the tiny case at batch 2: at 256x256 and batch 1 the SPP's BatchNorm sees one value
     crop, width, maxdisp, batch = (((256, 256), 8, 48, 2) if args.tiny else
                                    (tuple(args.crop), 32, 192, 1))
     suffix = "" if args.tiny or crop == (256, 512) else f"_{crop[0]}x{crop[1]}"
+    if args.model == "default" and not args.tiny:
+        suffix = "_default"
 
     processes = {setting: [] for setting in args.settings}
     for round_index in range(rounds):
         order = list(processes) if round_index % 2 == 0 else list(reversed(processes))
         for setting in order:
-            result = run_process(setting, steps, crop, width, maxdisp, batch)
+            result = run_process(setting, steps, "paper" if args.tiny else args.model, crop,
+                                 width, maxdisp, batch)
             processes[setting].append(result)
             shown = ("error" if "error" in result else
                      f"{result['median_s']:.3f} s/step, system {result['system_s_per_step']:.3f}"
@@ -143,10 +169,13 @@ def main() -> None:
               f"{figures['system_s_per_step']:.3f} s/step, "
               f"{figures['minor_faults_per_step']:.0f} faults/step, peak {figures['peak_rss_gb']:.2f} GB")
     results_dir = Path(tempfile.gettempdir()) if args.tiny else PROJECT / "bench" / "results"
-    write_report(results_dir / f"allocator{suffix}.json",
+    output = args.output if args.output and not args.tiny else results_dir / f"allocator{suffix}.json"
+    case = ({"model": "params.yaml's, its pretraining step"} if args.model == "default" and
+            not args.tiny else {"crop": list(crop), "width": width, "maxdisp": maxdisp,
+                                "batch": batch})
+    write_report(output,
                  {"machine": machine_description(), "command": command_line(),
-                  "case": {"crop": list(crop), "width": width, "maxdisp": maxdisp, "batch": batch,
-                           "precision": "fp32", "steps": steps, "rounds": rounds},
+                  "case": {**case, "precision": "fp32", "steps": steps, "rounds": rounds},
                   "settings": SETTINGS, "processes": processes, "summary": summary})
 
 

@@ -1,11 +1,15 @@
 """Benchmark: the 2D features and the cost volume channels-last on the CPU, against the default layout.
 
-On the CPU the feature extractor runs its images channels-last, and the concatenation volume is
-written channels-last at once from those features (pipeline/models/volume_layout.py,
-cost_volume.py). This script times both in one process: "channels-last" is the code as it is;
-"default layout" is the same code with the feature extractor's conversion off and the volume
-written in the default layout and then copied into channels-last, as the 3D convolutions take
-it (the code before this change).
+The feature extractor runs its 2D convolutions channels-last where the CPU's rule says so
+(AVX-512: pipeline/models/volume_layout.py, channels_last_2d_pays) and returns its features
+channels-last on every CPU, from which the concatenation volume is written channels-last at
+once (cost_volume.py). This script times, in one process, "channels-last" against "default
+layout" whatever this CPU's rule picks:
+- in the extractor, the training step and inference: the 2D convolutions in either layout (the
+  features returned channels-last in both);
+- in the volume case: the volume written channels-last from channels-last features against
+  written in the default layout from default-layout features and then copied into
+  channels-last, as the 3D convolutions take it (the code before section 20).
 
 Cases, the two contenders alternating (the order flips every repeat), one warm-up each,
 medians of `--repeats`:
@@ -14,7 +18,7 @@ medians of `--repeats`:
 - the cost volume (48 levels of the paper's 1/4 features) and dres0's first Conv3d 64->32,
   forward + backward;
 - the paper network's (width 32, 3 hourglasses, maxdisp 192) training step at 256x512, batch 1
-  and 2 in fp32 and batch 1 under bf16 autocast (forward, the project's loss `disp+fgbg`,
+  and 2 in fp32 and, on a CPU with bf16 in hardware, batch 1 under bf16 autocast (forward, the project's loss `disp+fgbg`,
   backward, Adam; random batch);
 - inference of one 375x1242 pair (`predict_disparity`, fp32) of the paper network and of the
   default one (its trained weights when models/finetune/model.pt exists).
@@ -23,7 +27,8 @@ The layout changes values only by rounding: the first loss or map of both is kep
     .venv/bin/python bench/bench_channels_last_features.py [--repeats 3]   # about 6 min
     .venv/bin/python bench/bench_channels_last_features.py --tiny          # smoke test
 
-Results: bench/results/channels_last_features.json (the machine, the command, every time).
+Results: bench/results/channels_last_features.json, or `--output` (the machine, the command,
+every time).
 """
 
 from __future__ import annotations
@@ -48,10 +53,12 @@ from common import (
     write_report,
 )
 
-from pipeline.models import feature_extraction, psmnet
+from pipeline.machine import cpu_flags
+from pipeline.models import feature_extraction
 from pipeline.models.cost_volume import build_concat_cost_volume
 from pipeline.models.feature_extraction import FeatureExtraction
 from pipeline.models.volume_layout import channels_last_on_cpu
+from pipeline.runtime import NATIVE_BF16_FLAGS
 
 CONTENDERS = ("channels-last", "default layout")
 PAPER_IMAGE = (1, 3, 256, 512)
@@ -59,23 +66,23 @@ PAPER_FEATURES = (1, 32, 64, 128)  # at 1/4 resolution
 PAPER_LEVELS = 48                  # maxdisp 192 / 4
 
 
-def default_layout_volume(left, right, num_levels, channels_last=False):
+def default_layout_volume(left, right, num_levels):
     """The earlier construction: the volume in the default layout, then copied channels-last."""
     return channels_last_on_cpu(build_concat_cost_volume(left, right, num_levels))
 
 
 @contextlib.contextmanager
 def layout(contender: str):
-    """The layout as it is ("channels-last") or the earlier one ("default layout")."""
-    conversion, builder = feature_extraction.channels_last_on_cpu, psmnet.build_concat_cost_volume
-    if contender == "default layout":
-        feature_extraction.channels_last_on_cpu = lambda tensor: tensor
-        psmnet.build_concat_cost_volume = default_layout_volume
+    """The feature extractor's 2D convolutions channels-last or in the default layout, whatever
+    this CPU's rule (volume_layout.channels_last_2d_pays) picks; the features are returned
+    channels-last in both, so the volume is written alike."""
+    rule = feature_extraction.channels_last_2d_pays
+    feature_extraction.channels_last_2d_pays = lambda device: (
+        device.type == "cpu" and contender == "channels-last")
     try:
         yield
     finally:
-        feature_extraction.channels_last_on_cpu = conversion
-        psmnet.build_concat_cost_volume = builder
+        feature_extraction.channels_last_2d_pays = rule
 
 
 def with_ratio(result: dict) -> dict:
@@ -112,15 +119,17 @@ def volume_case(repeats: int, feature_shape=PAPER_FEATURES, num_levels=PAPER_LEV
         left_in, right_in = (left, right) if contender == "default layout" else (
             channels_last_on_cpu(left), channels_last_on_cpu(right))
         left_in, right_in = left_in.requires_grad_(), right_in.requires_grad_()
-        volume = psmnet.build_concat_cost_volume(left_in, right_in, num_levels,
-                                                 channels_last=True)
+        if contender == "default layout":
+            volume = default_layout_volume(left_in, right_in, num_levels)
+        else:
+            volume = build_concat_cost_volume(left_in, right_in, num_levels, channels_last=True)
         loss = F.conv3d(volume, weight, padding=1).square().mean()
         loss.backward()
         return float(loss.detach())
 
     functions = {contender: (lambda contender=contender: forward_backward(contender))
                  for contender in CONTENDERS}
-    result = with_ratio(alternate(functions, repeats, layout))
+    result = with_ratio(alternate(functions, repeats, lambda contender: contextlib.nullcontext()))
     return {"kind": "cost volume + Conv3d 64->32 forward + backward",
             "name": f"features {feature_shape}, {num_levels} levels", **result}
 
@@ -141,6 +150,8 @@ def main() -> None:
     parser.add_argument("--tiny", action="store_true",
                         help="smoke test: small features and volume, a small network's step at "
                              "batch 2, no inference, written to the temp folder")
+    parser.add_argument("--output", type=Path, default=PROJECT / "bench" / "results" /
+                        "channels_last_features.json")
     args = parser.parse_args()
     repeats = 1 if args.tiny else args.repeats
     # bench_training_step's case builder reads these two attributes
@@ -155,7 +166,8 @@ def main() -> None:
         results = [features_case(repeats), volume_case(repeats)]
         steps = [replace(paper_case(settings, batch=batch, loss_variant="disp+fgbg",
                                     precision=precision), name=f"paper b{batch} {precision}")
-                 for batch, precision in ((1, "fp32"), (2, "fp32"), (1, "bf16"))]
+                 for batch, precision in ((1, "fp32"), (2, "fp32"), (1, "bf16"))
+                 if precision == "fp32" or cpu_flags(NATIVE_BF16_FLAGS)]
     results += [training_case(case, repeats) for case in steps]
     if not args.tiny:
         left, right, _ = kitti_size_pair()
@@ -166,8 +178,8 @@ def main() -> None:
         print(f"{result['kind']}, {result['name']}: channels-last {median['channels-last']:.3f} s, "
               f"default layout {median['default layout']:.3f} s: "
               f"{result['default_over_channels_last']:.2f}x")
-    results_dir = Path(tempfile.gettempdir()) if args.tiny else PROJECT / "bench" / "results"
-    write_report(results_dir / "channels_last_features.json",
+    output = Path(tempfile.gettempdir()) / args.output.name if args.tiny else args.output
+    write_report(output,
                  {"machine": machine_description(), "command": command_line(),
                   "results": results})
 

@@ -11,7 +11,7 @@ operators' total is above the plain step time beside it: read the shares, not th
                                            [--size 256 512]
     .venv/bin/python bench/profile_step.py --tiny     # smoke test, 256x256 / maxdisp 48
 
-Results: bench/results/profile_step_<precision>.json (the machine, the command, the plain
+Results: bench/results/profile_step_<precision>[_<H>x<W>][_b<batch>].json (the machine, the command, the plain
 step times, each category's seconds and share, the 25 largest operators).
 """
 
@@ -125,7 +125,8 @@ def print_summary(label: str, summary: dict) -> None:
 def parse_args():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
-    parser.add_argument("--batch", type=int, default=PAPER_CASE.batch)
+    parser.add_argument("--batch", type=int, default=PAPER_CASE.batch,
+                        help="another than 1 is written to profile_step_<precision>_b<batch>.json")
     parser.add_argument("--size", type=int, nargs=2, metavar=("H", "W"),
                         default=[PAPER_CASE.height, PAPER_CASE.width],
                         help="crop (multiples of 16); another than the paper's 256x512 is "
@@ -149,6 +150,8 @@ def main() -> None:
                                                            height=height, width=width)
     paper_crop = (case.height, case.width) == (PAPER_CASE.height, PAPER_CASE.width)
     suffix = "" if args.tiny or paper_crop else f"_{case.height}x{case.width}"
+    if not args.tiny and case.batch != PAPER_CASE.batch:
+        suffix += f"_b{case.batch}"
     results_dir = Path(tempfile.gettempdir()) if args.tiny else PROJECT / "bench" / "results"
     report = {"machine": machine_description(), "threads": args.threads,
               "command": command_line(), "case": case.name, "precision": args.precision}

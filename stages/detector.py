@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from params import dataset_reader, load_params, runtime_settings
+from params import apply_runtime_settings, dataset_reader, load_params
 
 from pipeline.config_dicts import ConfigError, config_from_dict
 from pipeline.errors import exit_code_of
@@ -38,7 +38,7 @@ def detector_config(section: dict) -> tuple[str, DetectorTrainConfig]:
 def main() -> int:
     params = load_params()
     weights, config = detector_config(params["detector"])
-    runtime = runtime_settings(params)
+    runtime = apply_runtime_settings(params)
     device = resolve_device(runtime.device)
     started = time.perf_counter()
     if weights == "train":

@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from params import dataset_reader, eval_settings, load_params, runtime_settings
+from params import apply_runtime_settings, dataset_reader, eval_settings, load_params
 
 from pipeline.engine.model_evaluation import evaluate_model
 from pipeline.engine.stereo_prediction import load_model
@@ -62,10 +62,10 @@ def write_json(path: Path, value) -> None:
 
 def main() -> int:
     params = load_params()
+    runtime = apply_runtime_settings(params)
     settings = eval_settings(params)
     reader = dataset_reader(params["data"], "finetune", "val_split", occluded=settings.occluded)
     masks = foreground_masks(reader)
-    runtime = runtime_settings(params)
     device = resolve_device(runtime.device)
     for name, (weights, out_dir) in MODELS.items():
         print(f"evaluate: {name} model {weights} on {len(reader)} images")

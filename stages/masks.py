@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from params import dataset_reader, load_params, mask_settings, runtime_settings
+from params import apply_runtime_settings, dataset_reader, load_params, mask_settings
 
 from pipeline.errors import exit_code_of
 from pipeline.masks.detector import (
@@ -29,6 +29,7 @@ HINTS = {MissingWeightsError: "`dvc repro detector` trains the detector this sta
 
 def main(name: str) -> int:
     params = load_params()
+    runtime = apply_runtime_settings(params)
     settings = mask_settings(params)
     reader = dataset_reader(params["data"], name)
     build_options = detector_build_options(DETECTOR)
@@ -41,7 +42,6 @@ def main(name: str) -> int:
                         settings.score_threshold, settings.mask_threshold,
                         settings.classes, label_space)
     out = Path("data/masks") / f"{name}.h5"
-    runtime = runtime_settings(params)
     write_mask_cache(detector, reader, out, attrs, batch_size=settings.batch_size,
                      device=resolve_device(runtime.device), precision=runtime.precision,
                      score_threshold=settings.score_threshold,

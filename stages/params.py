@@ -21,6 +21,7 @@ import yaml
 
 from pipeline.config_dicts import ConfigError, config_from_dict, reject_unknown_keys
 from pipeline.datasets import make_reader
+from pipeline.host_memory import keep_freed_memory
 from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES
 
 PARAMS_FILE = Path("params.yaml")
@@ -109,6 +110,7 @@ class RuntimeSettings:
     device: str
     precision: str
     activation_checkpointing: bool
+    keep_freed_memory: bool
 
     def __post_init__(self):
         if self.device not in DEVICE_CHOICES:
@@ -160,3 +162,14 @@ def runtime_settings(params: dict) -> RuntimeSettings:
         raise ConfigError("runtime.amp was replaced by runtime.precision: fp16 for amp: true "
                           "on a GPU, fp32 for amp: false (or bf16; see params.yaml)")
     return config_from_dict(RuntimeSettings, section, "runtime")
+
+
+def apply_runtime_settings(params: dict) -> RuntimeSettings:
+    """`runtime`, with its process-wide setting applied: with `keep_freed_memory` glibc keeps
+    freed memory in the process (pipeline.host_memory). A stage calls this once, before its
+    work."""
+    runtime = runtime_settings(params)
+    if runtime.keep_freed_memory and not keep_freed_memory():
+        print("runtime.keep_freed_memory: this C library has no glibc mallopt; memory is "
+              "handled as by default")
+    return runtime

@@ -23,6 +23,7 @@ from pathlib import Path
 from live_logger import DVCLiveLogger
 from params import (
     RuntimeSettings,
+    apply_runtime_settings,
     dataset_reader,
     load_params,
     mask_settings,
@@ -135,6 +136,7 @@ def run_training_phase(reader, masks_path, model_config: ModelConfig, train_conf
 
 def main(phase: str) -> int:
     params = load_params()
+    apply_runtime_settings(params)
     reader = dataset_reader(params["data"], phase, "train_split")
     model_config, loss_config_, train_config_ = phase_configs(params, phase)
     start_from = init_weights(params, phase, train_config_)

@@ -112,9 +112,11 @@ def test_a_key_another_section_sets_is_refused_not_overwritten(section, key, set
 
 @pytest.mark.parametrize("runtime, message", [
     ({"device": "auto", "amp": True}, r"runtime.amp was replaced by runtime.precision: fp16"),
-    ({"device": "auto", "precision": "fp8", "activation_checkpointing": False},
+    ({"device": "auto", "precision": "fp8", "activation_checkpointing": False,
+      "keep_freed_memory": True},
      r"precision 'fp8' is unknown; use one of"),
-    ({"device": "tpu", "precision": "fp32", "activation_checkpointing": False},
+    ({"device": "tpu", "precision": "fp32", "activation_checkpointing": False,
+      "keep_freed_memory": True},
      r"device 'tpu' is unknown"),
 ])
 def test_bad_runtime_settings_name_the_fix(runtime, message):

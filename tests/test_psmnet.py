@@ -387,19 +387,24 @@ def test_channels_last_volumes_give_the_values_of_contiguous_ones():
     torch.testing.assert_close(channels_last, contiguous, rtol=1e-4, atol=1e-4)
 
 
-def test_every_convolution_gets_a_channels_last_input_on_the_cpu():
-    """The 2D features and the cost volume are channels-last on the CPU from the first
-    convolution on. At batch 1 PyTorch runs small volumes through its own kernel, which returns
-    the default layout (the 1/16 volume here); the aggregation's convolutions put their output
-    back into channels-last (pipeline.models.volume_layout), so that no later one runs on the
-    slower layout."""
+def test_every_3d_convolution_gets_a_channels_last_input_on_the_cpu():
+    """The cost volume is channels-last on the CPU from the first 3D convolution on, and the 2D
+    features are where this CPU's rule says so (AVX-512: volume_layout.channels_last_2d_pays).
+    At batch 1 PyTorch runs small volumes through its own kernel, which returns the default
+    layout (the 1/16 volume here); the aggregation's convolutions put their output back into
+    channels-last (pipeline.models.volume_layout), so that no later one runs on the slower
+    layout."""
+    from pipeline.models.volume_layout import channels_last_2d_pays
+
     model = small_model(num_hourglasses=3, maxdisp=64).eval()
     channels_last = {}
 
     def record(name):
         def hook(module, args, output):
             layout = torch.channels_last if args[0].dim() == 4 else torch.channels_last_3d
-            channels_last[name] = args[0].is_contiguous(memory_format=layout)
+            # a 1x1 map (the coarsest pooling branch) is in both layouts at once
+            if not (args[0].is_contiguous() and args[0].is_contiguous(memory_format=layout)):
+                channels_last[name] = args[0].is_contiguous(memory_format=layout)
         return hook
 
     convolutions = {name: module for name, module in model.named_modules()
@@ -410,8 +415,28 @@ def test_every_convolution_gets_a_channels_last_input_on_the_cpu():
     image = torch.randn(1, 3, 128, 416)
     with torch.no_grad():
         model(image, image)
-    assert set(channels_last) == set(convolutions)
-    assert [name for name, is_last in channels_last.items() if not is_last] == []
+        features = model.feature_extraction(image)
+    is_2d = {name: isinstance(module, nn.Conv2d) for name, module in convolutions.items()}
+    assert sum(not is_2d[name] for name in channels_last) == sum(not v for v in is_2d.values())
+    assert sum(is_2d[name] for name in channels_last) > 10
+    assert [name for name, is_last in channels_last.items()
+            if not is_2d[name] and not is_last] == []
+    expected_2d = channels_last_2d_pays(image.device)
+    assert [name for name, is_last in channels_last.items()
+            if is_2d[name] and is_last != expected_2d] == []
+    assert features.is_contiguous(memory_format=torch.channels_last)  # the volume's source
+
+
+def test_2d_features_run_channels_last_only_on_avx512_cpus():
+    """On AVX2-only CPUs oneDNN's channels-last 2D weight gradient is the slower kernel
+    (bench/README.md section 22); CUDA keeps the default layout."""
+    from pipeline.models.volume_layout import channels_last_2d_pays
+
+    cpu = torch.device("cpu")
+    assert channels_last_2d_pays(cpu, "AVX512")
+    assert not channels_last_2d_pays(cpu, "AVX2")
+    assert not channels_last_2d_pays(cpu, "DEFAULT")
+    assert not channels_last_2d_pays(torch.device("cuda"), "AVX512")
 
 
 @pytest.mark.parametrize("transposed", [False, True])

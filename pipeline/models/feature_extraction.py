@@ -12,10 +12,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pipeline.models.volume_layout import channels_last_on_cpu
+from pipeline.models.volume_layout import channels_last_2d_pays, channels_last_on_cpu
 
 # Pooling windows of the four SPP branches at 1/4 resolution, branch1 to branch4 (original).
 SPP_POOL_SIZES = (64, 32, 16, 8)
+
+
+def keep_layout(tensor: torch.Tensor) -> torch.Tensor:
+    return tensor
 
 
 def convbn(in_channels: int, out_channels: int, kernel_size: int, stride: int, padding: int,
@@ -132,9 +136,10 @@ class FeatureExtraction(nn.Module):
         )
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        # channels-last on the CPU (volume_layout); every layer after the first keeps the
-        # layout, and so do the features returned, from which the cost volume is written
-        out = self.layer1(self.firstconv(channels_last_on_cpu(image)))
+        # channels-last on CPUs where that pays (volume_layout); every layer after the first
+        # keeps the layout
+        to_conv_layout = channels_last_on_cpu if channels_last_2d_pays(image.device) else keep_layout
+        out = self.layer1(self.firstconv(to_conv_layout(image)))
         out_raw = self.layer2(out)
         out_skip = self.layer4(self.layer3(out_raw))
 
@@ -146,5 +151,7 @@ class FeatureExtraction(nn.Module):
                                         align_corners=self.align_corners))
         # the pooled maps of 1x1 pooling windows may come back in the default layout, and then
         # so does the concatenation
-        features = channels_last_on_cpu(torch.cat([out_raw, out_skip, *pooled], dim=1))
-        return self.lastconv(features)
+        features = to_conv_layout(torch.cat([out_raw, out_skip, *pooled], dim=1))
+        # channels-last on the CPU in either case: the cost volume is written from them in
+        # the 3D convolutions' layout (a no-op where the convolutions ran channels-last)
+        return channels_last_on_cpu(self.lastconv(features))

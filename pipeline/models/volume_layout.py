@@ -18,10 +18,13 @@ its depth and height, the convolutions run it with its depth and width axes swap
 kernel, stride, padding and dilation swapped alike): the same convolution, run by oneDNN
 (bench/README.md section 19).
 
-The 2D feature extractor runs channels-last too, and its channels-last features let the
-concatenation volume be written in channels-last layout at once (cost_volume) instead of being
-copied into it: the paper network's training step under bf16 ran 1.14x faster so, in fp32 no
-difference was shown (bench/README.md section 20).
+The 2D feature extractor runs channels-last too where the CPU has AVX-512: there the paper
+network's training step under bf16 ran 1.14x faster so, in fp32 no difference was shown
+(bench/README.md section 20). On a CPU with AVX2 only, oneDNN's weight gradient of a
+channels-last 2D convolution runs a slower kernel and the extractor's forward + backward took
+1.24x longer channels-last (section 22), so there it keeps the default layout. Its features are
+returned channels-last on the CPU either way, so that the concatenation volume is written in
+channels-last layout at once (cost_volume) instead of being copied into it.
 
 The two classes are nn.Conv3d and nn.ConvTranspose3d with these steps added: the same
 parameters under the same names, so checkpoints load into them unchanged.
@@ -47,6 +50,18 @@ def channels_last_on_cpu(tensor: torch.Tensor) -> torch.Tensor:
         layout = torch.channels_last if tensor.dim() == 4 else torch.channels_last_3d
         return tensor.contiguous(memory_format=layout)
     return tensor
+
+
+def channels_last_2d_pays(device: torch.device, capability: str | None = None) -> bool:
+    """Whether the 2D feature extractor runs channels-last: on a CPU whose ATen capability
+    (`torch.backends.cpu.get_cpu_capability()`, or `capability`) is AVX-512, where oneDNN has
+    fast channels-last 2D kernels forward and backward; not on AVX2-only CPUs (see the module's
+    doc), other CPUs (not measured) or CUDA."""
+    if device.type != "cpu":
+        return False
+    if capability is None:
+        capability = torch.backends.cpu.get_cpu_capability()
+    return capability.startswith("AVX512")
 
 
 def swap_gets_onednn(volume: torch.Tensor) -> bool:

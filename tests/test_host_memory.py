@@ -11,24 +11,26 @@ from pathlib import Path
 import pytest
 
 PROJECT = Path(__file__).resolve().parents[1]
-# a 256 MB tensor, freed, then another: its pages faulted in again, or kept from the first
+# a 256 MB tensor, freed, then a 192 MB one: its pages fresh from the kernel, or carved from
+# the first one's (a smaller one, because torch asks for aligned memory: the same size again
+# needs a few bytes more than the freed block and may not fit it)
 SCRIPT = """
 import resource, sys, torch
 from pipeline.host_memory import keep_freed_memory
 if sys.argv[1] == "keep":
     assert keep_freed_memory()
 
-def faults_of_a_big_tensor():
+def faults_of_a_big_tensor(megabytes):
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    tensor = torch.empty(64 * 2**20, dtype=torch.float32)
+    tensor = torch.empty(megabytes * 2**18, dtype=torch.float32)
     tensor.fill_(1.0)
     del tensor
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
 
-faults_of_a_big_tensor()
-print(faults_of_a_big_tensor())
+faults_of_a_big_tensor(256)
+print(faults_of_a_big_tensor(192))
 """
-PAGES = 256 * 2**20 // 4096
+PAGES = 192 * 2**20 // 4096
 
 
 def minor_faults(setting: str) -> int:

@@ -69,6 +69,7 @@ from common import (
     synchronize,
 )
 
+from pipeline.host_memory import keep_freed_memory
 from study.analysis import t_interval
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "vs_original.json"
@@ -446,6 +447,10 @@ def parse_args():
     parser.add_argument("--device", default=default_device())
     parser.add_argument("--threads", type=int, default=0,
                         help="CPU threads for torch (0: torch's default)")
+    parser.add_argument("--keep-freed-memory", action="store_true",
+                        help="glibc keeps freed memory in this process (runtime."
+                             "keep_freed_memory), for both networks alike; the fresh memory "
+                             "processes run without it")
     parser.add_argument("--note", default="",
                         help="recorded with the figures, e.g. what else ran on the machine")
     parser.add_argument("--tiny", action="store_true",
@@ -479,6 +484,8 @@ def main() -> None:
         "step": "forward (train mode, 3 outputs) + PSMNet smooth-L1 loss (0.5/0.7/1.0, "
                 "0 < gt < maxdisp) + backward + Adam (lr 1e-3)",
         "activation_checkpointing": args.activation_checkpointing,
+        # process-wide: it acts on the original's steps as on ours
+        "keep_freed_memory": keep_freed_memory() if args.keep_freed_memory else False,
         "cases": [],
     }
     print(f"machine: {machine_label(report['machine'])}; "

@@ -18,8 +18,8 @@ medians of `--repeats`:
 - the cost volume (48 levels of the paper's 1/4 features) and dres0's first Conv3d 64->32,
   forward + backward;
 - the paper network's (width 32, 3 hourglasses, maxdisp 192) training step at 256x512, batch 1
-  and 2 in fp32 and, on a CPU with bf16 in hardware, batch 1 under bf16 autocast (forward, the project's loss `disp+fgbg`,
-  backward, Adam; random batch);
+  and 2 in fp32 and, on a CPU with bf16 in hardware, batch 1 under bf16 autocast (forward, the
+  project's loss `disp+fgbg`, backward, Adam; random batch);
 - inference of one 375x1242 pair (`predict_disparity`, fp32) of the paper network and of the
   default one (its trained weights when models/finetune/model.pt exists).
 The layout changes values only by rounding: the first loss or map of both is kept.

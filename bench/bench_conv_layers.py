@@ -17,7 +17,7 @@ as the plain PyTorch layer (what the layout alone is worth to it).
     .venv/bin/python bench/bench_conv_layers.py [--repeats 3]   # about 2 min, paper config fp32
     .venv/bin/python bench/bench_conv_layers.py --tiny          # smoke test, 256x256 / maxdisp 48
 
-Results: bench/results/conv_layers.json (the machine, the command, every group's figures).
+Results: bench/results/conv_layers.json, or `--output` (the machine, the command, every group's figures).
 """
 
 from __future__ import annotations
@@ -226,6 +226,8 @@ def parse_args():
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--tiny", action="store_true",
                         help="smoke test at 256x256 / maxdisp 48, written to the temp folder")
+    parser.add_argument("--output", type=Path,
+                        help="the JSON file (default: bench/results/conv_layers.json)")
     return parser.parse_args()
 
 
@@ -236,7 +238,7 @@ def main() -> None:
     results_dir = Path(tempfile.gettempdir()) if args.tiny else PROJECT / "bench" / "results"
     result = measure(case, 1 if args.tiny else args.repeats)
     print_table(result)
-    write_report(results_dir / "conv_layers.json",
+    write_report(args.output or results_dir / "conv_layers.json",
                  {"machine": machine_description(), "threads": args.threads,
                   "command": command_line(), **result})
 

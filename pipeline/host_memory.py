@@ -10,9 +10,9 @@ tensors every step, so the kernel faults in and zeroes their pages again every s
 `keep_freed_memory()` asks glibc (mallopt, at run time) to serve every allocation from its
 heap (M_MMAP_MAX 0), never to trim it (M_TRIM_THRESHOLD -1) and to grow it 256 MB at a time
 (M_TOP_PAD). It changes no value, only where memory comes from; the price is that the process
-keeps its peak memory until it ends (peak RSS 5-12 % higher in section 21). It acts on the
-whole process, so a stage calls it once, first. On another C library (macOS, musl) it does
-nothing and says so.
+keeps its peak memory until it ends (peak RSS 12 % higher at the paper size in section 21,
+no higher at the default profile's). It acts on the whole process, so a stage calls it once,
+first. On another C library (macOS, musl) it does nothing and says so.
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ The 2D feature extractor runs channels-last too where the CPU has AVX-512: there
 network's training step under bf16 ran 1.14x faster so, in fp32 no difference was shown
 (bench/README.md section 20). On a CPU with AVX2 only, oneDNN's weight gradient of a
 channels-last 2D convolution runs a slower kernel and the extractor's forward + backward took
-1.24x longer channels-last (section 22), so there it keeps the default layout. Its features are
+1.40x longer channels-last (section 22), so there it keeps the default layout. Its features are
 returned channels-last on the CPU either way, so that the concatenation volume is written in
 channels-last layout at once (cost_volume) instead of being copied into it.
 

@@ -2,8 +2,9 @@
 
 detector.weights = train: train a light Mask R-CNN from scratch on the pretraining set's
 instance annotations (the synthetic benchmark writes them; the finetuning set stays unseen, so
-the masks stage's quality on it is a held-out figure). coco, or a path: wrap those weights
-(torchvision's COCO Mask R-CNN; nothing is downloaded) in the same checkpoint format.
+the masks stage's quality on it is a held-out figure); a killed run started again resumes
+from its last checkpoint (CHECKPOINT). coco, or a path: wrap those weights (torchvision's COCO
+Mask R-CNN; nothing is downloaded) in the same checkpoint format.
 Reads params `detector` (weights, and pipeline.masks.detector_training.DetectorTrainConfig's fields),
 `data.pretrain` and `runtime` (device, precision).
 """
@@ -23,6 +24,9 @@ from pipeline.masks.label_spaces import COCO_NUM_CLASSES
 from pipeline.runtime import resolve_device, resolve_precision
 
 OUT = Path("models/detector/model.pt")
+# Written during training, deleted at its end: a killed run started again resumes from it
+# (pipeline.masks.detector_training's doc). Not a DVC output, as the masks stage's partial cache.
+CHECKPOINT = Path("models/detector/training_checkpoint.pt")
 METRICS = Path("results/detector/metrics.json")
 
 
@@ -44,7 +48,7 @@ def main() -> int:
     if weights == "train":
         reader = dataset_reader(params["data"], "pretrain", "train_split")
         train_detector(reader.root, reader.ids, config, device=device, out_path=OUT,
-                       precision=runtime.precision)
+                       precision=runtime.precision, checkpoint_path=CHECKPOINT)
         summary = {"weights": "train", "arch": config.arch, "steps": config.steps,
                    "train_images": len(reader.ids),
                    "precision": resolve_precision(runtime.precision, device)}

@@ -5,10 +5,19 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from detector_train_helper import TINY_DETECTOR
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from pipeline.classes import VEHICLE_CLASSES
@@ -30,6 +39,7 @@ from pipeline.masks.detector import (
 )
 from pipeline.masks.detector_training import (
     DetectorTrainConfig,
+    ShuffledBatches,
     drop_small_instances,
     train_detector,
 )
@@ -45,6 +55,8 @@ from pipeline.masks.store import MaskStore, cache_attrs
 from pipeline.runtime import PrecisionError
 
 TINY = {"height": 64, "width": 160}
+HELPER = Path(__file__).with_name("detector_train_helper.py")
+TRAIN_IDS = ["000000_10", "000001_10", "000002_10"]
 
 
 @pytest.fixture(scope="module")
@@ -216,3 +228,92 @@ def test_fp16_on_the_cpu_is_refused_naming_the_fix(synthetic_root, tmp_path):
     config = DetectorTrainConfig(steps=1, batch_size=1, warmup_steps=1)
     with pytest.raises(PrecisionError, match="CUDA only.*use 'bf16' or 'fp32'"):
         train_detector(synthetic_root, ["000000_10"], config, progress=False, precision="fp16")
+
+
+# --- resuming an interrupted detector training ------------------------------------------------
+
+def run_helper(root, out_path, checkpoint_path) -> subprocess.Popen:
+    command = [sys.executable, str(HELPER), str(root), ",".join(TRAIN_IDS), str(out_path),
+               str(checkpoint_path)]
+    return subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def finish(process: subprocess.Popen) -> None:
+    _, stderr = process.communicate(timeout=300)
+    assert process.returncode == 0, stderr.decode()
+
+
+@pytest.fixture(scope="module")
+def killed_run(synthetic_root, tmp_path_factory):
+    """A helper run SIGKILLed once its first checkpoint exists (6 steps, one every 2): its
+    work folder, and the weights of the same run never stopped (both in fresh processes)."""
+    work = tmp_path_factory.mktemp("detector-runs")
+    uninterrupted = run_helper(synthetic_root, work / "uninterrupted.pt", work / "u-checkpoint.pt")
+    finish(uninterrupted)
+    killed = run_helper(synthetic_root, work / "killed.pt", work / "checkpoint.pt")
+    try:
+        deadline = time.monotonic() + 300
+        while not (work / "checkpoint.pt").exists():
+            assert killed.poll() is None, killed.stderr.read().decode()
+            assert time.monotonic() < deadline, "the helper never wrote a checkpoint"
+            time.sleep(0.01)
+    finally:
+        os.kill(killed.pid, signal.SIGKILL)
+        killed.wait()
+        killed.stderr.close()
+    assert killed.returncode == -signal.SIGKILL
+    return work
+
+
+def test_a_killed_detector_training_resumes_to_bitwise_the_uninterrupted_weights(
+        synthetic_root, killed_run, tmp_path):
+    work = tmp_path / "work"
+    shutil.copytree(killed_run, work)
+    step = torch.load(work / "checkpoint.pt", weights_only=True)["step"]
+    assert 2 <= step < TINY_DETECTOR.steps and not (work / "killed.pt").exists()
+    assert not (work / "u-checkpoint.pt").exists()  # a finished run deletes its checkpoint
+
+    resumed = run_helper(synthetic_root, work / "killed.pt", work / "checkpoint.pt")
+    _, stderr = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, stderr.decode()
+    assert not (work / "checkpoint.pt").exists()
+    assert (weights_fingerprint(load_detector(work / "killed.pt"))
+            == weights_fingerprint(load_detector(work / "uninterrupted.pt")))
+
+
+def test_a_checkpoint_of_other_settings_is_started_over_naming_them(synthetic_root, killed_run,
+                                                                    tmp_path, capsys):
+    checkpoint = tmp_path / "checkpoint.pt"
+    shutil.copy(killed_run / "checkpoint.pt", checkpoint)
+    other = replace(TINY_DETECTOR, steps=2, lr=5e-4)
+    resumed = train_detector(synthetic_root, TRAIN_IDS, other, checkpoint_path=checkpoint,
+                             progress=False)
+    assert "other settings or inputs (detector.lr, detector.steps)" in capsys.readouterr().out
+    fresh = train_detector(synthetic_root, TRAIN_IDS, other, progress=False)
+    assert weights_fingerprint(resumed) == weights_fingerprint(fresh)
+    assert not checkpoint.exists()
+
+
+def test_other_training_images_start_over_and_a_truncated_checkpoint_too(
+        synthetic_root, killed_run, tmp_path, capsys):
+    checkpoint = tmp_path / "checkpoint.pt"
+    shutil.copy(killed_run / "checkpoint.pt", checkpoint)
+    short = replace(TINY_DETECTOR, steps=1)
+    train_detector(synthetic_root, TRAIN_IDS[:2], short, checkpoint_path=checkpoint,
+                   progress=False)
+    assert "input.examples" in capsys.readouterr().out
+
+    checkpoint.write_bytes((killed_run / "checkpoint.pt").read_bytes()[:1000])
+    train_detector(synthetic_root, TRAIN_IDS, short, checkpoint_path=checkpoint, progress=False)
+    assert "not a detector training checkpoint" in capsys.readouterr().out
+
+
+def test_shuffled_batches_restored_mid_epoch_draw_what_the_original_draws():
+    import random
+
+    original = ShuffledBatches(7, 3, random.Random(0))
+    drawn = [original.next() for _ in range(2)]
+    copy = ShuffledBatches(7, 3, random.Random(123))
+    copy.restore(original.state())
+    assert [copy.next() for _ in range(5)] == [original.next() for _ in range(5)]
+    assert all(len(batch) == 3 for batch in drawn)  # the 7th index waits for the next epoch

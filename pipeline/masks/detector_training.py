@@ -3,18 +3,29 @@
 No pretrained weights exist offline, so the detector for the synthetic benchmark is trained
 here, on its train ids only (the caller passes them). Seeded and single-process: equal inputs
 and seed give equal weights on the same machine.
+
+With a `checkpoint_path`, training saves its whole state there every CHECKPOINT_EVERY steps
+(the weights, AdamW's and the schedule's state, the batch order and the RNGs), so a run
+killed midway and started again resumes from the last one and ends with bitwise the weights
+of a run never stopped; a finished run deletes it. A checkpoint of other settings, training
+images or code is started over, saying which changed (as the masks stage's partial cache is).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
 import random
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from pipeline.fingerprint import PACKAGE, source_fingerprint
 from pipeline.masks.annotations import DetectionExample, boxes_from_masks, load_detection_example
 from pipeline.masks.detector import LIGHT_ANCHOR_SIZES, build_detector, save_detector
 from pipeline.masks.label_spaces import VEHICLE_NUM_CLASSES
@@ -25,6 +36,10 @@ from pipeline.runtime import (
     resolve_precision,
     use_deterministic_algorithms,
 )
+
+# Steps between checkpoints: at most about a minute of work lost on a 2-core CPU (1.1-1.4 s per
+# step of the default recipe), for a save of about 150 MB (weights and AdamW's two moments).
+CHECKPOINT_EVERY = 50
 
 
 @dataclass
@@ -104,13 +119,105 @@ def _learning_rate_factor(step: int, config: DetectorTrainConfig) -> float:
     return 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
-def _batches(num_examples: int, batch_size: int, rng: random.Random):
-    """Endless shuffled batches of example indices, reshuffled every epoch."""
-    while True:
-        order = list(range(num_examples))
-        rng.shuffle(order)
-        for start in range(0, num_examples - batch_size + 1, batch_size):
-            yield order[start:start + batch_size]
+class ShuffledBatches:
+    """Endless shuffled batches of example indices, reshuffled by `rng` whenever a full batch
+    no longer fits in the epoch's order; its state (the order, the position) goes into a
+    checkpoint so that a resumed run draws the same batches."""
+
+    def __init__(self, num_examples: int, batch_size: int, rng: random.Random):
+        self.num_examples, self.batch_size, self.rng = num_examples, batch_size, rng
+        self.order: list[int] = []
+        self.position = 0
+
+    def next(self) -> list[int]:
+        if self.position + self.batch_size > len(self.order):
+            self.order = list(range(self.num_examples))
+            self.rng.shuffle(self.order)
+            self.position = 0
+        batch = self.order[self.position:self.position + self.batch_size]
+        self.position += self.batch_size
+        return batch
+
+    def state(self) -> dict:
+        return {"order": list(self.order), "position": self.position, "rng": self.rng.getstate()}
+
+    def restore(self, state: dict) -> None:
+        self.order, self.position = list(state["order"]), int(state["position"])
+        version, internal, gauss_next = state["rng"]
+        self.rng.setstate((version, tuple(internal), gauss_next))
+
+
+def examples_fingerprint(examples: list[DetectionExample]) -> str:
+    """sha256 of the training examples as the detector sees them: ids, pixels, masks, labels."""
+    digest = hashlib.sha256()
+    for example in examples:
+        digest.update(example.image_id.encode())
+        for array in (example.image, example.masks, example.labels):
+            digest.update(str(array.shape).encode())
+            digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()
+
+
+def training_settings(config: DetectorTrainConfig, examples, precision: str, device) -> dict:
+    """What determines the trained weights, as a checkpoint records them."""
+    settings = {f"detector.{key}": value for key, value in
+                json.loads(json.dumps(asdict(config))).items()}
+    settings.update({"runtime.precision": precision, "runtime.device": torch.device(device).type,
+                     "input.examples": examples_fingerprint(examples),
+                     "input.code": source_fingerprint(PACKAGE)})
+    return settings
+
+
+def _save_checkpoint(path: Path, step: int, settings: dict, model, optimizer, scheduler, scaler,
+                     batches: ShuffledBatches) -> None:
+    # Atomic: a run killed while saving keeps the previous checkpoint, never a truncated one.
+    state = {"settings": settings, "step": step, "model": model.state_dict(),
+             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+             "scaler": scaler.state_dict(), "torch_rng": torch.get_rng_state(),
+             "batches": batches.state()}
+    device = next(model.parameters()).device
+    if device.type == "cuda":
+        state["cuda_rng"] = torch.cuda.get_rng_state(device)
+    temporary = path.with_name(f".{path.name}.tmp")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(state, temporary)
+    os.replace(temporary, path)
+
+
+def _resume(checkpoint: dict, model, optimizer, scheduler, scaler, batches: ShuffledBatches,
+            device: torch.device) -> int:
+    """Put a checkpoint's state into the freshly built training objects; its step."""
+    model.load_state_dict(checkpoint["model"])
+    optimizer.load_state_dict(checkpoint["optimizer"])
+    scheduler.load_state_dict(checkpoint["scheduler"])
+    if checkpoint["scaler"]:  # empty when saved with the scaler off (no fp16)
+        scaler.load_state_dict(checkpoint["scaler"])
+    torch.set_rng_state(checkpoint["torch_rng"])
+    if "cuda_rng" in checkpoint:  # the proposal samplers draw on the device's generator
+        torch.cuda.set_rng_state(checkpoint["cuda_rng"], device)
+    batches.restore(checkpoint["batches"])
+    return int(checkpoint["step"])
+
+
+def _read_checkpoint(path: Path, settings: dict) -> dict | None:
+    """The checkpoint at `path` when it was written with `settings`; None (and a line saying
+    why) when there is none, it cannot be read, or its settings differ."""
+    if not path.is_file():
+        return None
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+        stored = checkpoint["settings"]
+    except Exception as error:  # noqa: BLE001 (truncated or foreign: train afresh)
+        print(f"{path}: not a detector training checkpoint ({type(error).__name__}); "
+              "training from the start")
+        return None
+    if stored != settings:
+        changed = sorted(key for key in set(stored) | set(settings)
+                         if stored.get(key) != settings.get(key))
+        print(f"{path} was written with other settings or inputs ({', '.join(changed)}); "
+              "training from the start")
+        return None
+    return checkpoint
 
 
 def train_detector(
@@ -121,12 +228,16 @@ def train_detector(
     out_path=None,
     progress: bool = True,
     precision: str = "fp32",
+    checkpoint_path=None,
+    checkpoint_every: int = CHECKPOINT_EVERY,
 ):
     """Train a detector on the images `ids` under the synthetic benchmark `root`, the forward
     pass at `precision` (pipeline.runtime: fp32, or bf16 / fp16 autocast).
 
     Returns the model (eval mode). With `out_path`, also saves it with `save_detector`, so
-    `load_detector(out_path)` rebuilds it.
+    `load_detector(out_path)` rebuilds it. With `checkpoint_path`, resumes from the checkpoint
+    there when it was written with the same settings and inputs, saves one every
+    `checkpoint_every` steps, and deletes it at the end (see the module's doc).
     """
     config = config or DetectorTrainConfig()
     ids = list(ids)
@@ -161,10 +272,21 @@ def train_detector(
 
     scaler = torch.amp.GradScaler(device.type, enabled=needs_grad_scaler(precision))
     batch_size = min(config.batch_size, len(examples))
-    batches = _batches(len(examples), batch_size, rng)
-    bar = tqdm(range(config.steps), desc="detector training", unit="step", disable=not progress)
-    for _ in bar:
-        batch = [examples[index] for index in next(batches)]
+    batches = ShuffledBatches(len(examples), batch_size, rng)
+
+    first_step = 0
+    if checkpoint_path is not None:
+        checkpoint_path = Path(checkpoint_path)
+        settings = training_settings(config, examples, precision, device)
+        checkpoint = _read_checkpoint(checkpoint_path, settings)
+        if checkpoint is not None:
+            first_step = _resume(checkpoint, model, optimizer, scheduler, scaler, batches, device)
+            print(f"resuming detector training from {checkpoint_path} at step {first_step}")
+
+    bar = tqdm(range(first_step, config.steps), desc="detector training", unit="step",
+               initial=first_step, total=config.steps, disable=not progress)
+    for step in bar:
+        batch = [examples[index] for index in batches.next()]
         if config.hflip:
             batch = [flip_horizontally(item) if rng.random() < 0.5 else item for item in batch]
         images = [image_to_tensor(item.image, device) for item in batch]
@@ -185,9 +307,15 @@ def train_detector(
         scaler.update()
         scheduler.step()
         bar.set_postfix(loss=f"{loss.item():.3f}", mask=f"{losses['loss_mask'].item():.3f}")
+        done = step + 1
+        if checkpoint_path is not None and done % checkpoint_every == 0 and done < config.steps:
+            _save_checkpoint(checkpoint_path, done, settings, model, optimizer, scheduler, scaler,
+                             batches)
 
     model.eval()
     if out_path is not None:
         save_detector(out_path, model, options, metadata={"train_config": asdict(config), "ids": ids,
                                                           "precision": precision})
+    if checkpoint_path is not None:
+        checkpoint_path.unlink(missing_ok=True)
     return model

@@ -7,12 +7,9 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -20,6 +17,7 @@ import numpy as np
 import pytest
 import torch
 from engine_train_helper import TINY_LOSS, TINY_MODEL, TINY_TRAIN, live_logger
+from process_helpers import kill_once_exists
 
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
@@ -106,17 +104,8 @@ def test_resume_after_sigkill_gives_bitwise_the_uninterrupted_weights(data_root,
                "--live-dir", str(work_dir / "live"), "--stall-epoch", "1",
                "--stall-marker", str(marker)]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        deadline = time.monotonic() + 300
-        while not marker.exists():  # epoch 1 checkpointed, one step of epoch 2 taken
-            assert process.poll() is None, process.stderr.read().decode()
-            assert time.monotonic() < deadline, "the training subprocess never reached epoch 2"
-            time.sleep(0.2)
-    finally:
-        os.kill(process.pid, signal.SIGKILL)
-        process.wait()
-        process.stderr.close()
-    assert process.returncode == -signal.SIGKILL
+    # the marker: epoch 1 checkpointed, one step of epoch 2 taken
+    kill_once_exists(process, marker, poll_s=0.2)
     assert load_training_checkpoint(work_dir / "checkpoint.pt")["epoch"] == 1
     assert not (work_dir / "model.pt").exists()
 

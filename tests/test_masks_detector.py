@@ -5,12 +5,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 from detector_train_helper import TINY_DETECTOR
+from process_helpers import kill_once_exists
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from pipeline.classes import VEHICLE_CLASSES
@@ -251,17 +249,7 @@ def killed_run(synthetic_root, tmp_path_factory):
     uninterrupted = run_helper(synthetic_root, work / "uninterrupted.pt", work / "u-checkpoint.pt")
     finish(uninterrupted)
     killed = run_helper(synthetic_root, work / "killed.pt", work / "checkpoint.pt")
-    try:
-        deadline = time.monotonic() + 300
-        while not (work / "checkpoint.pt").exists():
-            assert killed.poll() is None, killed.stderr.read().decode()
-            assert time.monotonic() < deadline, "the helper never wrote a checkpoint"
-            time.sleep(0.01)
-    finally:
-        os.kill(killed.pid, signal.SIGKILL)
-        killed.wait()
-        killed.stderr.close()
-    assert killed.returncode == -signal.SIGKILL
+    kill_once_exists(killed, work / "checkpoint.pt", poll_s=0.01)
     return work
 
 

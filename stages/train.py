@@ -127,8 +127,7 @@ def run_training_phase(reader, masks_path, model_config: ModelConfig, train_conf
         return train(model_config, train_config, loss_config, dataset, work_dir,
                      init_weights=init_weights, logger=logger, inputs=inputs)
     except CheckpointMismatchError as error:
-        print(f"{error}\nStarting this phase over: its settings or inputs changed since the "
-              "checkpoint.")
+        print(f"Starting this phase over: {error.path} {error.reason}.")
         (Path(work_dir) / CHECKPOINT_NAME).unlink()
         return train(model_config, train_config, loss_config, dataset, work_dir,
                      init_weights=init_weights, logger=logger, inputs=inputs)

@@ -85,6 +85,7 @@ def test_a_replaced_mask_cache_starts_over_naming_it(phase, capsys):
     result = run()
     out = capsys.readouterr().out
     assert "input.mask_cache" in out and "Starting this phase over" in out
+    assert "Delete" not in out  # the library's advice; the stage starts over by itself
     assert result.resumed_from_epoch is None and result.steps == 1
 
 

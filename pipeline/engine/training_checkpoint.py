@@ -38,7 +38,13 @@ FINGERPRINT_EXCLUDED_TRAIN_FIELDS = ("epochs", "workers", "device", "log_every",
 
 
 class CheckpointMismatchError(UserError, RuntimeError):
-    """A checkpoint in the work dir was written with other settings than the current run's."""
+    """A checkpoint in the work dir was written with other settings than the current run's, or
+    is no checkpoint of this project. `reason` says which, without the advice of the message
+    (for a caller that starts over by itself)."""
+
+    def __init__(self, path, reason: str, advice: str):
+        super().__init__(f"{path} {reason}. {advice}")
+        self.path, self.reason = Path(path), reason
 
 
 def config_dict(config) -> dict:
@@ -80,9 +86,8 @@ def check_settings(path, stored: dict, current: dict) -> None:
     details = ", ".join(f"{key}: {_shown(stored.get(key))} -> {_shown(current.get(key))}"
                         for key in differing)
     raise CheckpointMismatchError(
-        f"{path} was written by a run with other settings or inputs ({details}). Delete {path} "
-        "to train afresh, or restore the old settings and inputs to resume it."
-    )
+        path, f"was written by a run with other settings or inputs ({details})",
+        f"Delete {path} to train afresh, or restore the old settings and inputs to resume it.")
 
 
 def _shown(value) -> str:
@@ -152,13 +157,12 @@ def load_training_checkpoint(path) -> dict:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001 (any unreadable file: say which, not torch's advice)
         raise CheckpointMismatchError(
-            f"{path} is not a training checkpoint of this project (truncated, or another kind "
-            f"of file: {type(error).__name__}); delete it to train afresh"
-        ) from None
+            path, "is not a training checkpoint of this project (truncated, or another kind of "
+                  f"file: {type(error).__name__})", "Delete it to train afresh.") from None
     if not isinstance(checkpoint, dict) or "settings" not in checkpoint:
         raise CheckpointMismatchError(
-            f"{path} is not a training checkpoint of this project (no recorded settings); "
-            "delete it to train afresh")
+            path, "is not a training checkpoint of this project (no recorded settings)",
+            "Delete it to train afresh.")
     return checkpoint
 
 

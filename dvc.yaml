@@ -28,6 +28,7 @@ stages:
       - stages/detector.py
       - stages/params.py
       - pipeline/__init__.py
+      - pipeline/checkpoint_files.py
       - pipeline/classes.py
       - pipeline/config_dicts.py
       - pipeline/errors.py
@@ -61,6 +62,7 @@ stages:
         - stages/masks.py
         - stages/params.py
         - pipeline/__init__.py
+        - pipeline/checkpoint_files.py
         - pipeline/classes.py
         - pipeline/config_dicts.py
         - pipeline/errors.py
@@ -119,6 +121,7 @@ stages:
       - stages/live_logger.py
       - stages/params.py
       - pipeline/__init__.py
+      - pipeline/checkpoint_files.py
       - pipeline/config_dicts.py
       - pipeline/errors.py
       - pipeline/fingerprint.py
@@ -162,6 +165,7 @@ stages:
       - stages/live_logger.py
       - stages/params.py
       - pipeline/__init__.py
+      - pipeline/checkpoint_files.py
       - pipeline/config_dicts.py
       - pipeline/errors.py
       - pipeline/fingerprint.py
@@ -205,6 +209,7 @@ stages:
       - stages/evaluate.py
       - stages/params.py
       - pipeline/__init__.py
+      - pipeline/checkpoint_files.py
       - pipeline/config_dicts.py
       - pipeline/errors.py
       - pipeline/prediction_scoring.py

@@ -41,11 +41,11 @@ from torch.utils.data import DataLoader, RandomSampler
 from torch.utils.data.distributed import DistributedSampler
 from tqdm import tqdm
 
+from pipeline.checkpoint_files import atomic_torch_save
 from pipeline.engine import distributed
 from pipeline.engine.training_checkpoint import (
     CHECKPOINT_NAME,
     MODEL_NAME,
-    atomic_torch_save,
     check_settings,
     load_training_checkpoint,
     restore_rng_states,

@@ -1,4 +1,4 @@
-"""Training checkpoints: atomic writes, RNG states, and the fingerprint of the run's settings.
+"""Training checkpoints: file formats, RNG states, and the fingerprint of the run's settings.
 
 `checkpoint.pt` (written after every epoch) holds everything needed to continue a run exactly
 where the last finished epoch left it: model, optimizer, scheduler and AMP scaler states, the
@@ -17,13 +17,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 import random
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from pipeline.checkpoint_files import atomic_torch_save, differing_settings, set_python_random_state
 from pipeline.errors import UserError
 from pipeline.fingerprint import file_sha256
 
@@ -82,9 +82,8 @@ def check_settings(path, stored: dict, current: dict) -> None:
     """Raise CheckpointMismatchError naming the keys where a checkpoint's settings differ."""
     if fingerprint(stored) == fingerprint(current):
         return
-    differing = sorted(key for key in set(stored) | set(current) if stored.get(key) != current.get(key))
     details = ", ".join(f"{key}: {_shown(stored.get(key))} -> {_shown(current.get(key))}"
-                        for key in differing)
+                        for key in differing_settings(stored, current))
     raise CheckpointMismatchError(
         path, f"was written by a run with other settings or inputs ({details})",
         f"Delete {path} to train afresh, or restore the old settings and inputs to resume it.")
@@ -128,27 +127,13 @@ def restore_rng_states(states: dict) -> None:
         numpy_state["has_gauss"],
         numpy_state["cached_gaussian"],
     ))
-    version, internal, gauss_next = states["random"]
-    random.setstate((version, tuple(internal), gauss_next))
+    set_python_random_state(random, states["random"])
     if "cuda" in states and torch.cuda.is_available():
         cuda_states = states["cuda"][: torch.cuda.device_count()]
         torch.cuda.set_rng_state_all(cuda_states)
 
 
 # --- files ----------------------------------------------------------------------------------
-
-def atomic_torch_save(obj, path) -> None:
-    """torch.save to a temporary file in the same folder, then rename it over `path`: a run
-    killed while saving leaves the previous file intact, never a truncated one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp")
-    with open(temporary, "wb") as handle:
-        torch.save(obj, handle)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(temporary, path)
-
 
 def load_training_checkpoint(path) -> dict:
     """A checkpoint.pt as a dict (tensors on the CPU); a clear error if it cannot be read."""

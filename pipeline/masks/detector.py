@@ -40,6 +40,7 @@ from torchvision.ops import MultiScaleRoIAlign
 from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 from torchvision.ops.misc import FrozenBatchNorm2d
 
+from pipeline.checkpoint_files import atomic_torch_save
 from pipeline.errors import UserError
 from pipeline.fingerprint import file_sha256
 
@@ -246,16 +247,13 @@ def save_detector(path, model: MaskRCNN, build_options: dict, metadata: dict | N
     if "arch" not in build_options or "num_classes" not in build_options:
         raise ValueError("build_options must name at least 'arch' and 'num_classes'")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     checkpoint = {
         "format_version": CHECKPOINT_FORMAT_VERSION,
         "build_options": dict(build_options),
         "metadata": dict(metadata or {}),
         "state_dict": {key: value.detach().cpu() for key, value in model.state_dict().items()},
     }
-    temporary = path.with_name(path.name + ".tmp")
-    torch.save(checkpoint, temporary)
-    temporary.replace(path)
+    atomic_torch_save(checkpoint, path)
     return path
 
 

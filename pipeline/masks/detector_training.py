@@ -16,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import random
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -25,6 +24,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from pipeline.checkpoint_files import atomic_torch_save, differing_settings, set_python_random_state
 from pipeline.fingerprint import PACKAGE, source_fingerprint
 from pipeline.masks.annotations import DetectionExample, boxes_from_masks, load_detection_example
 from pipeline.masks.detector import LIGHT_ANCHOR_SIZES, build_detector, save_detector
@@ -143,8 +143,7 @@ class ShuffledBatches:
 
     def restore(self, state: dict) -> None:
         self.order, self.position = list(state["order"]), int(state["position"])
-        version, internal, gauss_next = state["rng"]
-        self.rng.setstate((version, tuple(internal), gauss_next))
+        set_python_random_state(self.rng, state["rng"])
 
 
 def examples_fingerprint(examples: list[DetectionExample]) -> str:
@@ -170,7 +169,6 @@ def training_settings(config: DetectorTrainConfig, examples, precision: str, dev
 
 def _save_checkpoint(path: Path, step: int, settings: dict, model, optimizer, scheduler, scaler,
                      batches: ShuffledBatches) -> None:
-    # Atomic: a run killed while saving keeps the previous checkpoint, never a truncated one.
     state = {"settings": settings, "step": step, "model": model.state_dict(),
              "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
              "scaler": scaler.state_dict(), "torch_rng": torch.get_rng_state(),
@@ -178,10 +176,7 @@ def _save_checkpoint(path: Path, step: int, settings: dict, model, optimizer, sc
     device = next(model.parameters()).device
     if device.type == "cuda":
         state["cuda_rng"] = torch.cuda.get_rng_state(device)
-    temporary = path.with_name(f".{path.name}.tmp")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(state, temporary)
-    os.replace(temporary, path)
+    atomic_torch_save(state, path)
 
 
 def _resume(checkpoint: dict, model, optimizer, scheduler, scaler, batches: ShuffledBatches,
@@ -211,9 +206,8 @@ def _read_checkpoint(path: Path, settings: dict) -> dict | None:
         print(f"{path}: not a detector training checkpoint ({type(error).__name__}); "
               "training from the start")
         return None
-    if stored != settings:
-        changed = sorted(key for key in set(stored) | set(settings)
-                         if stored.get(key) != settings.get(key))
+    changed = differing_settings(stored, settings)
+    if changed:
         print(f"{path} was written with other settings or inputs ({', '.join(changed)}); "
               "training from the start")
         return None

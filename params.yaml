@@ -1,6 +1,6 @@
 # Every run of the pipeline is defined by this file. Defaults: the embedded synthetic benchmark,
 # sized so `dvc repro` on a fresh clone runs in minutes on a 2-core CPU: 536 s on an Intel Xeon
-# with AMX (bf16), 1051-1084 s on an AMD EPYC with AVX2 only (fp32); bench/README.md section 5.
+# with AMX (bf16), 935-1084 s on an AMD EPYC with AVX2 only (fp32); bench/README.md section 5.
 # The paper's recipe on real data and GPUs: see README, "The paper's recipe".
 
 # Which data each training phase reads. Each entry is a dataset the masks stage caches

@@ -96,6 +96,15 @@ def environment(scratch: Path) -> dict:
     )
 
 
+def headline_metrics(clone: Path) -> dict:
+    """What the repro gave, for comparing recipes: the finetuned model's D1 and EPE (all, fg,
+    bg) on the validation split and each mask cache's foreground IoU, from the clone's metrics."""
+    evaluation = json.loads((clone / "results/evaluate/metrics.json").read_text())
+    masks = {path.parent.name: json.loads(path.read_text())["foreground_iou"]
+             for path in sorted((clone / "results/masks").glob("*/metrics.json"))}
+    return {"d1": evaluation["d1"], "epe": evaluation["epe"], "mask_foreground_iou": masks}
+
+
 def benchmark(args, scratch: Path) -> dict:
     env = environment(scratch)
     clone = scratch / "repo"
@@ -120,6 +129,7 @@ def benchmark(args, scratch: Path) -> dict:
     total = sum(timing["wall_s"] for timing in timings)
     print(f"{'dvc repro':>16}: {total:7.1f} s wall in all")
 
+    validation = headline_metrics(clone)
     check(run_timed(["git", "add", "-A"], clone, env))
     check(run_timed(["git", "commit", "-qm", "bench: repro outputs"], clone, env))
     command = ["dvc", "exp", "run"] + [part for item in args.exp_set for part in ("-S", item)]
@@ -136,6 +146,7 @@ def benchmark(args, scratch: Path) -> dict:
         "overrides": args.set,
         "stages": timings,
         "repro_wall_s": total,
+        "validation": validation,
         "experiment": {"command": " ".join(command), "wall_s": experiment["wall_s"],
                        "cpu_s": experiment["cpu_s"], "stages_rerun": reran},
     }

@@ -3,7 +3,7 @@
 Whoever first has such a machine runs it once (under 8 minutes) and records the figures:
 
     bash bench/device_check.sh              # = .venv/bin/python bench/device_check.py
-    .venv/bin/python bench/device_check.py --cpu-smoke --out /tmp/x.json   # seconds, no GPU
+    .venv/bin/python bench/device_check.py --cpu-smoke --out /tmp/x.json   # 1-2 min, no GPU
 
 Sections, in order; each catches its own failure and records it (status ok / partial / failed /
 skipped), prints as it goes, and the JSON (default bench/results/device_check.json) is

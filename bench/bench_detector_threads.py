@@ -25,6 +25,7 @@ from common import PROJECT, machine_description, read_params, write_report
 from torch.profiler import ProfilerActivity, profile
 
 from pipeline.config_dicts import config_from_dict
+from pipeline.datasets import make_reader
 from pipeline.host_memory import keep_freed_memory
 from pipeline.masks.annotations import load_detection_example
 from pipeline.masks.detector import build_detector
@@ -42,10 +43,13 @@ ROI_ALIGN_OPS = {"forward": "torchvision::roi_align", "backward": "torchvision::
 
 
 def training_examples(root: Path, count: int, config: DetectorTrainConfig) -> list:
-    ids = sorted(path.stem for path in (root / "image_2").glob("*.png"))[:count]
+    """The first `count` images of the synthetic set at `root`, as the detector trains on them."""
+    if not root.is_dir():
+        raise SystemExit(f"{root} does not exist: run `dvc repro` first or give --root a "
+                         "rendered synthetic set")
+    ids = make_reader("kitti2015", root).ids[:count]  # the layout the synthetic set is written in
     if len(ids) < count:
-        raise SystemExit(f"{root}/image_2 holds {len(ids)} images, {count} needed: run `dvc repro` "
-                         "first or give --root a rendered synthetic set")
+        raise SystemExit(f"{root} holds {len(ids)} images, {count} needed")
     return [drop_small_instances(load_detection_example(root, image_id), config.min_instance_area)
             for image_id in ids]
 

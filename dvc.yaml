@@ -37,6 +37,7 @@ stages:
       - pipeline/host_memory.py
       - pipeline/io.py
       - pipeline/machine.py
+      - pipeline/precision_check.py
       - pipeline/runtime.py
       - pipeline/datasets
       - pipeline/masks
@@ -130,6 +131,7 @@ stages:
       - pipeline/io.py
       - pipeline/losses.py
       - pipeline/machine.py
+      - pipeline/precision_check.py
       - pipeline/runtime.py
       - pipeline/datasets
       - pipeline/engine
@@ -174,6 +176,7 @@ stages:
       - pipeline/io.py
       - pipeline/losses.py
       - pipeline/machine.py
+      - pipeline/precision_check.py
       - pipeline/runtime.py
       - pipeline/datasets
       - pipeline/engine

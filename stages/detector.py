@@ -18,10 +18,10 @@ from params import apply_runtime_settings, dataset_reader, load_params
 
 from pipeline.config_dicts import ConfigError, config_from_dict
 from pipeline.errors import exit_code_of
-from pipeline.masks.detector import build_detector, save_detector
+from pipeline.masks.detector import build_detector, read_detector_checkpoint, save_detector
 from pipeline.masks.detector_training import DetectorTrainConfig, train_detector
 from pipeline.masks.label_spaces import COCO_NUM_CLASSES
-from pipeline.runtime import resolve_device, resolve_precision
+from pipeline.runtime import resolve_device
 
 OUT = Path("models/detector/model.pt")
 # Written during training, deleted at its end: a killed run started again resumes from it
@@ -49,9 +49,10 @@ def main() -> int:
         reader = dataset_reader(params["data"], "pretrain", "train_split")
         train_detector(reader.root, reader.ids, config, device=device, out_path=OUT,
                        precision=runtime.precision, checkpoint_path=CHECKPOINT)
+        # the precision training ran at: auto resolved, and fp32 where bf16 failed its check
+        ran = read_detector_checkpoint(OUT)["metadata"]["precision"]
         summary = {"weights": "train", "arch": config.arch, "steps": config.steps,
-                   "train_images": len(reader.ids),
-                   "precision": resolve_precision(runtime.precision, device)}
+                   "train_images": len(reader.ids), "precision": ran}
     else:
         model = build_detector(config.arch, COCO_NUM_CLASSES, weights=weights)
         save_detector(OUT, model, {"arch": config.arch, "num_classes": COCO_NUM_CLASSES},

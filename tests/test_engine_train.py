@@ -26,6 +26,7 @@ from pipeline.engine.trainer import TrainingDivergedError, TrainingResult, seed_
 from pipeline.engine.training_checkpoint import CheckpointMismatchError, load_training_checkpoint
 from pipeline.engine.training_config import build_model
 from pipeline.models import load_psmnet_checkpoint, read_state_dict
+from pipeline.runtime import PrecisionError
 
 HELPER = Path(__file__).with_name("engine_train_helper.py")
 
@@ -255,14 +256,21 @@ def test_the_logger_is_closed_not_ok_on_an_error_and_untouched_by_a_refused_chec
     assert logger.calls == []  # so a caller may start over with the same logger
 
 
-def test_bf16_training_runs_and_differs_from_fp32_only_by_rounding(data_root, finished, tmp_path):
-    """runtime.precision bf16: the same steps under autocast, finite, close to the fp32 run."""
-    result = train(TINY_MODEL, replace(TINY_TRAIN, precision="bf16"), TINY_LOSS,
-                   make_dataset(data_root), tmp_path, logger=None)
-    assert result.precision == "bf16" and finished.precision == "fp32"
-    assert finished.summary()["precision"] == "fp32"  # the training metrics record it
-    fp32 = read_state_dict(finished.model_path)
-    bf16 = read_state_dict(result.model_path)
+def test_bf16_training_runs_and_differs_from_fp32_only_by_rounding(data_root, tmp_path):
+    """runtime.precision bf16: the same steps under autocast, finite, close to the fp32 run
+    (maxdisp 64: TINY_MODEL's depth-2 volume fails the bf16 check on some CPUs,
+    tests/test_precision_check.py)."""
+    model, loss = replace(TINY_MODEL, maxdisp=64), replace(TINY_LOSS, maxdisp=64)
+    try:
+        runs = {precision: train(model, replace(TINY_TRAIN, precision=precision), loss,
+                                 make_dataset(data_root), tmp_path / precision, logger=None)
+                for precision in ("fp32", "bf16")}
+    except PrecisionError as refused:
+        pytest.skip(f"bf16 is not used on this CPU: {refused}")
+    assert runs["bf16"].precision == "bf16" and runs["fp32"].precision == "fp32"
+    assert runs["fp32"].summary()["precision"] == "fp32"  # the training metrics record it
+    fp32 = read_state_dict(runs["fp32"].model_path)
+    bf16 = read_state_dict(runs["bf16"].model_path)
     moved = [key for key in fp32 if fp32[key].is_floating_point()
              and not torch.equal(fp32[key], bf16[key])]
     assert moved  # the precision acted

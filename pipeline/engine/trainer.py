@@ -57,6 +57,7 @@ from pipeline.engine.training_config import ModelConfig, TrainConfig, build_mode
 from pipeline.errors import UserError
 from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig, stereo_loss
 from pipeline.models import load_psmnet_checkpoint
+from pipeline.precision_check import checked_precision, kernel_cases
 from pipeline.runtime import (
     autocast,
     barrier,
@@ -205,15 +206,30 @@ def train(model_config: ModelConfig, train_config: TrainConfig, loss_config: Los
     of other settings and TrainingDivergedError for a NaN/inf loss.
     """
     device = resolve_device(train_config.device)  # under torchrun: this process's GPU
-    # before any process group is joined; the checkpoint records what auto meant here
-    train_config = dataclasses.replace(
-        train_config, precision=resolve_precision(train_config.precision, device))
+    precision = resolve_precision(train_config.precision, device)
     context = init_distributed(device)
     try:
+        # bf16 on the CPU only where this CPU's kernels get this run's layers right; the
+        # checkpoint records the precision that ran
+        batch_size = distributed.per_process_batch_size(train_config.batch_size, context)
+        precision = checked_precision(
+            train_config.precision, precision, device, what="training",
+            cases=lambda: _kernel_cases(model_config, batch_size, train_config.crop))
+        train_config = dataclasses.replace(train_config, precision=precision)
         return _train(model_config, train_config, loss_config, dataset, Path(work_dir),
                       init_weights, logger, inputs, device, context)
     finally:
         teardown(context)
+
+
+def _kernel_cases(model_config: ModelConfig, batch_size: int, crop) -> list:
+    """The convolution calls (pipeline.precision_check) of a training step of this model,
+    batch and crop; the global RNG is left as it was, so the run's weights and draws do not
+    change."""
+    with torch.random.fork_rng(devices=[]):
+        model = build_model(model_config).train()
+        left, right = torch.rand(2, batch_size, 3, *crop)
+        return kernel_cases(lambda: model(left, right))
 
 
 def _train(model_config, train_config, loss_config, dataset, work_dir, init_weights, logger,

@@ -13,6 +13,7 @@ images or code is started over, saying which changed (as the masks stage's parti
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
@@ -30,6 +31,7 @@ from pipeline.masks.annotations import DetectionExample, boxes_from_masks, load_
 from pipeline.masks.detector import LIGHT_ANCHOR_SIZES, build_detector, save_detector
 from pipeline.masks.label_spaces import VEHICLE_NUM_CLASSES
 from pipeline.masks.mask_cache_writer import image_to_tensor
+from pipeline.precision_check import checked_precision, kernel_cases
 from pipeline.runtime import (
     autocast,
     needs_grad_scaler,
@@ -214,6 +216,15 @@ def _read_checkpoint(path: Path, settings: dict) -> dict | None:
     return checkpoint
 
 
+def _kernel_cases(model, batch: list[DetectionExample], device) -> list:
+    """The convolution and linear calls (pipeline.precision_check) of one training forward of
+    `model` on `batch`, run on a copy (its BatchNorm statistics stay as they are)."""
+    trial = copy.deepcopy(model)
+    images = [image_to_tensor(item.image, device) for item in batch]
+    targets = [to_target(item, device) for item in batch]
+    return kernel_cases(lambda: trial(images, targets))
+
+
 def train_detector(
     root,
     ids,
@@ -240,7 +251,7 @@ def train_detector(
     if config.optimizer not in ("sgd", "adam"):
         raise ValueError(f"optimizer must be 'sgd' or 'adam', got {config.optimizer!r}")
     device = torch.device(device)
-    precision = resolve_precision(precision, device)
+    setting, precision = precision, resolve_precision(precision, device)
     torch.manual_seed(config.seed)
     use_deterministic_algorithms()
     rng = random.Random(config.seed)
@@ -252,6 +263,11 @@ def train_detector(
     options = build_options(config, examples[0].image.shape)
     model = build_detector(weights=None, **options).to(device)
     model.train()
+    # bf16 on the CPU only where this CPU's kernels get the detector's layers right
+    batch_size = min(config.batch_size, len(examples))
+    precision = checked_precision(
+        setting, precision, device, what="detector training",
+        cases=lambda: _kernel_cases(model, examples[:batch_size], device))
 
     parameters = [parameter for parameter in model.parameters() if parameter.requires_grad]
     if config.optimizer == "sgd":
@@ -265,7 +281,6 @@ def train_detector(
     )
 
     scaler = torch.amp.GradScaler(device.type, enabled=needs_grad_scaler(precision))
-    batch_size = min(config.batch_size, len(examples))
     batches = ShuffledBatches(len(examples), batch_size, rng)
 
     first_step = 0

@@ -75,8 +75,9 @@ pretrain:
   loss: {variant: disp+fgbg, lambda: 0.6}
   init_weights: null           # null: from scratch; or a checkpoint, ours or the original PSMNet's .tar
   # the fg/bg split's vehicle masks: detector (the masks stage's cache) | oracle (the dataset's
-  # own annotation, obj_map) | depth-matched (random pixels at the cached mask's depths) |
-  # shuffled (another image's cached mask); the last two are the study's controls
+  # own annotation, obj_map) | background-matched (random non-vehicle pixels at the cached
+  # mask's depths) | depth-matched-any (random pixels of any kind at those depths: mostly the
+  # vehicles) | shuffled (another image's cached mask); the last three are the study's controls
   masks: detector
   epochs: 3                    # 0 with init_weights: no pretraining, finetune from those weights
   lr: 0.001

@@ -178,8 +178,9 @@ def main() -> int:
         """The runs of the parts; the decisive study's fg/bg runs once lambda is chosen."""
         planned = experiments(paper_parts, args.seeds)
         if decisive_parts:
-            lam = decisive.chosen_lambda(results_folder(PROJECT, args.profile))
-            planned += decisive.experiments(decisive_parts, lam)
+            folder = results_folder(PROJECT, args.profile)
+            planned += decisive.experiments(decisive_parts, decisive.chosen_lambda(folder),
+                                            fg_lam=decisive.fg_lambda(folder))
         planned = with_profile(planned, profile)
         if args.only:
             try:

@@ -32,7 +32,12 @@ import matplotlib.pyplot as plt
 
 from pipeline.datasets import make_reader
 from pipeline.datasets.splits import read_split
-from pipeline.engine.mask_sources import MASK_SOURCES, DepthMatchedMasks, ShuffledMasks
+from pipeline.engine.mask_sources import (
+    DEPTH_MATCHED_SOURCES,
+    MASK_SOURCES,
+    DepthMatchedMasks,
+    ShuffledMasks,
+)
 from pipeline.geometry import depth_from_disparity
 from pipeline.masks.store import MaskStore
 from study import decisive
@@ -53,7 +58,7 @@ DEFAULT_OUT = PROJECT / "docs" / "RESULTS.md"
 PROFILE = "decisive"
 # the variants drawn against L_disp in the per-bin figure, and their colours
 DRAWN = {"disp-depth": "tab:blue", "fgbg": "tab:green", "fgbg-oracle": "tab:purple",
-         "fgbg-depth-matched": "tab:orange"}
+         "fgbg-depth-matched-any": "tab:orange"}
 FAR_DEPTH_M = 50.0
 # the paper's network's training step against the study's model (bench/bench_study_model.py)
 MODEL_COST = PROJECT / "bench" / "results" / "study_model.json"
@@ -138,14 +143,14 @@ def interval_bars(points) -> list[list[float]]:
 
 def draw_controls(study: dict, path: Path) -> bool:
     """The fg/bg loss with each mask source, and the unsplit depth loss, against L_disp."""
-    variants = ("fgbg", "fgbg-oracle", "fgbg-depth-matched", "disp-depth")
+    variants = ("fgbg", "fgbg-oracle", "fgbg-depth-matched-any", "disp-depth")
     changes = {v: [compare(study, v, BASELINE, label) for label in CONTROL_MEASURES]
                for v in variants}
     if all(d is None for ds in changes.values() for d in ds):
         return False
     fig, axis = plt.subplots(figsize=(12, 4))
     x = np.arange(len(CONTROL_MEASURES))
-    colours = {"fgbg": "tab:green", "fgbg-oracle": "tab:purple", "fgbg-depth-matched": "tab:orange",
+    colours = {"fgbg": "tab:green", "fgbg-oracle": "tab:purple", "fgbg-depth-matched-any": "tab:orange",
                "disp-depth": "tab:blue"}
     for k, variant in enumerate(variants):
         errorbars(axis, x, changes[variant], colours[variant], LABELS[variant],
@@ -181,37 +186,57 @@ def draw_error_maps(folder: Path, path: Path) -> bool:
 
 
 def mask_source_stats(params: dict, seed: int = 0) -> dict:
-    """Per mask source: the share (%) of pixels each image's mask marks (mean, sd over images),
-    and the true depth of the marked pixels with ground truth (median, share beyond 50 m)."""
+    """Per mask source, over the finetuning training pairs: the share (%) of pixels each image's
+    mask marks (mean, sd over images); of the marked pixels with ground truth, the true depth
+    (median, share beyond 50 m); the share of the marked pixels on true vehicles (obj_map),
+    against chance (the vehicles' share of all pixels with ground truth); the mean per-image
+    IoU with obj_map; and the marked pixels with ground truth per pixel of the detector's mask
+    with ground truth (1.0: as many, as the depth-matched sources aim for)."""
     data = params["data"]["finetune"]
     ids = read_split(PROJECT / data["train_split"])
     reader = make_reader(data["kind"], PROJECT / data["root"], ids=ids, **data["options"])
     store = MaskStore(PROJECT / "data" / "masks" / "finetune.h5")
-    random_sources = {"depth-matched": DepthMatchedMasks(store, reader, seed),
-                      "shuffled": ShuffledMasks(store, reader.ids, seed)}
-    shares = {source: [] for source in MASK_SOURCES}
-    depths = {source: [] for source in MASK_SOURCES}
+    random_sources = {source: DepthMatchedMasks(store, reader, seed, source)
+                      for source in DEPTH_MATCHED_SOURCES}
+    random_sources["shuffled"] = ShuffledMasks(store, reader.ids, seed)
+    per_source = {source: {"share": [], "depth": [], "on_vehicles": 0, "marked": 0, "iou": []}
+                  for source in MASK_SOURCES}
+    vehicle_pixels = truth_pixels = detector_marked = 0
     for image_id in reader.ids:
         sample = reader.load(image_id)
-        masks = {"detector": store.mask(image_id), "oracle": sample.foreground,
+        vehicles = np.asarray(sample.foreground, dtype=bool)
+        masks = {"detector": store.mask(image_id), "oracle": vehicles,
                  **{name: source.mask(image_id) for name, source in random_sources.items()}}
         has_depth = sample.valid & (sample.disparity > 0)
+        vehicle_pixels += int((vehicles & has_depth).sum())
+        truth_pixels += int(has_depth.sum())
+        detector_marked += int((np.asarray(masks["detector"], dtype=bool) & has_depth).sum())
         for source, mask in masks.items():
             mask = np.asarray(mask, dtype=bool)
-            shares[source].append(100.0 * mask.mean())
+            record = per_source[source]
+            record["share"].append(100.0 * mask.mean())
             marked = mask & has_depth
-            depths[source].append(depth_from_disparity(sample.disparity[marked],
-                                                       sample.focal_baseline, 1.0))
+            record["depth"].append(depth_from_disparity(sample.disparity[marked],
+                                                        sample.focal_baseline, 1.0))
+            record["on_vehicles"] += int((marked & vehicles).sum())
+            record["marked"] += int(marked.sum())
+            union = (mask | vehicles).sum()
+            record["iou"].append(float((mask & vehicles).sum() / union) if union else 1.0)
     sources = {}
-    for source, share in shares.items():
-        depth = np.concatenate(depths[source])
+    for source, record in per_source.items():
+        depth = np.concatenate(record["depth"])
         sources[source] = {
-            "share_mean": statistics.fmean(share),
-            "share_sd": statistics.stdev(share),
+            "share_mean": statistics.fmean(record["share"]),
+            "share_sd": statistics.stdev(record["share"]),
             "depth_median": float(np.median(depth)) if depth.size else None,
             "depth_far_share": float(100.0 * (depth > FAR_DEPTH_M).mean()) if depth.size else None,
+            "on_vehicles_share": 100.0 * record["on_vehicles"] / max(record["marked"], 1),
+            "iou_with_vehicles": statistics.fmean(record["iou"]),
+            "marked_per_detector_pixel": record["marked"] / max(detector_marked, 1),
         }
-    return {"images": len(reader.ids), "shuffle_seed": seed, "sources": sources}
+    return {"images": len(reader.ids), "random_seed": seed,
+            "chance_on_vehicles_share": 100.0 * vehicle_pixels / max(truth_pixels, 1),
+            "sources": sources}
 
 
 def report(profile: str, out: Path, folder: Path | None = None) -> str:
@@ -233,9 +258,9 @@ def report(profile: str, out: Path, folder: Path | None = None) -> str:
     stats_file = folder / "mask_sources.json"
     context = Context(
         command=command_line(profile, out), profile=profile, params=params_of(study),
-        planned=len(decisive.experiments(decisive.PARTS, lam)), lam=lam, figures=figures,
+        planned=len(decisive.experiments(decisive.FIRST_ROUND, lam)), lam=lam, figures=figures,
         mask_stats=json.loads(stats_file.read_text()) if stats_file.is_file() else None,
-        estimate=decisive.estimate(PROJECT, profile_overrides(PROJECT, profile)),
+        estimate=decisive.estimate(PROJECT, profile_overrides(PROJECT, profile), decisive.FIRST_ROUND),
         model_cost=json.loads(MODEL_COST.read_text()) if MODEL_COST.is_file() else None)
     return render(context, study)
 

@@ -33,7 +33,7 @@ from params import (
 
 from pipeline.config_dicts import ConfigError, checked_value, config_from_dict
 from pipeline.datasets.training import StereoTrainingDataset
-from pipeline.engine.mask_sources import DepthMatchedMasks, ShuffledMasks
+from pipeline.engine.mask_sources import DEPTH_MATCHED_SOURCES, DepthMatchedMasks, ShuffledMasks
 from pipeline.engine.trainer import TrainingLogger, TrainingResult, train
 from pipeline.engine.training_checkpoint import CHECKPOINT_NAME, CheckpointMismatchError
 from pipeline.engine.training_config import ModelConfig, TrainConfig
@@ -97,8 +97,8 @@ def mask_source(recipe: TrainConfig, masks: MaskStore, reader) -> dict:
     """The training dataset's mask arguments for `recipe.masks` (pipeline.engine.mask_sources)."""
     if recipe.masks == "oracle":
         return {"use_dataset_foreground": True}
-    if recipe.masks == "depth-matched":
-        return {"masks": DepthMatchedMasks(masks, reader, recipe.seed)}
+    if recipe.masks in DEPTH_MATCHED_SOURCES:
+        return {"masks": DepthMatchedMasks(masks, reader, recipe.seed, recipe.masks)}
     if recipe.masks == "shuffled":
         return {"masks": ShuffledMasks(masks, reader.ids, recipe.seed)}
     return {"masks": masks}

@@ -2,24 +2,37 @@
 reweighting of pixels? (scripts/ablation.py --profile decisive --parts decisive)
 
 Unlike the paper's ablations (study.experiments), every loss variant is PRETRAINED with its own
-loss and then finetuned with it, as the paper does, from several pretraining seeds:
+loss and then finetuned with it, as the paper does, from several pretraining seeds.
+
+The first round (parts tuning, main, controls, sparse; pretraining seeds 0 and 1):
 
 - tuning: lambda is picked on a held-out part of the 160 training pairs (train on
   data/splits/kitti2015_tune_train.txt, score on kitti2015_tune.txt), never on the validation
   images. Each lambda of the grid, and L_disp and L_disp + L_depth for reference, finetunes from
   one pretraining with the unsplit depth loss (neutral between the lambdas), 3 finetuning seeds.
-  The chosen lambda is the grid's lowest mean D1 (all pixels) on the tuning split: the
-  criterion of the paper's lambda figure.
+  The chosen lambda is the grid's lowest mean D1 (all pixels) on the tuning split.
 - main: L_disp, L_disp + L_depth, and L_disp + fg/bg at the chosen lambda, each pretrained from
-  PRETRAIN_SEEDS and finetuned from FINETUNE_SEEDS on the 160 training pairs, scored on the 40
-  validation pairs.
+  the pretraining seeds and finetuned from FINETUNE_SEEDS on the 160 training pairs, scored on
+  the 40 validation pairs.
 - controls: the fg/bg loss at the chosen lambda with the oracle's masks (the dataset's own
-  vehicles) and with depth-matched masks (random pixels of the image, as many and at the same
-  true depths as the detector's mask marks: its reweighting without its semantics), pretrained
-  and finetuned like the main variants (pipeline.engine.mask_sources; the shuffled source, another
-  image's mask, is not a control here: its pixels lie at other depths than vehicles do).
+  vehicles) and with depth-matched-any masks (pipeline.engine.mask_sources), pretrained and
+  finetuned like the main variants.
 - sparse: the main variants' pretrained models finetuned and scored on LiDAR-like sparse ground
   truth (synth.finetune.sparse), beside the dense one.
+
+The chosen lambda was 0, where vehicles get no depth loss at all, and the depth-matched-any
+masks turned out to be mostly vehicles. The second round asks the question again, in the order
+of what it costs and decides:
+
+- weighted: the detector's, the oracle's and the background-matched masks (random non-vehicle
+  pixels at the detector mask's depths: the reweighting without semantics) at lambda 0.6, the
+  paper's, where vehicles carry weight; pretraining seeds 0, 1 and 2.
+- seed2: a third pretraining seed (THIRD_SEED) for the first round's main, sparse and oracle
+  runs and its tuning curve (the tuning runs again from the third seed's L_disp + L_depth
+  pretraining), and the background-matched masks at the chosen lambda for all three seeds.
+- fg-lambda: the three mask sources at the lambda of lowest mean D1 fg on the tuning split
+  over the tuning's pretraining seeds (the paper's argument is about vehicles), when that
+  lambda is neither 0 nor 0.6 (then those runs are already planned).
 
 Runs that share a pretraining are planned one after another, so that it is trained once (a DVC
 experiment reruns the pretrain stage whenever its params differ from the previous run's).
@@ -37,8 +50,11 @@ import yaml
 from study.experiments import LAMBDA_GRID, PAPER_LAMBDA, lambda_name, run_name, with_profile
 
 # the parts, as scripts/ablation.py --parts names them
-PARTS = ("tuning", "main", "controls", "sparse")
-PRETRAIN_SEEDS = (0, 1)
+FIRST_ROUND = ("tuning", "main", "controls", "sparse")
+SECOND_ROUND = ("weighted", "seed2", "fg-lambda")
+PARTS = FIRST_ROUND + SECOND_ROUND
+PRETRAIN_SEEDS = (0, 1)  # the first round's
+THIRD_SEED = 2
 FINETUNE_SEEDS = (0, 1, 2)
 TUNING_SPLIT = {"data.finetune.train_split": "data/splits/kitti2015_tune_train.txt",
                 "data.finetune.val_split": "data/splits/kitti2015_tune.txt"}
@@ -46,9 +62,13 @@ TUNING_SPLIT = {"data.finetune.train_split": "data/splits/kitti2015_tune_train.t
 TUNING_PRETRAINED = "disp-depth"
 # lambda's criterion on the tuning split: (metric, group) of evaluate.json, lower is better
 SELECTION = ("d1", "all")
-MASK_CONTROLS = ("oracle", "depth-matched")
+# the second round's criterion for the lambda where vehicles matter: D1 of the foreground
+FG_SELECTION = ("d1", "fg")
+MASK_CONTROLS = ("oracle", "depth-matched-any")
 MAIN_VARIANTS = ("disp", "disp-depth", "fgbg")
 CONTROL_VARIANTS = tuple(f"fgbg-{source}" for source in MASK_CONTROLS)
+# the second round's comparison: the method's masks, perfect masks, masks without semantics
+SEMANTIC_VARIANTS = ("fgbg", "fgbg-oracle", "fgbg-background-matched")
 SPARSE = {"synth.finetune.sparse": True}
 
 
@@ -90,45 +110,120 @@ def pictured(name: str) -> bool:
     return name.endswith(f"-p{PRETRAIN_SEEDS[0]}-seed{FINETUNE_SEEDS[0]}")
 
 
-def tuning_variant(lam: float | None, reference: str | None = None) -> str:
-    """tune-fgbg-l02 (a lambda of the grid) or tune-disp (a reference line)."""
-    return f"tune-{reference}" if reference else f"tune-{lambda_name(lam)}"
+def tuning_variant(lam: float | None, reference: str | None = None,
+                   pretrain_seed: int = PRETRAIN_SEEDS[0]) -> str:
+    """tune-fgbg-l02 (a lambda of the grid) or tune-disp (a reference line), from the first
+    pretraining seed; tune-p2-fgbg-l02 from pretraining seed 2."""
+    tag = "" if pretrain_seed == PRETRAIN_SEEDS[0] else f"p{pretrain_seed}-"
+    return f"tune-{tag}{reference}" if reference else f"tune-{tag}{lambda_name(lam)}"
 
 
-def tuning_runs(finetune_seeds=FINETUNE_SEEDS) -> list[tuple[str, dict[str, object]]]:
-    """(name, overrides) of the tuning runs, all from TUNING_PRETRAINED's first pretraining."""
-    base = {**pretraining(TUNING_PRETRAINED, None, PRETRAIN_SEEDS[0]), **TUNING_SPLIT}
+def tuning_runs(finetune_seeds=FINETUNE_SEEDS,
+                pretrain_seed: int = PRETRAIN_SEEDS[0]) -> list[tuple[str, dict[str, object]]]:
+    """(name, overrides) of the tuning runs, all from TUNING_PRETRAINED's pretraining of
+    `pretrain_seed`."""
+    base = {**pretraining(TUNING_PRETRAINED, None, pretrain_seed), **TUNING_SPLIT}
     runs = []
     for seed in finetune_seeds:
         for reference in ("disp", "disp-depth"):
-            runs.append((run_name(tuning_variant(None, reference), seed),
+            runs.append((run_name(tuning_variant(None, reference, pretrain_seed), seed),
                          {**base, **finetuning(reference, None, seed)}))
         for lam in LAMBDA_GRID:
-            runs.append((run_name(tuning_variant(lam), seed),
+            runs.append((run_name(tuning_variant(lam, pretrain_seed=pretrain_seed), seed),
                          {**base, **finetuning("fgbg", lam, seed)}))
     return runs
 
 
-def chosen_lambda(folder: Path, finetune_seeds=FINETUNE_SEEDS) -> float | None:
-    """The grid's lambda of lowest mean SELECTION over the tuning runs in `folder` (a profile's
-    results folder); None until every tuning run of the grid has finished."""
-    metric, group = SELECTION
+TUNING_SEEDS = (PRETRAIN_SEEDS[0], THIRD_SEED)  # the pretrainings the tuning runs from
+
+
+def tuning_means(folder: Path, criterion=SELECTION, pretrain_seeds=(PRETRAIN_SEEDS[0],),
+                 finetune_seeds=FINETUNE_SEEDS) -> dict[float, float] | None:
+    """Per lambda of the grid, the mean `criterion` (metric, group of evaluate.json) over the
+    tuning runs in `folder` from `pretrain_seeds`; None until each of them has finished."""
+    metric, group = criterion
     means = {}
     for lam in LAMBDA_GRID:
         values = []
-        for seed in finetune_seeds:
-            path = folder / run_name(tuning_variant(lam), seed) / "evaluate.json"
-            if not (path.parent / "run.json").is_file():
-                return None
-            values.append(json.loads(path.read_text())[metric][group])
+        for pretrain_seed in pretrain_seeds:
+            for seed in finetune_seeds:
+                name = run_name(tuning_variant(lam, pretrain_seed=pretrain_seed), seed)
+                if not (folder / name / "run.json").is_file():
+                    return None
+                values.append(json.loads((folder / name / "evaluate.json").read_text())[metric][group])
         means[lam] = sum(values) / len(values)
-    return min(LAMBDA_GRID, key=lambda lam: (means[lam], lam))
+    return means
+
+
+def best_lambda(means: dict[float, float] | None) -> float | None:
+    """The lambda of the lowest mean (the lower lambda at a tie); None without means."""
+    return None if means is None else min(LAMBDA_GRID, key=lambda lam: (means[lam], lam))
+
+
+def chosen_lambda(folder: Path, finetune_seeds=FINETUNE_SEEDS) -> float | None:
+    """The first round's lambda: the grid's lowest mean SELECTION (D1 all) over the tuning runs
+    of the first pretraining seed; None until every one has finished."""
+    return best_lambda(tuning_means(folder, SELECTION, (PRETRAIN_SEEDS[0],), finetune_seeds))
+
+
+def fg_lambda(folder: Path) -> float | None:
+    """The second round's lambda where vehicles matter: the lowest mean D1 fg over the tuning
+    runs of TUNING_SEEDS; None until every one has finished."""
+    return best_lambda(tuning_means(folder, FG_SELECTION, TUNING_SEEDS))
+
+
+def lambda_variant(variant: str, lam: float) -> str:
+    """fgbg-oracle-l06: an fg/bg variant at a lambda other than the chosen one."""
+    return f"{variant}-{lambda_name(lam).removeprefix('fgbg-')}"
+
+
+def _block(variant: str, lam: float | None, pretrain_seed: int, name: str | None = None,
+           finetune_seeds=FINETUNE_SEEDS, sparse: bool = False) -> list[tuple[str, dict]]:
+    """The finetunings of one pretraining of `variant` (named after `name`, default the
+    variant itself)."""
+    base = pretraining(variant, lam, pretrain_seed)
+    extra = SPARSE if sparse else {}
+    return [(main_name(name or variant, pretrain_seed, seed, sparse=sparse),
+             {**base, **finetuning(variant, lam, seed), **extra}) for seed in finetune_seeds]
+
+
+def second_round(parts, lam: float | None, fg_lam: float | None,
+                 finetune_seeds=FINETUNE_SEEDS) -> list[tuple[str, dict[str, object]]]:
+    """(name, overrides) of the second round's `parts` in running order (see the module's doc):
+    `lam` the first round's chosen lambda, `fg_lam` the fg-lambda part's (None: not yet known,
+    that part waits)."""
+    seeds = (*PRETRAIN_SEEDS, THIRD_SEED)
+    planned = []
+    if "weighted" in parts:
+        for pretrain_seed in seeds:
+            for variant in SEMANTIC_VARIANTS:
+                planned += _block(variant, PAPER_LAMBDA, pretrain_seed,
+                                  lambda_variant(variant, PAPER_LAMBDA), finetune_seeds)
+    if "seed2" in parts and lam is not None:
+        # the tuning's pretraining first, its finetunings next to it
+        planned += tuning_runs(finetune_seeds, THIRD_SEED)
+        for variant in sorted(MAIN_VARIANTS, key=lambda v: v != TUNING_PRETRAINED):
+            planned += _block(variant, lam, THIRD_SEED, finetune_seeds=finetune_seeds)
+            planned += _block(variant, lam, THIRD_SEED, finetune_seeds=finetune_seeds,
+                              sparse=True)
+        planned += _block("fgbg-oracle", lam, THIRD_SEED, finetune_seeds=finetune_seeds)
+        for pretrain_seed in seeds:
+            planned += _block("fgbg-background-matched", lam, pretrain_seed,
+                              finetune_seeds=finetune_seeds)
+    if "fg-lambda" in parts and fg_lam is not None and fg_lam not in (lam, PAPER_LAMBDA):
+        for pretrain_seed in seeds:
+            for variant in SEMANTIC_VARIANTS:
+                planned += _block(variant, fg_lam, pretrain_seed,
+                                  lambda_variant(variant, fg_lam), finetune_seeds)
+    return planned
 
 
 def experiments(parts, lam: float | None, pretrain_seeds=PRETRAIN_SEEDS,
-                finetune_seeds=FINETUNE_SEEDS) -> list[tuple[str, dict[str, object]]]:
-    """(name, overrides) of the study's runs in running order, grouped by pretraining. Runs of
-    the fg/bg variants need the chosen lambda: they are planned only once `lam` is known."""
+                finetune_seeds=FINETUNE_SEEDS, fg_lam: float | None = None
+                ) -> list[tuple[str, dict[str, object]]]:
+    """(name, overrides) of the study's runs in running order, grouped by pretraining: the
+    first round's parts, then the second's (second_round). Runs of the fg/bg variants need the
+    chosen lambda: they are planned only once `lam` is known."""
     planned = []
     variants = [v for v in MAIN_VARIANTS if "main" in parts or "sparse" in parts]
     variants += list(CONTROL_VARIANTS) if "controls" in parts else []
@@ -152,7 +247,7 @@ def experiments(parts, lam: float | None, pretrain_seeds=PRETRAIN_SEEDS,
                             for seed in finetune_seeds]
     if "tuning" in parts and not any(name.startswith("tune-") for name, _ in planned):
         planned = tuning_runs(finetune_seeds) + planned
-    return planned
+    return planned + second_round(parts, lam, fg_lam, finetune_seeds)
 
 
 # --- cost ----------------------------------------------------------------------------------------

@@ -35,7 +35,7 @@ from study.experiments import LAMBDA_GRID, run_name
 LABELS = {"disp": "L_disp", "disp-depth": "L_disp + L_depth",
           "fgbg": "L_disp + fg/bg (detector masks)",
           "fgbg-oracle": "L_disp + fg/bg (oracle masks)",
-          "fgbg-depth-matched": "L_disp + fg/bg (depth-matched random masks)"}
+          "fgbg-depth-matched-any": "L_disp + fg/bg (depth-matched random masks)"}
 VARIANTS = (*MAIN_VARIANTS, *CONTROL_VARIANTS)
 BASELINE = "disp"
 ALL_BINS = (*BINS, BEYOND)

@@ -182,7 +182,7 @@ def image(alt: str, path: str) -> str:
 
 def section_controls(study: dict, figure: str) -> str:
     rows = []
-    for variant in ("fgbg", "fgbg-oracle", "fgbg-depth-matched", "disp-depth"):
+    for variant in ("fgbg", "fgbg-oracle", "fgbg-depth-matched-any", "disp-depth"):
         rows.append([LABELS[variant]] + [cell(compare(study, variant, BASELINE, label))
                                         for label in CONTROL_MEASURES])
     lines = ["## Semantics or reweighting: the mask controls", "",
@@ -191,7 +191,7 @@ def section_controls(study: dict, figure: str) -> str:
              image("controls", figure), ""]
     for label in ("D1 fg", "D1 all", "depth EPE 60-80 m"):
         lines.append("- " + comparison("detector masks", "depth-matched masks", label,
-                                       compare(study, "fgbg", "fgbg-depth-matched", label)))
+                                       compare(study, "fgbg", "fgbg-depth-matched-any", label)))
     for label in ("D1 fg", "D1 all", "depth EPE 60-80 m"):
         lines.append("- " + comparison("oracle masks", "detector masks", label,
                                        compare(study, "fgbg-oracle", "fgbg", label)))
@@ -202,7 +202,7 @@ def section_controls(study: dict, figure: str) -> str:
 def semantics_summary(study: dict) -> str:
     """The controls' answer in one paragraph, from the directions shown."""
     labels = ("D1 fg", "D1 all", "depth EPE 60-80 m")
-    semantic = {label: compare(study, "fgbg", "fgbg-depth-matched", label) for label in labels}
+    semantic = {label: compare(study, "fgbg", "fgbg-depth-matched-any", label) for label in labels}
     oracle = {label: compare(study, "fgbg-oracle", "fgbg", label) for label in labels}
     if any(d is None for d in semantic.values()):
         return "The controls have not all finished: no answer yet."

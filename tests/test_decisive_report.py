@@ -136,12 +136,12 @@ def test_the_controls_summary_follows_the_directions():
     add(study, "fgbg", lambda j, p: far(9.0 + j, d1=(5.0 + j, 9.0 + j, 4.0)))
     add(study, "fgbg-oracle", lambda j, p: far(9.0 - j, d1=(5.0 - j, 8.0 + j, 4.0)))
     # depth-matched random masks as good as the detector's on every measure
-    add(study, "fgbg-depth-matched", lambda j, p: far(9.0 - j, d1=(5.0 - j, 9.0 - j, 4.0)))
+    add(study, "fgbg-depth-matched-any", lambda j, p: far(9.0 - j, d1=(5.0 - j, 9.0 - j, 4.0)))
     summary = text.semantics_summary(study)
     assert "that the split's effect comes from the masks' semantics is not shown" in summary
     assert "oracle's masks do better than the detector's on D1 fg" in summary
     # now the detector's masks beat depth-matched ones on D1 fg
-    add(study, "fgbg-depth-matched", lambda j, p: far(9.0 - j, d1=(5.0 - j, 9.8 - j, 4.0)))
+    add(study, "fgbg-depth-matched-any", lambda j, p: far(9.0 - j, d1=(5.0 - j, 9.8 - j, 4.0)))
     assert "train better than depth-matched random masks on D1 fg" in \
         text.semantics_summary(study)
 

@@ -1,5 +1,6 @@
 """The mask sources of the study's controls: the cache's masks, the dataset's own (oracle),
-random pixels at the mask's depths (depth-matched), and another image's (shuffled).
+random background pixels at the mask's depths (background-matched), random pixels of any kind
+at those depths (depth-matched-any), and another image's (shuffled).
 
 Real rendered images and a real HDF5 mask cache; the training dataset the stages build
 (stages/train.py `mask_source`) is read item by item, so what the loss would see is checked.
@@ -19,10 +20,14 @@ from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
 from pipeline.datasets.training import StereoTrainingDataset
 from pipeline.engine.mask_sources import (
+    BACKGROUND_MARGIN_PX,
     DEPTH_MATCH_BIN_PX,
     DepthMatchedMasks,
     ShuffledMasks,
+    background_matched_mask,
     depth_matched_mask,
+    grown,
+    matched_counts,
 )
 from pipeline.engine.training_config import TrainConfig
 from pipeline.masks.store import MaskEntry, MaskStore, cache_attrs, write_mask_store
@@ -77,22 +82,67 @@ def test_shuffled_pairs_only_images_of_the_same_size(tmp_path):
         ShuffledMasks(write_store(tmp_path / "lone.h5", lone), list(lone), seed=0)
 
 
-def test_depth_matched_marks_as_many_pixels_per_depth_bin_elsewhere():
+def per_bin(selected, disparity, valid):
+    chosen = selected & valid
+    return np.bincount(np.floor(disparity[chosen] / DEPTH_MATCH_BIN_PX).astype(int),
+                       minlength=200)
+
+
+def test_depth_matched_any_marks_as_many_pixels_per_depth_bin_elsewhere():
     rng = np.random.default_rng(0)
     disparity = rng.uniform(1, 40, (30, 50)).astype(np.float32)
     valid = rng.random((30, 50)) > 0.2
     mask = np.zeros((30, 50), bool)
     mask[5:15, 10:25] = True  # a vehicle-like block
     matched = depth_matched_mask(mask, disparity, valid, np.random.default_rng(1))
-
-    def per_bin(selected):
-        chosen = selected & valid
-        return np.bincount(np.floor(disparity[chosen] / DEPTH_MATCH_BIN_PX).astype(int),
-                           minlength=200)
-
-    assert np.array_equal(per_bin(matched), per_bin(mask))  # the same depths, bin by bin
+    assert np.array_equal(per_bin(matched, disparity, valid), per_bin(mask, disparity, valid))
     assert not (matched & ~valid).any()  # only pixels with ground truth
     assert (matched & ~mask).sum() > 0.5 * matched.sum()  # mostly not the mask's own pixels
+
+
+def test_depth_matched_any_re_marks_a_vehicle_that_fills_its_depth_bins():
+    """A vehicle's face at one depth: its bins hold little else, so the 'random' pixels are
+    mostly the vehicle itself (why the background-matched source exists)."""
+    disparity = np.tile(np.linspace(2, 60, 50, dtype=np.float32), (30, 1))  # depth by column
+    vehicle = np.zeros((30, 50), bool)
+    vehicle[8:20, 20:30] = True
+    disparity[vehicle] = 30.1  # the face: one depth
+    valid = np.ones((30, 50), bool)
+    matched = depth_matched_mask(vehicle, disparity, valid, np.random.default_rng(2))
+    assert (matched & vehicle).sum() > 0.8 * matched.sum()
+    background = background_matched_mask(vehicle, disparity, valid, None,
+                                         np.random.default_rng(2))
+    assert not (background & grown(vehicle, BACKGROUND_MARGIN_PX)).any()
+
+
+def test_background_matched_keeps_off_every_vehicle_and_matches_count_and_depths():
+    rng = np.random.default_rng(0)
+    disparity = rng.uniform(1, 40, (40, 60)).astype(np.float32)
+    valid = rng.random((40, 60)) > 0.2
+    detector = np.zeros((40, 60), bool)
+    detector[5:15, 10:25] = True
+    vehicles = np.zeros((40, 60), bool)
+    vehicles[6:16, 12:26] = True     # the true vehicle, not quite the detector's
+    vehicles[30:35, 40:50] = True    # and one the detector missed
+    drawn = background_matched_mask(detector, disparity, valid, vehicles,
+                                    np.random.default_rng(1))
+    assert not (drawn & grown(detector | vehicles, BACKGROUND_MARGIN_PX)).any()
+    assert not (drawn & ~valid).any()
+    # plenty of background at every depth here: the same pixels per bin as the detector's
+    assert np.array_equal(per_bin(drawn, disparity, valid), per_bin(detector, disparity, valid))
+    again = background_matched_mask(detector, disparity, valid, vehicles, np.random.default_rng(1))
+    assert np.array_equal(drawn, again)
+
+
+def test_a_bin_short_of_background_takes_the_nearest_bins_pixels():
+    wanted = np.array([0, 0, 5, 0, 0, 1])
+    available = np.array([3, 1, 2, 2, 0, 9])
+    take = matched_counts(wanted, available)
+    # bin 2 gets its 2, then 1 from bin 1 (lower first at distance 1) and 2 from bin 3
+    assert take.tolist() == [0, 1, 2, 2, 0, 1]
+    assert take.sum() == wanted.sum() and (take <= available).all()
+    # too little background in all: everything there is taken, no more
+    assert matched_counts(np.array([4, 4]), np.array([1, 2])).tolist() == [1, 2]
 
 
 def test_training_items_carry_the_chosen_source(tmp_path):
@@ -109,14 +159,17 @@ def test_training_items_carry_the_chosen_source(tmp_path):
                                         **mask_source(recipe, store, reader))
         return {item["image_id"]: item["foreground"].numpy() for item in dataset}
 
-    detector, oracle, shuffled, matched = (
-        foregrounds(s) for s in ("detector", "oracle", "shuffled", "depth-matched"))
-    expected = DepthMatchedMasks(store, reader, TINY_TRAIN.seed)
+    detector, oracle, shuffled, matched, background = (
+        foregrounds(s) for s in ("detector", "oracle", "shuffled", "depth-matched-any",
+                                 "background-matched"))
+    expected = DepthMatchedMasks(store, reader, TINY_TRAIN.seed, "depth-matched-any")
+    expected_background = DepthMatchedMasks(store, reader, TINY_TRAIN.seed, "background-matched")
     for image_id in reader.ids:
         assert np.array_equal(detector[image_id], ~truth[image_id])
         assert np.array_equal(oracle[image_id], truth[image_id])
         assert not np.array_equal(shuffled[image_id], ~truth[image_id])
         assert np.array_equal(matched[image_id], expected.mask(image_id))
+        assert np.array_equal(background[image_id], expected_background.mask(image_id))
         has_truth = reader.load(image_id).valid
         assert matched[image_id].sum() == (~truth[image_id] & has_truth).sum()
     cached = sorted(int((~m).sum()) for m in truth.values())
@@ -124,5 +177,6 @@ def test_training_items_carry_the_chosen_source(tmp_path):
 
 
 def test_an_unknown_source_is_refused_naming_the_choices():
-    with pytest.raises(ValueError, match="masks 'gt'.*detector.*oracle.*depth-matched.*shuffled"):
+    with pytest.raises(ValueError, match="masks 'gt'.*detector.*oracle.*background-matched.*"
+                                         "depth-matched-any.*shuffled"):
         TrainConfig(masks="gt")

@@ -1,8 +1,8 @@
 """Training and inference engine: the loops that use the models, losses and data.
 
 - training_config: ModelConfig, TrainConfig, build_model
-- mask_sources: where the fg/bg split's masks come from (detector, oracle, depth-matched,
-  shuffled)
+- mask_sources: where the fg/bg split's masks come from (detector, oracle, and the study's
+  random controls)
 - trainer: train() with per-epoch checkpoints, exact resume, NaN stop, AMP, DDP; progress
   through the caller's TrainingLogger; returns a TrainingResult
 - training_checkpoint: checkpoint/model file formats and the settings fingerprint

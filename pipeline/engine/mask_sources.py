@@ -1,30 +1,43 @@
 """Where the fg/bg split's vehicle masks come from in training (`pretrain.masks`,
-`finetune.masks`): the method's masks and the study's two controls.
+`finetune.masks`): the method's masks and the study's controls.
 
 - detector: the mask cache of the masks stage (the method: Mask R-CNN's vehicles).
 - oracle: the dataset's own annotation (KITTI's obj_map, the synthetic benchmark's exact
   vehicles): what perfect masks would give.
-- depth-matched: random pixels of the same image, as many as the cached mask marks among the
-  pixels with ground truth and at the same true depths (disparity bins of DEPTH_MATCH_BIN_PX),
-  drawn once per seed: the mask's share and depth distribution without its semantics. If it
-  trains as well as `detector`, the split's gain is a reweighting of pixels, not semantics.
+- background-matched: random pixels of the same image that are NOT vehicles (outside the
+  dataset's own vehicles and the cached mask, both grown by BACKGROUND_MARGIN_PX), as many as
+  the cached mask marks among the pixels with ground truth and at the same true depths
+  (disparity bins of DEPTH_MATCH_BIN_PX; where the background has too few pixels in a bin,
+  the nearest bins give the rest), drawn once per seed: the mask's share and depth
+  distribution without its semantics. If it trains as well as `detector`, the split's gain is
+  a reweighting of pixels by depth, not semantics.
+- depth-matched-any: the same draw from ALL pixels with ground truth, vehicles included. A
+  vehicle's face lies at nearly one depth and fills its thin bin, so most of these pixels are
+  the vehicles themselves (docs/RESULTS.md, "What each mask source marks"): it re-marks the
+  mask, and cannot tell semantics from reweighting. Kept for the runs made with it.
 - shuffled: the cached mask of ANOTHER image of the same size, paired once per seed: the same
   share of pixels and vehicle-shaped, but its pixels lie at other depths than vehicles do (on
-  the synthetic benchmark further away: docs/RESULTS.md, "What each mask source marks").
+  the synthetic benchmark further away).
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
 
+import cv2
 import numpy as np
 
-MASK_SOURCES = ("detector", "oracle", "depth-matched", "shuffled")
+MASK_SOURCES = ("detector", "oracle", "background-matched", "depth-matched-any", "shuffled")
+# the sources drawn at random from the cached mask's pixel depths
+DEPTH_MATCHED_SOURCES = ("background-matched", "depth-matched-any")
 # numpy streams of the random masks, apart from every other use of the seed
-_SHUFFLE_STREAM, _DEPTH_MATCH_STREAM = 7, 8
+_SHUFFLE_STREAM, _DEPTH_MATCH_STREAM, _BACKGROUND_STREAM = 7, 8, 9
 # the depth-matched masks match the true disparity in bins of this width (px): at KITTI's
 # f * B, 0.25 px is 1.3 m of depth at 20 m and 4 m at 40 m
 DEPTH_MATCH_BIN_PX = 0.25
+# the background-matched masks keep this far (px) from every vehicle pixel: masks and
+# annotations miss a vehicle's outline by a pixel or two
+BACKGROUND_MARGIN_PX = 3
 
 
 class ShuffledMasks:
@@ -54,39 +67,101 @@ class ShuffledMasks:
         return self.store.mask(self.partner[image_id])
 
 
-def depth_matched_mask(mask: np.ndarray, disparity: np.ndarray, valid: np.ndarray,
-                       rng: np.random.Generator) -> np.ndarray:
-    """Random pixels with ground truth, as many per true-disparity bin as `mask` marks there."""
-    has_truth = (valid & (disparity > 0)).ravel()
-    bins = np.floor(disparity.ravel() / DEPTH_MATCH_BIN_PX).astype(np.int64)
-    # the pixels with ground truth grouped by bin: bin value k's are candidates[start:stop]
-    candidates = np.flatnonzero(has_truth)
+def _disparity_bins(disparity: np.ndarray) -> np.ndarray:
+    return np.floor(disparity.ravel() / DEPTH_MATCH_BIN_PX).astype(np.int64)
+
+
+def _draw_per_bin(bins: np.ndarray, candidates: np.ndarray, counts: np.ndarray,
+                  size: int, rng: np.random.Generator) -> np.ndarray:
+    """A boolean mask of `size` pixels: counts[k] random pixels of `candidates` (flat indices)
+    whose bin is k, for every k."""
     candidates = candidates[np.argsort(bins[candidates], kind="stable")]
     sorted_bins = bins[candidates]
-    matched = np.zeros(mask.size, dtype=bool)
-    wanted, counts = np.unique(bins[has_truth & mask.ravel()], return_counts=True)
-    for value, count in zip(wanted, counts):
+    chosen = np.zeros(size, dtype=bool)
+    for value in np.flatnonzero(counts):
         start, stop = np.searchsorted(sorted_bins, [value, value + 1])
-        matched[rng.choice(candidates[start:stop], size=count, replace=False)] = True
-    matched = matched.reshape(mask.shape)
-    return matched
+        chosen[rng.choice(candidates[start:stop], size=counts[value], replace=False)] = True
+    return chosen
+
+
+def depth_matched_mask(mask: np.ndarray, disparity: np.ndarray, valid: np.ndarray,
+                       rng: np.random.Generator) -> np.ndarray:
+    """Random pixels with ground truth, as many per true-disparity bin as `mask` marks there
+    (the depth-matched-any source: vehicles included)."""
+    has_truth = (valid & (disparity > 0)).ravel()
+    bins = _disparity_bins(disparity)
+    wanted = np.bincount(bins[has_truth & mask.ravel()], minlength=bins.max(initial=0) + 1)
+    return _draw_per_bin(bins, np.flatnonzero(has_truth), wanted, mask.size, rng).reshape(mask.shape)
+
+
+def matched_counts(wanted: np.ndarray, available: np.ndarray) -> np.ndarray:
+    """How many pixels to draw from each bin: wanted[k] where bin k has them; a bin's shortfall
+    is taken from the nearest bins with pixels to spare (the lower one first at equal
+    distance), so the total is min(wanted.sum(), available.sum())."""
+    take = np.minimum(wanted, available)
+    missing, spare = wanted - take, available - take
+    bins = len(wanted)
+    for distance in range(1, bins):
+        if not missing.any() or not spare.any():
+            break
+        for step in (-distance, distance):
+            # bin k takes from bin k + step: each source bin serves one target in this pass
+            targets = np.arange(max(0, -step), min(bins, bins - step))
+            moved = np.minimum(missing[targets], spare[targets + step])
+            take[targets + step] += moved
+            spare[targets + step] -= moved
+            missing[targets] -= moved
+    return take
+
+
+def grown(mask: np.ndarray, margin: int) -> np.ndarray:
+    """`mask` grown by `margin` px in every direction (a square neighbourhood)."""
+    size = 2 * margin + 1
+    kernel = np.ones((size, size), np.uint8)
+    return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
+
+
+def background_matched_mask(mask: np.ndarray, disparity: np.ndarray, valid: np.ndarray,
+                            vehicles: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
+    """Random background pixels with ground truth at the depths of `mask`'s pixels: outside
+    `mask` and `vehicles` (the dataset's own, None where it has none), both grown by
+    BACKGROUND_MARGIN_PX; per bin as many as `mask` marks there, or the nearest bins' pixels
+    where the background has too few."""
+    excluded = mask if vehicles is None else (mask | np.asarray(vehicles, dtype=bool))
+    has_truth = (valid & (disparity > 0)).ravel()
+    bins = _disparity_bins(disparity)
+    candidates = np.flatnonzero(has_truth & ~grown(excluded, BACKGROUND_MARGIN_PX).ravel())
+    length = bins.max(initial=0) + 1
+    wanted = np.bincount(bins[has_truth & mask.ravel()], minlength=length)
+    available = np.bincount(bins[candidates], minlength=length)
+    counts = matched_counts(wanted, available)
+    return _draw_per_bin(bins, candidates, counts, mask.size, rng).reshape(mask.shape)
 
 
 class DepthMatchedMasks:
-    """`mask(image_id)`: depth_matched_mask of `store`'s mask for each image of `reader`.
+    """`mask(image_id)`: the random mask of `source` (one of DEPTH_MATCHED_SOURCES) drawn from
+    `store`'s mask for each image of `reader`.
 
     Made once for every image at construction (it needs each image's ground truth: one pass
-    over the reader), from a generator of (seed, image index), so a mask is the same in every
-    DataLoader worker and epoch.
+    over the reader), from a generator of (seed, source, image index), so a mask is the same in
+    every DataLoader worker and epoch.
     """
 
-    def __init__(self, store, reader, seed: int):
+    def __init__(self, store, reader, seed: int, source: str = "background-matched"):
+        if source not in DEPTH_MATCHED_SOURCES:
+            raise ValueError(f"source '{source}' is none of {DEPTH_MATCHED_SOURCES}")
+        stream = _BACKGROUND_STREAM if source == "background-matched" else _DEPTH_MATCH_STREAM
         self.masks = {}
         for index, image_id in enumerate(reader.ids):
             sample = reader.load(image_id)
-            rng = np.random.default_rng([int(seed), _DEPTH_MATCH_STREAM, index])
-            self.masks[image_id] = depth_matched_mask(
-                np.asarray(store.mask(image_id), dtype=bool), sample.disparity, sample.valid, rng)
+            rng = np.random.default_rng([int(seed), stream, index])
+            cached = np.asarray(store.mask(image_id), dtype=bool)
+            if source == "background-matched":
+                self.masks[image_id] = background_matched_mask(
+                    cached, sample.disparity, sample.valid, sample.foreground, rng)
+            else:
+                self.masks[image_id] = depth_matched_mask(cached, sample.disparity,
+                                                          sample.valid, rng)
 
     def mask(self, image_id: str) -> np.ndarray:
         return self.masks[image_id]

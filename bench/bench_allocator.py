@@ -42,8 +42,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench_vs_original import command_line
-from common import PROJECT, machine_description, write_report
+from common import PROJECT, command_line, machine_description, write_report
 
 GIB = 2**30
 SETTINGS = {
@@ -63,24 +62,23 @@ SETTING_VARIABLES = sorted({name for setting in SETTINGS.values() for name in se
 
 # One process's work; prints one JSON line.
 CHILD = """
-import json, resource, statistics, sys, time, argparse
+import json, resource, statistics, sys, time
 from dataclasses import replace
 sys.path.insert(0, {bench!r})
 import torch
-from bench_training_step import default_case, make_step, paper_case
-from common import build_model, random_batch, read_params
+from common import build_model, default_case, make_training_step, paper_case, random_batch
+from common import read_params
 from pipeline.host_memory import keep_freed_memory
 if {keep_freed!r}:
     assert keep_freed_memory()
-settings = argparse.Namespace(params=read_params(), paper_crop={crop!r})
 if {model!r} == "default":
-    case = default_case(settings)
+    case = default_case(read_params())
 else:
-    case = replace(paper_case(settings, batch={batch}, loss_variant="disp+fgbg"), width={width},
+    case = replace(paper_case({crop!r}, batch={batch}, loss_variant="disp+fgbg"), width={width},
                    maxdisp={maxdisp})
 device = torch.device("cpu")
 model = build_model(case, device)
-step = make_step(model, case, device)
+step = make_training_step(model, case, device)
 batch = random_batch(case, device)
 first_loss = step(batch)
 before = resource.getrusage(resource.RUSAGE_SELF)

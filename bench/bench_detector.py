@@ -9,8 +9,8 @@ the images after one warm-up batch. Results: bench/results/detector.json.
 Weights: offline builds are randomly initialised (weights=None), so a detector's number of
 detections, which sets the mask head's work, is not that of a trained one. `--trained` adds a
 run of a trained checkpoint (the detector stage's models/detector/model.pt, the light arch) so
-that the default configuration is timed with the detections it really makes. The HDF5 side
-(write and read rates of the cache) is bench/bench_mask_store.py.
+that the default configuration is timed with the detections it really makes. The HDF5
+cache's size and read rate were measured once (docs/WHAT-WE-TRIED.md).
 
 Render the KITTI-size set first:
 

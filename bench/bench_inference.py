@@ -24,7 +24,6 @@ Results: bench/results/inference.json.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import statistics
 import time
@@ -33,7 +32,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from common import PROJECT, alternate, machine_description, machine_label, read_params
+from common import PROJECT, machine_description, machine_label, read_params
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "inference.json"
 KITTI_SIZE = (375, 1242)  # rows, columns of a KITTI 2015 frame
@@ -78,20 +77,6 @@ def predict(model, left, right, precision: str) -> np.ndarray:
 
     with torch.autocast(device_type="cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
         return predict_disparity(model, left, right, torch.device("cpu"))
-
-
-def alternating_inference(model, left, right, contenders: tuple[str, ...], setting,
-                          repeats: int) -> dict:
-    """fp32 inference of one pair by copies of `model`, one per contender, timed alternating
-    in one process under setting(contender) (common.alternate); with the largest difference
-    between the first two contenders' maps."""
-    models = {contender: model if k == 0 else copy.deepcopy(model)
-              for k, contender in enumerate(contenders)}
-    result = alternate({contender: (lambda m=m: predict(m, left, right, "fp32"))
-                        for contender, m in models.items()}, repeats, setting)
-    maps = result.pop("first")
-    result["first_map_max_abs_px"] = float(np.abs(maps[contenders[0]] - maps[contenders[1]]).max())
-    return result
 
 
 def main() -> None:

@@ -38,8 +38,18 @@ import json
 from pathlib import Path
 
 import torch
-from bench_vs_original import VsCase, build_ours, make_step, random_inputs, vm_hwm_mb
-from common import PROJECT, alternate, machine_description, machine_label, run_in_fresh_process
+from common import (
+    PROJECT,
+    VsCase,
+    alternate,
+    build_ours,
+    machine_description,
+    machine_label,
+    make_psmnet_step,
+    random_inputs,
+    run_in_fresh_process,
+    vm_hwm_mb,
+)
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "scaling.json"
 AREA_SWEEP = ((256, 512), (320, 640), (256, 1024), (320, 1024), (384, 1248))  # at maxdisp 192
@@ -72,7 +82,7 @@ def peak_memory(case: VsCase, threads: int) -> dict:
         torch.set_num_threads(threads)
     baseline = vm_hwm_mb()
     torch.manual_seed(0)
-    step = make_step(build_ours(case.maxdisp).train(), case.maxdisp)
+    step = make_psmnet_step(build_ours(case.maxdisp).train(), case.maxdisp)
     inputs = random_inputs(case, torch.device("cpu"))
     for _ in range(MEMORY_STEPS):
         step(inputs)
@@ -84,7 +94,7 @@ def alternating_step_times(chosen: list[VsCase], repeats: int) -> dict:
     steps = {}
     for maxdisp in sorted({case.maxdisp for case in chosen}):
         torch.manual_seed(0)
-        steps[maxdisp] = make_step(build_ours(maxdisp).train(), maxdisp)
+        steps[maxdisp] = make_psmnet_step(build_ours(maxdisp).train(), maxdisp)
     functions = {}
     for case in chosen:
         inputs = random_inputs(case, torch.device("cpu"))

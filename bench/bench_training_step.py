@@ -20,13 +20,12 @@ crashed here) is recorded instead of ending the benchmark. Every figure is the m
     .venv/bin/python bench/bench_training_step.py --tiny   # seconds: a smoke test of every path
 
 What the bench scripts share (the machine record, timing, peak memory, fresh processes, the
-random batch and model of a step case) is in bench/common.py.
+step cases, their random batch, model and training step) is in bench/common.py.
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import statistics
 from dataclasses import asdict, replace
@@ -36,77 +35,25 @@ import numpy as np
 import torch
 from common import (
     PROJECT,
-    TRAINING_STEP_RESULTS,
     StepCase,
-    alternate,
     build_model,
+    default_case,
     default_device,
     machine_description,
     machine_label,
+    make_training_step,
     median_time,
+    paper_case,
     peak_memory_mb,
     random_batch,
     read_params,
     run_in_fresh_process,
 )
 
-DEFAULT_OUTPUT = TRAINING_STEP_RESULTS
+DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "training_step.json"
 
 
-# --- the cases ------------------------------------------------------------------------------
-
-def paper_case(args, batch: int, **changes) -> StepCase:
-    case = StepCase(name=f"paper b{batch}", width=32, num_hourglasses=3, maxdisp=192,
-                    crop=tuple(args.paper_crop), batch=batch)
-    return replace(case, **changes)
-
-
-def default_case(args, **changes) -> StepCase:
-    model, train = args.params["model"], args.params["pretrain"]
-    case = StepCase(name=f"default b{train['batch_size']}", width=model["width"],
-                    num_hourglasses=model["num_hourglasses"], maxdisp=model["maxdisp"],
-                    crop=tuple(train["crop"]), batch=train["batch_size"],
-                    loss_variant=args.params["loss"]["variant"])
-    return replace(case, **changes)
-
-
-def make_step(model, case: StepCase, device: torch.device):
-    """A function running one training step on a batch, with one Adam; it returns the loss."""
-    from pipeline.losses import LossConfig, stereo_loss
-
-    loss_config = LossConfig(variant=case.loss_variant, maxdisp=case.maxdisp)
-    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3, betas=(0.9, 0.999))
-    memory_format = torch.channels_last if case.channels_last else torch.contiguous_format
-
-    def step(batch: dict) -> float:
-        left = batch["left"].contiguous(memory_format=memory_format)
-        right = batch["right"].contiguous(memory_format=memory_format)
-        optimizer.zero_grad(set_to_none=True)
-        with torch.autocast(device_type=device.type, dtype=torch.bfloat16,
-                            enabled=case.precision == "bf16"):
-            outputs = model(left, right)
-        # The loss in float32, as the trainer computes it (depth = f*B/d is badly scaled in bf16).
-        outputs = tuple(output.float() for output in outputs)
-        total, _ = stereo_loss(outputs, batch, loss_config)
-        total.backward()
-        optimizer.step()
-        return float(total.detach())
-
-    return step
-
-
-def alternating_steps(case: StepCase, contenders: tuple[str, ...], setting,
-                      repeats: int) -> dict:
-    """Training steps of copies of one model (the same weights and batch), one per contender,
-    timed alternating in one process under setting(contender) (common.alternate)."""
-    device = torch.device("cpu")
-    model = build_model(case, device)
-    steps = {contender: make_step(model if k == 0 else copy.deepcopy(model), case, device)
-             for k, contender in enumerate(contenders)}
-    batch = random_batch(case, device)
-    return alternate({name: (lambda step=step: step(batch)) for name, step in steps.items()},
-                     repeats, setting)
-
+# --- the step cases ------------------------------------------------------------------------
 
 def measure_step_case(case: StepCase, repeats: int, device_name: str, threads: int) -> dict:
     """Time one case (run in a fresh process by the caller)."""
@@ -123,24 +70,24 @@ def measure_step_case(case: StepCase, repeats: int, device_name: str, threads: i
         torch.cuda.reset_peak_memory_stats(device)
     model = build_model(case, device)
     batch = random_batch(case, device)
-    step = make_step(model, case, device)
+    step = make_training_step(model, case, device)
     timing = median_time(lambda: step(batch), repeats, device)
     return {**asdict(case), **timing, "peak_memory_mb": peak_memory_mb(device),
             "samples_per_s": case.batch / timing["median_s"]}
 
 
 def step_cases(args) -> list[StepCase]:
-    cases = [paper_case(args, batch) for batch in args.paper_batches]
-    first = args.paper_batches[0]
+    crop, first = args.paper_crop, args.paper_batches[0]
+    cases = [paper_case(crop, batch) for batch in args.paper_batches]
     cases += [
-        paper_case(args, first, cost_volume="loop", name=f"paper b{first} loop cost volume"),
-        paper_case(args, first, precision="bf16", name=f"paper b{first} bf16 autocast"),
-        paper_case(args, first, channels_last=True, name=f"paper b{first} channels_last"),
+        paper_case(crop, first, cost_volume="loop", name=f"paper b{first} loop cost volume"),
+        paper_case(crop, first, precision="bf16", name=f"paper b{first} bf16 autocast"),
+        paper_case(crop, first, channels_last=True, name=f"paper b{first} channels_last"),
     ]
     cases += [
-        default_case(args),
-        default_case(args, cost_volume="loop", name="default loop cost volume"),
-        default_case(args, precision="bf16", name="default bf16 autocast"),
+        default_case(args.params),
+        default_case(args.params, cost_volume="loop", name="default loop cost volume"),
+        default_case(args.params, precision="bf16", name="default bf16 autocast"),
     ]
     return cases
 
@@ -174,7 +121,7 @@ def measure_loss_overhead(case: StepCase, repeats: int, device_name: str, thread
     # One model; only the loss differs between the two steps (each has its own Adam).
     variants = ("disp", "disp+fgbg")
     configs = {variant: replace(case, loss_variant=variant) for variant in variants}
-    steps = {variant: make_step(model, configs[variant], device) for variant in variants}
+    steps = {variant: make_training_step(model, configs[variant], device) for variant in variants}
     for variant in variants:  # warm-up
         steps[variant](batch)
     seconds = {variant: [] for variant in variants}
@@ -210,8 +157,8 @@ def measure_loss_overhead(case: StepCase, repeats: int, device_name: str, thread
 
 def run_loss(args) -> list[dict]:
     results = []
-    cases = [(default_case(args), args.loss_repeats),
-             (paper_case(args, args.paper_batches[0]), args.paper_repeats)]
+    cases = [(default_case(args.params), args.loss_repeats),
+             (paper_case(args.paper_crop, args.paper_batches[0]), args.paper_repeats)]
     for case, repeats in cases:
         result = run_in_fresh_process(measure_loss_overhead, case, repeats, args.device,
                                       args.threads)
@@ -306,7 +253,7 @@ def measure_bf16_accuracy(args_dict: dict) -> dict:
     losses = {}
     for precision in ("fp32", "bf16"):
         precise_case = replace(case, precision=precision)
-        step = make_step(build_model(precise_case, device, seed=0), precise_case, device)
+        step = make_training_step(build_model(precise_case, device, seed=0), precise_case, device)
         losses[precision] = [step(batch) for batch in batches]
     tail = max(1, len(batches) // 4)
     result["training"] = {
@@ -323,7 +270,7 @@ def run_bf16(args) -> dict:
         "threads": args.threads, "device": args.device, "data_root": str(args.data_root),
         "masks": str(args.masks), "checkpoint": str(args.checkpoint),
         "accuracy_images": args.accuracy_images, "accuracy_steps": args.accuracy_steps,
-        "case": asdict(default_case(args)),
+        "case": asdict(default_case(args.params)),
     }
     result = run_in_fresh_process(measure_bf16_accuracy, args_dict)
     prediction, training = result.get("prediction", {}), result.get("training", {})

@@ -18,8 +18,8 @@ Timing: both models in ONE process, alternating step by step (the order flips ev
 so that a busy machine slows both alike; one warm-up step each, then `--repeats` timed
 alternations; the median of each. The ratio original / ours comes with a 95 % t interval over
 the alternations: each alternation's two adjacent steps give one ratio, and the interval is
-that of the mean log ratio (exponentiated), so a target such as 2x holds only when the
-interval's lower end clears it. The warm-up step also checks that both compute the same
+that of the mean log ratio, exponentiated (study.statistics.log_ratio_interval), so a target
+such as 2x holds only when the interval's lower end clears it. The warm-up step also checks that both compute the same
 thing: its loss and its final disparity map, original against ours.
 
 Peak memory: one process cannot tell the two apart, so each model gets a fresh process that
@@ -36,301 +36,46 @@ fraction of this device's fp32 peak it reaches, the peak taken as a 4096x4096 ma
     .venv/bin/python bench/bench_vs_original.py --tiny    # smoke test, 256x256 / maxdisp 48
 
 Results: bench/results/vs_original.json (the machine, the command, every step time). The
-functions `import_original`, `build_pair`, `measure_case` and `measure_memory` are shared with
-bench/device_check.py.
+two networks, the step, the alternation and the memory processes are in bench/common.py,
+which bench_scaling.py and device_check.py use too.
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import json
-import math
 import os
-import shlex
 import statistics
-import sys
 import tempfile
 import time
-import warnings
-from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 from common import (
+    ORIGINAL_CODE,
+    ORIGINAL_COMMIT,
+    OUR_VARIANTS,
+    OURS_BF16,
     PROJECT,
+    VsCase,
+    command_line,
     default_device,
     machine_description,
     machine_label,
-    peak_memory_mb,
-    run_in_fresh_process,
-    synchronize,
+    measure_case,
+    memory_of_both,
+    timed,
 )
 
 from pipeline.host_memory import keep_freed_memory
-from study.analysis import t_interval
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "vs_original.json"
-# Next to the repository (the shared anchors of this workplace and of CI checkouts).
-ORIGINAL_CODE = PROJECT.parent / "shared" / "anchors" / "psmnet-official"
-ORIGINAL_COMMIT = "87ac9093afbf6545c093bd9d26c5ffd66e49a7b8"  # its README names this commit
-OUTPUT_WEIGHTS = (0.5, 0.7, 1.0)  # PSMNet's main.py: pred1, pred2, pred3
-LEARNING_RATE, ADAM_BETAS = 1e-3, (0.9, 0.999)  # PSMNet's main.py
-MODELS = ("original", "ours")
-# ours again under bf16 autocast (runtime.precision bf16), from the same weights and inputs
-OURS_BF16 = "ours_bf16"
-# ours again with runtime.activation_checkpointing on (fp32, and bf16 with --bf16)
-OURS_CHECKPOINTED = "ours_checkpointed"
-OURS_BF16_CHECKPOINTED = "ours_bf16_checkpointed"
-# each of our variants: (runtime.precision, runtime.activation_checkpointing)
-OUR_VARIANTS = {
-    "ours": ("fp32", False),
-    OURS_BF16: ("bf16", False),
-    OURS_CHECKPOINTED: ("fp32", True),
-    OURS_BF16_CHECKPOINTED: ("bf16", True),
-}
-
-
-def model_names(bf16: bool = False, activation_checkpointing: bool = False) -> tuple[str, ...]:
-    """The models a run compares: the original and ours, plus the variants asked for."""
-    names = [*MODELS]
-    if bf16:
-        names.append(OURS_BF16)
-    if activation_checkpointing:
-        names.append(OURS_CHECKPOINTED)
-        if bf16:
-            names.append(OURS_BF16_CHECKPOINTED)
-    return tuple(names)
-
-
-@dataclass(frozen=True)
-class VsCase:
-    """One input size to compare the two networks at."""
-
-    height: int
-    width: int
-    maxdisp: int
-    batch: int
-
-    @property
-    def name(self) -> str:
-        return f"{self.height}x{self.width} maxdisp {self.maxdisp} batch {self.batch}"
-
-
 PAPER_CASE = VsCase(height=256, width=512, maxdisp=192, batch=1)
 # The smoke tests' case: 256 x 256 is the smallest input the original takes (its SPP pools
 # 64-px windows at 1/4); there a batch of 1 leaves one value per channel for the SPP's
 # BatchNorm, which fails in train mode: batch 2.
 TINY_CASE = VsCase(height=256, width=256, maxdisp=48, batch=2)
-
-
-# --- the two networks -----------------------------------------------------------------------
-
-def import_original(code_dir: Path, device: torch.device):
-    """The original's PSMNet class (models.stackhourglass), imported from `code_dir`.
-
-    On the CPU its `.cuda()` calls (cost volume, disparity levels) become no-ops; this patch of
-    torch.Tensor.cuda lasts for the rest of the process (a bench process, nothing else in it).
-    """
-    code_dir = Path(code_dir)
-    if not (code_dir / "models" / "stackhourglass.py").is_file():
-        raise FileNotFoundError(
-            f"the original PSMNet code is not at {code_dir} (expected models/stackhourglass.py; "
-            f"it lives in ../shared/anchors/psmnet-official next to the repository): pass "
-            f"--original-code"
-        )
-    if device.type != "cuda":
-        torch.Tensor.cuda = lambda self, *args, **kwargs: self
-    if str(code_dir) not in sys.path:
-        sys.path.insert(0, str(code_dir))
-    # F.upsample is deprecated; the original calls it throughout.
-    warnings.filterwarnings("ignore", message=".*upsample.*", category=UserWarning)
-    from models.stackhourglass import PSMNet as OriginalPSMNet
-
-    return OriginalPSMNet
-
-
-def build_ours(maxdisp: int, activation_checkpointing: bool = False):
-    from pipeline.models import PSMNet
-
-    model = PSMNet(maxdisp=maxdisp, width=32, num_hourglasses=3)
-    model.activation_checkpointing = activation_checkpointing  # runtime.activation_checkpointing
-    return model
-
-
-def build_pair(case: VsCase, device: torch.device, code_dir: Path, seed: int = 0):
-    """(original, ours, load report): ours holds the original's random weights, loaded strictly."""
-    original_class = import_original(code_dir, device)
-    torch.manual_seed(seed)
-    original = original_class(case.maxdisp)
-    ours = build_ours(case.maxdisp)
-    state = original.state_dict()
-    result = ours.load_state_dict(state, strict=True)  # raises on any missing/unexpected key
-    ours_state = ours.state_dict()
-    report = {
-        "strict": True,
-        "missing_keys": list(result.missing_keys),
-        "unexpected_keys": list(result.unexpected_keys),
-        "tensors": len(state),
-        "same_keys_in_order": list(state) == list(ours_state),
-        "identical_after_load": all(torch.equal(state[key], ours_state[key]) for key in state),
-        "parameters": sum(p.numel() for p in ours.parameters()),
-    }
-    if report["missing_keys"] or report["unexpected_keys"] or not report["identical_after_load"]:
-        raise RuntimeError(f"the original's weights did not load into ours exactly: {report}")
-    return original.to(device).train(), ours.to(device).train(), report
-
-
-def random_inputs(case: VsCase, device: torch.device, seed: int = 0) -> dict:
-    """Random images and a random valid disparity map in (1, maxdisp - 1)."""
-    generator = torch.Generator().manual_seed(seed)
-    shape = (case.batch, case.height, case.width)
-    inputs = {
-        "left": torch.randn(case.batch, 3, case.height, case.width, generator=generator),
-        "right": torch.randn(case.batch, 3, case.height, case.width, generator=generator),
-        "disparity": torch.rand(shape, generator=generator) * (case.maxdisp - 2) + 1,
-    }
-    return {name: value.to(device) for name, value in inputs.items()}
-
-
-def psmnet_loss(outputs, truth: torch.Tensor, maxdisp: int) -> torch.Tensor:
-    """PSMNet's training loss: smooth-L1 means over 0 < gt < maxdisp, weighted 0.5/0.7/1.0."""
-    if len(outputs) != len(OUTPUT_WEIGHTS):
-        raise ValueError(f"expected the three training-mode outputs, got {len(outputs)}")
-    mask = (truth > 0) & (truth < maxdisp)
-    return sum(weight * F.smooth_l1_loss(output[mask], truth[mask], reduction="mean")
-               for weight, output in zip(OUTPUT_WEIGHTS, outputs))
-
-
-def make_step(model, maxdisp: int, precision: str = "fp32"):
-    """One training step on `inputs` with the model's own Adam: returns (loss, final map).
-    precision: the forward pass's, as the trainer's runtime.precision (fp32 or bf16)."""
-    from pipeline.runtime import autocast
-
-    optimizer = torch.optim.Adam(model.parameters(), lr=LEARNING_RATE, betas=ADAM_BETAS)
-    device = next(model.parameters()).device
-
-    def step(inputs: dict):
-        optimizer.zero_grad(set_to_none=True)
-        with autocast(precision, device):
-            outputs = model(inputs["left"], inputs["right"])
-        # both return (B, H, W) maps; squeeze a channel dim if one ever appears
-        outputs = tuple(output.reshape(inputs["disparity"].shape) for output in outputs)
-        loss = psmnet_loss(outputs, inputs["disparity"], maxdisp)
-        loss.backward()
-        optimizer.step()
-        return float(loss.detach()), outputs[-1].detach()
-
-    return step
-
-
-# --- timing, memory, FLOPs ------------------------------------------------------------------
-
-def timed(function, device: torch.device):
-    synchronize(device)
-    start = time.perf_counter()
-    value = function()
-    synchronize(device)
-    return time.perf_counter() - start, value
-
-
-def measure_case(case: VsCase, repeats: int, device: torch.device, code_dir: Path,
-                 flops: bool = False, log=print, bf16: bool = False,
-                 activation_checkpointing: bool = False) -> dict:
-    """Both networks in this process, identical weights and inputs, steps alternating (with
-    `bf16` and/or `activation_checkpointing`, ours again under bf16 autocast and/or with
-    activation checkpointing, each a copy of the same weights, in the same alternation)."""
-    original, ours, load_report = build_pair(case, device, code_dir)
-    inputs = random_inputs(case, device)
-    names = model_names(bf16, activation_checkpointing)
-    models = {"original": original, "ours": ours}
-    steps = {"original": make_step(original, case.maxdisp)}
-    for name in names[1:]:
-        precision, checkpointing = OUR_VARIANTS[name]
-        if name != "ours":
-            models[name] = copy.deepcopy(ours)
-        models[name].activation_checkpointing = checkpointing
-        steps[name] = make_step(models[name], case.maxdisp, precision)
-
-    warmup, first_maps = {}, {}
-    for name in names:
-        seconds, (loss, final_map) = timed(lambda name=name: steps[name](inputs), device)
-        warmup[name] = {"seconds": seconds, "loss": loss}
-        first_maps[name] = final_map
-        log(f"  warm-up {name}: {seconds:.3f} s, loss {loss:.6f}")
-    first_step = {
-        "loss": {name: warmup[name]["loss"] for name in names},
-        "loss_difference": abs(warmup["original"]["loss"] - warmup["ours"]["loss"]),
-        "final_map_max_abs_difference_px": float(
-            (first_maps["original"] - first_maps["ours"]).abs().max()),
-    }
-
-    if bf16:
-        first_step["bf16_final_map_max_abs_difference_px"] = float(
-            (first_maps[OURS_BF16] - first_maps["ours"]).abs().max())
-        first_step["bf16_final_map_mean_abs_difference_px"] = float(
-            (first_maps[OURS_BF16] - first_maps["ours"]).abs().mean())
-    del first_maps
-
-    seconds = {name: [] for name in names}
-    losses = {name: [] for name in names}
-    for repeat in range(repeats):
-        order = names if repeat % 2 == 0 else names[::-1]
-        for name in order:
-            elapsed, (loss, _) = timed(lambda name=name: steps[name](inputs), device)
-            seconds[name].append(elapsed)
-            losses[name].append(loss)
-        log(f"  repeat {repeat + 1}/{repeats}: "
-            + ", ".join(f"{name} {seconds[name][-1]:.3f} s" for name in names))
-
-    medians = {name: statistics.median(values) for name, values in seconds.items()}
-    paired_ratio = {name: paired_ratio_of(seconds["original"], seconds[name])
-                    for name in names if name != "original"}
-    # what checkpointing costs: its step against the same precision's plain step, paired
-    checkpointing_cost = {
-        name: paired_ratio_of(seconds[name], seconds[plain])
-        for name, plain in ((OURS_CHECKPOINTED, "ours"), (OURS_BF16_CHECKPOINTED, OURS_BF16))
-        if name in names}
-    result = {
-        "case": asdict(case),
-        "name": case.name,
-        "repeats": repeats,
-        "weights": load_report,
-        "first_step": first_step,
-        "warmup": warmup,
-        "median_s": medians,
-        "all_s": seconds,
-        "losses": losses,
-        "ratio_original_over_ours": medians["original"] / medians["ours"],
-        "ratio_original_over": {name: medians["original"] / medians[name] for name in names},
-        "paired_ratio_original_over": paired_ratio,
-        "checkpointing_time_cost": checkpointing_cost,
-        "samples_per_s": {name: case.batch / value for name, value in medians.items()},
-    }
-    if flops:
-        result["flops"] = {name: count_step_flops(steps[name], inputs) for name in names}
-    return result
-
-
-def paired_ratio_of(original_s: list[float], ours_s: list[float]) -> dict:
-    """original / ours over the alternations: the geometric mean of each alternation's ratio
-    and its 95 % t interval (of the mean log ratio; None below two alternations)."""
-    logs = [math.log(original / ours) for original, ours in zip(original_s, ours_s, strict=True)]
-    interval = t_interval(logs)
-    return {"per_alternation": [math.exp(value) for value in logs],
-            "geometric_mean": math.exp(statistics.fmean(logs)),
-            "interval_95": None if interval is None else [math.exp(end) for end in interval]}
-
-
-def count_step_flops(step, inputs: dict) -> int:
-    """FLOPs of one training step as FlopCounterMode counts them (conv/matmul, fwd + bwd)."""
-    from torch.utils.flop_counter import FlopCounterMode
-
-    with FlopCounterMode(display=False) as counter:
-        step(inputs)
-    return int(counter.get_total_flops())
 
 
 def matmul_gflops(device: torch.device, size: int = 4096, repeats: int = 5,
@@ -346,84 +91,7 @@ def matmul_gflops(device: torch.device, size: int = 4096, repeats: int = 5,
             "gflops": 2 * size**3 / median / 1e9}
 
 
-def vm_hwm_mb() -> float | None:
-    """This process's own peak RSS (VmHWM of /proc/self/status), None where there is none.
-
-    Unlike ru_maxrss it starts afresh at exec: Linux preserves ru_maxrss across execve, so a
-    spawned child's ru_maxrss starts at its parent's RSS at fork time (a child spawned by a
-    4 GB parent read 4 GB before building anything)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024  # kB
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
-
-
-def measure_memory(model_name: str, case: VsCase, device_name: str, code_dir: str,
-                   threads: int, steps: int = 2) -> dict:
-    """Peak memory of a process that builds `model_name` alone and runs `steps` steps.
-
-    Run in a fresh process by the caller (run_in_fresh_process). On the CPU the peak is the
-    process's VmHWM (its own peak RSS); ru_maxrss is recorded next to it."""
-    if threads > 0:
-        torch.set_num_threads(threads)
-    device = torch.device(device_name)
-    baseline = vm_hwm_mb() or peak_memory_mb(device)  # after importing torch and the project
-    if device.type == "cuda":
-        torch.cuda.reset_peak_memory_stats(device)
-    torch.manual_seed(0)
-    precision = "fp32"
-    if model_name == "original":
-        model = import_original(Path(code_dir), device)(case.maxdisp)
-    else:
-        precision, checkpointing = OUR_VARIANTS[model_name]
-        model = build_ours(case.maxdisp, checkpointing)
-    model = model.to(device).train()
-    step = make_step(model, case.maxdisp, precision)
-    inputs = random_inputs(case, device)
-    seconds = [timed(lambda: step(inputs), device)[0] for _ in range(steps)]
-    if device.type == "cuda":
-        return {"model": model_name, "steps": steps, "step_s": seconds,
-                "peak_memory_mb": peak_memory_mb(device), "baseline_mb": 0.0,
-                "measure": "torch.cuda.max_memory_allocated"}
-    hwm = vm_hwm_mb()
-    return {"model": model_name, "steps": steps, "step_s": seconds,
-            "peak_memory_mb": hwm if hwm is not None else peak_memory_mb(device),
-            "ru_maxrss_mb": peak_memory_mb(device), "baseline_mb": baseline,
-            "measure": "VmHWM of the process" if hwm is not None else "ru_maxrss of the process"}
-
-
-def memory_of_both(case: VsCase, device_name: str, code_dir: Path, threads: int,
-                   steps: int = 2, log=print, bf16: bool = False,
-                   activation_checkpointing: bool = False) -> dict:
-    results = {}
-    for name in model_names(bf16, activation_checkpointing):
-        result = run_in_fresh_process(measure_memory, name, case, device_name, str(code_dir),
-                                      threads, steps)
-        results[name] = result
-        if "error" in result:
-            log(f"  memory {name}: {result['error']}")
-        else:
-            log(f"  memory {name}: peak {result['peak_memory_mb']:.0f} MB "
-                f"(baseline {result['baseline_mb']:.0f} MB)")
-    return results
-
-
 # --- main -----------------------------------------------------------------------------------
-
-def command_line() -> str:
-    """The command as run, with paths inside the repository made relative to it."""
-    def shown(path: str) -> str:
-        try:
-            return str(Path(path).absolute().relative_to(PROJECT))
-        except ValueError:
-            return path
-
-    return " ".join(shlex.quote(part) for part in
-                    [shown(sys.executable), shown(sys.argv[0]), *sys.argv[1:]])
-
 
 def parse_args():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

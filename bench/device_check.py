@@ -55,14 +55,18 @@ from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
-import bench_vs_original as vs
 import torch
 from common import (
+    ORIGINAL_CODE,
     PROJECT,
     StepCase,
+    VsCase,
     build_model,
+    command_line,
     machine_description,
     machine_label,
+    measure_case,
+    memory_of_both,
     random_batch,
     read_params,
     synchronize,
@@ -285,14 +289,14 @@ def section_vs_original(sizes: Sizes, device: torch.device, args) -> dict:
     cases, errors = [], 0
     try:
         for batch in sizes.vs_batches:
-            case = vs.VsCase(*sizes.vs_size, sizes.vs_maxdisp, batch)
+            case = VsCase(*sizes.vs_size, sizes.vs_maxdisp, batch)
             log(f"  {case.name}:")
             try:
-                memory = vs.memory_of_both(case, str(device), args.original_code, args.threads,
-                                           sizes.vs_memory_steps, log=log)
+                memory = memory_of_both(case, str(device), args.original_code, args.threads,
+                                        sizes.vs_memory_steps, log=log)
                 free_cuda()
-                result = vs.measure_case(case, sizes.vs_repeats, device, args.original_code,
-                                         log=log)
+                result = measure_case(case, sizes.vs_repeats, device, args.original_code,
+                                      log=log)
                 result["peak_memory"] = memory
                 if any("error" in value for value in memory.values()):
                     errors += 1
@@ -620,7 +624,7 @@ def parse_args(argv=None):
     parser.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
     parser.add_argument("--checkpoint", type=Path, default=None,
                         help="a trained model.pt for the parity section (default: train one)")
-    parser.add_argument("--original-code", type=Path, default=vs.ORIGINAL_CODE)
+    parser.add_argument("--original-code", type=Path, default=ORIGINAL_CODE)
     parser.add_argument("--budget-s", type=float, default=450.0,
                         help="sections not started by then are skipped (default 7.5 min)")
     parser.add_argument("--work", type=Path, default=None,
@@ -659,7 +663,7 @@ def main(argv=None) -> int:
     report = {
         "machine": {**machine_description(device), **gpu_info(device)},
         "mode": "cpu-smoke" if args.cpu_smoke else "cuda",
-        "command": vs.command_line(),
+        "command": command_line(),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "sizes": {key: list(value) if isinstance(value, tuple) else value
                   for key, value in sizes.__dict__.items()},

@@ -1,117 +1,185 @@
-"""Write docs/RESULTS-<profile>.md (and its lambda-curve plot) from the paper's ablations' metrics.
+"""The one report command: every results page, from the studies' exported metrics.
 
-    python scripts/report.py [--profile benchmark-long] [--compare benchmark] [--out docs/RESULTS-<profile>.md]
+    python scripts/report.py ablations [--recipe benchmark-long]   # docs/RESULTS-<recipe>.md
+    python scripts/report.py decisive                               # docs/RESULTS.md
+    python scripts/report.py precision                              # docs/PRECISION.md
+    python scripts/report.py all                                    # the three pages
+    python scripts/report.py mask-stats                             # what each mask source marks
+    python scripts/report.py compare CANDIDATE.json [--baseline results/evaluate/metrics.json]
 
-Reads results/ablation/<profile>/ as scripts/ablation.py writes it: one folder per experiment
-with evaluate.json (the metrics of `lrstereo evaluate` / the evaluate stage), run.json (the
-params it ran with, its cost, the machine) and finetune_disp_per_epoch.tsv; pretrained/ for the
-shared pretrained model; sgbm/ for the classical baseline. The numbers are computed by
-study.analysis and written up by study.report_text; this command reads the files around them
-(the profile, the train split, the discussion), draws the lambda curve and writes the report.
+Each reads results/ablation/<recipe>/ as `python scripts/studies.py run` exports it. The
+numbers, intervals and verdicts are study.statistics' and the pages' words are the study
+package's (study.ablations_report, study.decisive_report, study.precision_report); this command
+reads the files around them, draws the figures into docs/figures/ and writes the pages. A page
+may be made at any point of its study: it says how many runs have finished.
+`compare`: two single runs of the default recipe (e.g. two recipes), with an interval from the
+precision study's seed spread; writes a JSON beside printing the table.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")  # files only, no display
-import matplotlib.pyplot as plt
 import yaml
 
 from pipeline.datasets.splits import read_split
-from study.analysis import lambda_points, metrics_of, params_of, read_study
-from study.experiments import BASELINE, DEFAULT_PROFILE, results_folder, run_name
-from study.report_text import Context, render
+from pipeline.machine import machine_description, machine_label
+from study import ablations_report, decisive, decisive_report, figures, precision_report
+from study.experiments import DEFAULT_RECIPE, results_folder
+from study.mask_statistics import mask_source_stats
+from study.recipes import RecipeError, recipe_overrides, recipe_path
+from study.runs import by_seed, params_of, read_study
 
 PROJECT = Path(__file__).resolve().parents[1]
 DOCS = PROJECT / "docs"
+DECISIVE_RECIPE = "decisive"
+PRECISION_STUDY = results_folder(PROJECT, "default")
+MASK_STATS = "mask_sources.json"
+NOTE_FILE = "note.md"  # in a study folder: a paragraph its page adds at the end
+# studies superseded by another of the same question: recipe -> (by, the commit that has them)
+SUPERSEDED = {"benchmark-long": ("benchmark", "a240f19")}
 
 
-def report(profile: str, out: Path, folder: Path | None = None,
-           compare: dict[str, Path] | None = None) -> str:
-    """The report's Markdown; writes the lambda-curve figure next to `out` (figures/).
-    `folder`: the study's metrics (default results/ablation/<profile>); `compare`: other
-    profiles' metrics folders, shown next to this one's in a section of their own."""
-    folder = folder or results_folder(PROJECT, profile)
-    study = read_study(folder)
+def relative(path: Path) -> str:
+    path = path.resolve()
+    return path.relative_to(PROJECT).as_posix() if path.is_relative_to(PROJECT) else str(path)
+
+
+def write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    print(f"wrote {relative(path)}")
+
+
+def ablations(recipe: str, out: Path | None = None) -> Path:
+    out = (out or DOCS / f"RESULTS-{recipe}.md").resolve()
+    study = read_study(results_folder(PROJECT, recipe))
     if not study:
-        raise SystemExit(f"report: no experiment in {folder}; run scripts/ablation.py first")
-    others = {name: read_compared(name, other) for name, other in (compare or {}).items()}
-    # the runs' own params; params.yaml's only while no run has its record
+        raise SystemExit(f"report: no run in {relative(results_folder(PROJECT, recipe))}; "
+                         f"run `python scripts/studies.py run --recipe {recipe}` first")
     params = params_of(study) or yaml.safe_load((PROJECT / "params.yaml").read_text())
-    figure = out.parent / "figures" / f"{profile}_lambda_curve.png"
-    if lambda_points(study):
-        draw_lambda_curve(study, figure)
-    discussion = PROJECT / "docs" / f"{profile}_discussion.md"
-    context = Context(
-        profile=profile,
-        overrides=yaml.safe_load((PROJECT / "profiles" / f"{profile}.yaml").read_text()),
+    figure = out.parent / "figures" / f"{recipe}_lambda_curve.png"
+    figures.draw_ablations_lambda_curve(study, figure)
+    discussion = DOCS / f"{recipe}_discussion.md"
+    older = SUPERSEDED.get(recipe)
+    context = ablations_report.Context(
+        recipe=recipe, overrides=yaml.safe_load(recipe_path(PROJECT, recipe).read_text()) or {},
         params=params,
         train_pairs=len(read_split(PROJECT / params["data"]["finetune"]["train_split"])),
-        command=command_line(profile, others, out),
+        command=f"python scripts/report.py ablations --recipe {recipe}",
         figure=figure.relative_to(out.parent).as_posix(),
-        discussion=discussion.read_text() if discussion.is_file() else None)
-    return render(context, study, others)
+        discussion=discussion.relative_to(out.parent).as_posix() if discussion.is_file() else None,
+        superseded=None if older is None else (
+            f"It supersedes the shorter `{older[0]}` recipe's study of the same ablations (half "
+            f"the pretraining), whose page and runs are in git history at commit {older[1]} "
+            f"(docs/RESULTS-{older[0]}.md, results/ablation/{older[0]}/)."))
+    write(out, ablations_report.render(context, study))
+    return out
 
 
-def read_compared(name: str, folder: Path) -> dict:
-    """The study of a --compare profile; it must have runs."""
+def decisive_page(out: Path | None = None) -> Path:
+    out = (out or DOCS / "RESULTS.md").resolve()
+    folder = results_folder(PROJECT, DECISIVE_RECIPE)
     study = read_study(folder)
-    if not study:
-        raise SystemExit(f"report: no experiment in {folder} (--compare {name}); run "
-                         f"scripts/ablation.py --profile {name} first, or leave it out")
-    return study
+    lam, fg_lam = decisive.chosen_lambda(folder), decisive.fg_lambda(folder)
+    drawn = {}
+    figure_dir = out.parent / "figures"
+    for name, draw in (("bins", lambda p: figures.draw_bins(study, lam, p)),
+                       ("lambda", lambda p: figures.draw_lambda(study, p)),
+                       ("controls", lambda p: figures.draw_controls(study, lam, p)),
+                       ("error_maps", lambda p: figures.draw_error_maps(
+                           folder, decisive_report.pictured_variants(lam), p))):
+        path = figure_dir / f"decisive_{name}.png"
+        if draw(path):
+            drawn[name] = path.relative_to(out.parent).as_posix()
+    stats = folder / MASK_STATS
+    recipe = recipe_overrides(PROJECT, DECISIVE_RECIPE)
+    context = decisive_report.Context(
+        command="python scripts/report.py decisive", recipe=DECISIVE_RECIPE,
+        params=params_of(study),
+        planned=len(decisive.experiments(decisive.PARTS, lam, fg_lam=fg_lam)), lam=lam,
+        fg_lam=fg_lam, figures=drawn,
+        mask_stats=json.loads(stats.read_text()) if stats.is_file() else None,
+        estimate=decisive.estimate(PROJECT, recipe, decisive.SECOND_ROUND))
+    write(out, decisive_report.render(context, study))
+    return out
 
 
-def default_out(profile: str) -> Path:
-    return DOCS / f"RESULTS-{profile}.md"
+def precision(study_folder: Path = PRECISION_STUDY, out: Path | None = None) -> Path:
+    out = (out or DOCS / "PRECISION.md").resolve()
+    study = read_study(study_folder)
+    if not by_seed(study, precision_report.BASELINE) or not by_seed(study, precision_report.CANDIDATE):
+        raise SystemExit(f"report: {relative(study_folder)} holds no fp32-seed<N> and "
+                         "bf16-seed<N> runs: run `python scripts/studies.py run --recipe default "
+                         "--parts precision` first")
+    note = study_folder / NOTE_FILE
+    write(out, precision_report.report(study, "python scripts/report.py precision",
+                                       note.read_text().strip() if note.is_file() else ""))
+    return out
 
 
-def command_line(profile: str, others: dict, out: Path) -> str:
-    """The command that makes this report, as its title says it."""
-    where = [] if out == default_out(profile) else [
-        "--out", out.relative_to(PROJECT).as_posix() if out.is_relative_to(PROJECT) else str(out)]
-    return " ".join(["python scripts/report.py --profile", profile,
-                     *(["--compare", *others] if others else []), *where])
+def mask_stats(recipe: str = DECISIVE_RECIPE) -> Path:
+    """What each mask source marks over the finetuning training pairs of the workspace's data
+    (`dvc repro` makes data/synth/kitti and data/masks/finetune.h5)."""
+    params = yaml.safe_load((PROJECT / "params.yaml").read_text())
+    stats = mask_source_stats(PROJECT, params["data"]["finetune"],
+                              PROJECT / "data" / "masks" / "finetune.h5")
+    stats["machine"] = machine_label(machine_description())
+    out = results_folder(PROJECT, recipe) / MASK_STATS
+    write(out, json.dumps(stats, indent=2) + "\n")
+    return out
 
 
-def draw_lambda_curve(study: dict, figure: Path) -> None:
-    """D1 all/fg/bg against lambda (first seed), with L_disp's level as a line."""
-    points = lambda_points(study)
-    base = metrics_of(study, run_name(BASELINE, 0))
-    figure.parent.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
-    for axis, group in zip(axes, ("all", "fg", "bg")):
-        axis.plot([p[0] for p in points], [p[1]["d1"][group] for p in points], "o-",
-                  label="L_disp + lambda fg/bg")
-        if base:
-            axis.axhline(base["d1"][group], color="red", linestyle=":", label="L_disp")
-        axis.set_xlabel("lambda")
-        axis.set_ylabel(f"D1 {group} (%)")
-        axis.set_title(f"D1 {group}")
-    axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(figure, dpi=100)
-    plt.close(fig)
+def compare(candidate: Path, baseline: Path, study_folder: Path, out: Path) -> Path:
+    spread_runs = by_seed(read_study(study_folder), precision_report.BASELINE)
+    if len(spread_runs) < 2:
+        raise SystemExit(f"report: {relative(study_folder)} has {len(spread_runs)} "
+                         f"{precision_report.BASELINE}-seed<N> runs; two or more give the spread")
+    rows = precision_report.compare_single_runs(json.loads(baseline.read_text()),
+                                                json.loads(candidate.read_text()), spread_runs)
+    print(precision_report.comparison_table(rows))
+    write(out, json.dumps({"baseline": relative(baseline), "candidate": relative(candidate),
+                           "study": relative(study_folder), "seeds": sorted(spread_runs),
+                           "rows": rows}, indent=2) + "\n")
+    return out
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--profile", default=DEFAULT_PROFILE)
-    parser.add_argument("--compare", nargs="*", default=[], metavar="PROFILE",
-                        help="other profiles whose studies to set beside this one")
-    parser.add_argument("--out", type=Path, help="default docs/RESULTS-<profile>.md")
+    pages = parser.add_subparsers(dest="page", required=True)
+    page = pages.add_parser("ablations", help="docs/RESULTS-<recipe>.md")
+    page.add_argument("--recipe", default=DEFAULT_RECIPE)
+    page.add_argument("--out", type=Path)
+    page = pages.add_parser("decisive", help="docs/RESULTS.md")
+    page.add_argument("--out", type=Path)
+    page = pages.add_parser("precision", help="docs/PRECISION.md")
+    page.add_argument("--study", type=Path, default=PRECISION_STUDY)
+    page.add_argument("--out", type=Path)
+    pages.add_parser("all", help="the three pages")
+    page = pages.add_parser("mask-stats", help="results/ablation/<recipe>/mask_sources.json")
+    page.add_argument("--recipe", default=DECISIVE_RECIPE)
+    page = pages.add_parser("compare", help="two single runs, with the precision study's spread")
+    page.add_argument("candidate", type=Path, help="the candidate run's evaluate metrics.json")
+    page.add_argument("--baseline", type=Path, default=PROJECT / "results/evaluate/metrics.json")
+    page.add_argument("--study", type=Path, default=PRECISION_STUDY)
+    page.add_argument("--out", type=Path, default=PROJECT / "results/comparison.json")
     args = parser.parse_args()
-    out = (args.out or default_out(args.profile)).resolve()
-    text = report(args.profile, out,
-                  compare={name: results_folder(PROJECT, name) for name in args.compare})
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    print(f"wrote {out.relative_to(PROJECT) if out.is_relative_to(PROJECT) else out}")
+    try:
+        if args.page in ("ablations", "all"):
+            ablations(getattr(args, "recipe", DEFAULT_RECIPE), getattr(args, "out", None))
+        if args.page in ("decisive", "all"):
+            decisive_page(getattr(args, "out", None))
+        if args.page in ("precision", "all"):
+            precision(getattr(args, "study", PRECISION_STUDY), getattr(args, "out", None))
+        if args.page == "mask-stats":
+            mask_stats(args.recipe)
+        if args.page == "compare":
+            compare(args.candidate, args.baseline, args.study, args.out)
+    except RecipeError as error:
+        raise SystemExit(f"report: {error}") from None
     return 0
 
 

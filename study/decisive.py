@@ -1,5 +1,5 @@
 """The decisive study's plan: does the fg/bg split help through the masks' semantics, or is it a
-reweighting of pixels? (scripts/ablation.py --profile decisive --parts decisive)
+reweighting of pixels? (`python scripts/studies.py run --recipe decisive --parts decisive`)
 
 Unlike the paper's ablations (study.experiments), every loss variant is PRETRAINED with its own
 loss and then finetuned with it, as the paper does, from several pretraining seeds.
@@ -47,7 +47,8 @@ from pathlib import Path
 
 import yaml
 
-from study.experiments import LAMBDA_GRID, PAPER_LAMBDA, lambda_name, run_name, with_profile
+from study.experiments import LAMBDA_GRID, PAPER_LAMBDA, lambda_name, run_name
+from study.recipes import with_recipe
 
 # the parts, as scripts/ablation.py --parts names them
 FIRST_ROUND = ("tuning", "main", "controls", "sparse")
@@ -255,7 +256,7 @@ def experiments(parts, lam: float | None, pretrain_seeds=PRETRAIN_SEEDS,
 def training_steps(planned, params: dict, pairs_of) -> tuple[int, int]:
     """(pretraining steps, finetuning steps) that `planned` trains, each pretraining counted
     once per block of runs that share it (as they run). Settings are read from `planned`'s
-    overrides (the profile's among them) over `params`; pairs_of(split or None) -> the number
+    overrides (the recipe's among them) over `params`; pairs_of(split or None) -> the number
     of training pairs it lists (None: the whole pretraining set)."""
     def value(overrides, key):
         section, *rest = key.split(".")
@@ -300,16 +301,16 @@ class Estimate:
                 f"{self.finetune_rate:.3f} s (the default run's): {self.hours:.1f} h of training")
 
 
-def estimate(project: Path, profile: dict[str, object], parts=PARTS, names=None) -> Estimate:
+def estimate(project: Path, recipe: dict[str, object], parts=PARTS, names=None) -> Estimate:
     """The training cost of the study's runs (`parts`, or the runs called `names`) on
-    project's params.yaml with a profile's (flattened) overrides, at the seconds per step of
+    project's params.yaml with a recipe's (flattened) overrides, at the seconds per step of
     the project's default run (results/<phase>/metrics.json: the same model and crops). The
     fg/bg runs count at the paper's lambda while the tuning has chosen none (only their number
     matters). Not counted: the detector, the masks, evaluation and DVC's own time."""
     from pipeline.datasets.splits import read_split
 
     params = yaml.safe_load((project / "params.yaml").read_text())
-    planned = with_profile(experiments(parts, PAPER_LAMBDA), profile)
+    planned = with_recipe(experiments(parts, PAPER_LAMBDA), recipe)
     if names:
         planned = [(name, overrides) for name, overrides in planned if name in names]
     images = params["synth"]["pretrain"]["images"]

@@ -1,23 +1,21 @@
-"""The study's experiments: its parts, each run's name and params.yaml overrides, and what a
-finished run's folder under results/ablation/<profile>/ holds.
+"""The paper's ablations as experiments: their parts, each run's name and params.yaml
+overrides, and what a finished run's folder under results/ablation/<recipe>/ holds.
 
-scripts/ablation.py runs what `experiments` plans; the analysis finds each run under the name
-given here, so a name is made in one place only.
+`python scripts/studies.py run` runs what `experiments` plans (study.runner); the reports find
+each run under the name given here, so a name is made in one place only.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import yaml
-
-# where the runs' records live, relative to the project: results/ablation/<profile>/<run>/
+# where the runs' records live, relative to the project: results/ablation/<recipe>/<run>/
 RESULTS = Path("results") / "ablation"
-# the profile of the paper's ablations of record (docs/RESULTS-benchmark-long.md)
-DEFAULT_PROFILE = "benchmark-long"
+# the recipe of the paper's ablations of record (docs/RESULTS-benchmark-long.md)
+DEFAULT_RECIPE = "benchmark-long"
 PARTS = ("variants", "depth", "lambda", "sweep", "sgbm", "precision")
 # what scripts/ablation.py runs without --parts: the paper's ablations (precision is the speed
-# issue's question, run on its own profile: `--profile default --parts precision`)
+# issue's question, run on its own recipe: `--recipe default --parts precision`)
 DEFAULT_PARTS = ("variants", "depth", "lambda", "sweep", "sgbm")
 # the precision part: the whole training (pretrain and finetune) and evaluation at each
 # runtime.precision, from the same seeds, so each bf16 run is paired with its fp32 run
@@ -34,7 +32,7 @@ EXPORTS = {
     "finetune.json": "results/finetune/metrics.json",
     "pretrain.json": "results/pretrain/metrics.json",
     "finetune_loss.tsv": "results/finetune/live/plots/metrics/train/loss.tsv",
-    # L_disp's mean over each epoch: the convergence check of docs/RESULTS-<profile>.md
+    # L_disp's mean over each epoch: the convergence check of docs/RESULTS-<recipe>.md
     "finetune_disp_per_epoch.tsv": "results/finetune/live/plots/metrics/epoch/disp.tsv",
     # the run's pretrained model on the validation images (the decisive study's runs each
     # pretrain their own; the paper's ablations share one, also kept in pretrained/)
@@ -44,7 +42,7 @@ EXPORTS = {
 }
 # the error map of the first validation image, kept per run for the report's pictures
 ERROR_MAP = ("results/evaluate/images", "_error.png")
-# the pretrained model's, once per profile (every experiment of a profile shares it)
+# the pretrained model's, once per recipe (every experiment of a recipe shares it)
 PRETRAINED_EXPORTS = {
     "evaluate.json": "results/evaluate/pretrained/metrics.json",
     "pretrain.json": "results/pretrain/metrics.json",
@@ -53,9 +51,9 @@ PRETRAINED_EXPORTS = {
 }
 
 
-def results_folder(project: Path, profile: str) -> Path:
-    """The folder of a profile's runs in the project at `project`."""
-    return project / RESULTS / profile
+def results_folder(project: Path, recipe: str) -> Path:
+    """The folder of a recipe's runs in the project at `project`."""
+    return project / RESULTS / recipe
 
 
 # --- names -------------------------------------------------------------------------------------
@@ -85,24 +83,6 @@ def sweep_name(change: dict[str, object], seed: int) -> str:
 
 
 # --- overrides ---------------------------------------------------------------------------------
-
-def flatten(overrides: dict, prefix: str = "") -> dict[str, object]:
-    """{"a": {"b": 1}} -> {"a.b": 1}: a profile's nested overrides as `dvc exp run -S` keys
-    (dicts merge into params.yaml; any other value, lists included, replaces)."""
-    flat = {}
-    for key, value in overrides.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            flat.update(flatten(value, f"{name}."))
-        else:
-            flat[name] = value
-    return flat
-
-
-def set_value(value: object) -> str:
-    """A value in `-S key=value` form (YAML: lists as [a, b])."""
-    return yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("\n...")
-
 
 def fgbg(lam: float) -> dict[str, object]:
     """The overrides of L_disp + lambda fg/bg at `lam`."""
@@ -152,21 +132,6 @@ def experiments(parts, seeds) -> list[tuple[str, dict[str, object]]]:
                                 {"runtime.precision": precision, "pretrain.seed": seed,
                                  "finetune.seed": seed}))
     return planned
-
-
-def profile_overrides(project: Path, name: str) -> dict[str, object]:
-    """profiles/<name>.yaml's overrides as `dvc exp run -S` keys; FileNotFoundError naming the
-    profiles there when it does not exist."""
-    path = project / "profiles" / f"{name}.yaml"
-    if not path.is_file():
-        known = sorted(p.stem for p in (project / "profiles").glob("*.yaml"))
-        raise FileNotFoundError(f"no profile {path}; profiles: {known}")
-    return flatten(yaml.safe_load(path.read_text()) or {})
-
-
-def with_profile(planned, profile: dict[str, object]) -> list[tuple[str, dict[str, object]]]:
-    """Each planned run's overrides on top of the profile's (flattened) ones."""
-    return [(name, {**profile, **overrides}) for name, overrides in planned]
 
 
 def only(planned, names) -> list[tuple[str, dict[str, object]]]:

@@ -1,0 +1,247 @@
+"""The decisive study's numbers: comparisons of variants with their intervals, the tuning
+split's lambda curves, the expected directions, per-bin changes.
+
+Runs are keyed (pretraining seed, finetuning seed); a variant's run is compared with another's
+of the same key (the same initial weights and crops). Every comparison carries two intervals
+(study.statistics): the one its verdict rests on, over the pretraining seeds (each the mean of
+its finetunings: they share it), and beside it, labelled, the narrower one over the pairs
+taken as independent. A study is read by study.runs.read_study.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from study.decisive import FINETUNE_SEEDS, MAIN_VARIANTS, lambda_variant, main_name
+from study.experiments import LAMBDA_GRID
+from study.measures import ALL_BINS, BEYOND, MEASURES, depth_bin_measure
+from study.runs import DECISIVE_PRETRAIN_SEEDS, by_seed_pair, tuning_by_seed_pair
+from study.statistics import (
+    UNIT_PRETRAINING,
+    UNIT_RUN,
+    Difference,
+    expect_lower,
+    expect_within,
+    paired_difference,
+    summarize,
+)
+
+BASELINE = "disp"
+# the mask sources compared, as the variants' names spell them, and their labels
+SOURCE_LABELS = {"fgbg": "detector masks", "fgbg-oracle": "oracle masks",
+                 "fgbg-background-matched": "background-matched pixels",
+                 "fgbg-depth-matched-any": "depth-matched pixels of any kind"}
+LABELS = {"disp": "L_disp", "disp-depth": "L_disp + L_depth",
+          **{variant: f"L_disp + fg/bg ({words})" for variant, words in SOURCE_LABELS.items()}}
+# the issue's expectations: the depth loss's long-range gain, its near-range band, D1 all's limit
+LONG_RANGE_GAIN = 12.0
+NEAR_RANGE_BAND = 5.0
+D1_ALL_LIMIT = 2.0
+
+
+def variant_at(variant: str, lam: float, chosen: float | None) -> str:
+    """The run-name variant of an fg/bg variant at `lam`: the first round's own name at its
+    chosen lambda, the lambda-tagged name (fgbg-oracle-l06) at any other."""
+    return variant if lam == chosen else lambda_variant(variant, lam)
+
+
+def label_at(variant: str, lam: float | None) -> str:
+    """'L_disp + fg/bg (oracle masks), lambda 0.6'."""
+    return LABELS[variant] + ("" if lam is None else f", lambda {lam:g}")
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """`variant` minus `baseline` on one measure: the verdict's interval (pretraining seeds)
+    and the pairs' interval beside it."""
+
+    measure: str
+    by_seed: Difference          # UNIT_PRETRAINING: the verdict's
+    by_pair: Difference          # UNIT_RUN: labelled, narrower
+
+    @property
+    def verdict(self) -> str:
+        return self.by_seed.verdict
+
+
+def compare(study: dict, variant: str, baseline: str, label: str, sparse: bool = False,
+            record: str = "metrics") -> Comparison | None:
+    """`variant` minus `baseline` on MEASURES[label] over their paired finished runs."""
+    a = by_seed_pair(study, variant, sparse, record)
+    b = by_seed_pair(study, baseline, sparse, record)
+    measure = MEASURES[label].of
+    by_seed = paired_difference(a, b, measure, UNIT_PRETRAINING)
+    if by_seed is None:
+        return None
+    return Comparison(label, by_seed, paired_difference(a, b, measure, UNIT_RUN))
+
+
+def machines_differ(study: dict, variant: str, baseline: str) -> bool:
+    """Whether some pair of the comparison ran on two different CPUs (run.json's machine)."""
+    for p in DECISIVE_PRETRAIN_SEEDS:
+        for f in FINETUNE_SEEDS:
+            one, two = study.get(main_name(variant, p, f)), study.get(main_name(baseline, p, f))
+            if one and two and _cpu(one) != _cpu(two):
+                return True
+    return False
+
+
+def _cpu(entry: dict) -> str | None:
+    return entry.get("run", {}).get("machine", {}).get("cpu_model")
+
+
+# --- per-bin changes ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class BinRow:
+    """One depth bin of a comparison: pixel counts and the paired changes of its errors
+    (pretraining seeds as the unit)."""
+
+    bin: str
+    pixels: float
+    pixels_fg: float
+    depth: Difference | None          # depth EPE (m), all pixels; None beyond 80 m
+    depth_fg: Difference | None
+    disparity: Difference | None      # disparity EPE (px)
+    disparity_fg: Difference | None
+
+
+def bin_rows(study: dict, variant: str, baseline: str = BASELINE,
+             sparse: bool = False) -> list[BinRow]:
+    """The per-bin table of `variant` against `baseline` (empty until both have runs)."""
+    runs, base = by_seed_pair(study, variant, sparse), by_seed_pair(study, baseline, sparse)
+    if not set(runs) & set(base):
+        return []
+
+    def change(b, figure, group):
+        return paired_difference(runs, base, depth_bin_measure(b, figure, group).of,
+                                 UNIT_PRETRAINING)
+
+    rows = []
+    for b in ALL_BINS:
+        inside = b != BEYOND  # beyond the last edge: disparity space only
+        rows.append(BinRow(
+            bin=b,
+            pixels=summarize(m["depth_pixels"][b] for m in base.values()).mean,
+            pixels_fg=summarize(m["depth_pixels_fg"][b] for m in base.values()).mean,
+            depth=change(b, "depth_epe", "all") if inside else None,
+            depth_fg=change(b, "depth_epe", "fg") if inside else None,
+            disparity=change(b, "epe_by_depth", "all"),
+            disparity_fg=change(b, "epe_by_depth", "fg")))
+    return rows
+
+
+# --- the tuning split's lambda curves ------------------------------------------------------------
+
+@dataclass(frozen=True)
+class CurvePoint:
+    """A tuning variant's mean over its runs, with the interval over pretraining seeds (each
+    the mean of its finetunings) and, labelled, over the runs."""
+
+    mean: float
+    by_seed: tuple[float, float] | None
+    by_run: tuple[float, float] | None
+    pretrain_seeds: int
+    runs: int
+
+
+def curve_point(runs: dict, label: str) -> CurvePoint | None:
+    measure = MEASURES[label].of
+    values = {key: measure(m) for key, m in runs.items()}
+    if not values or None in values.values():
+        return None
+    per_seed: dict[int, list[float]] = {}
+    for (p, _), value in values.items():
+        per_seed.setdefault(p, []).append(value)
+    seed_means = [summarize(v).mean for v in per_seed.values()]
+    return CurvePoint(summarize(seed_means).mean, summarize(seed_means).interval,
+                      summarize(values.values()).interval, len(per_seed), len(values))
+
+
+def lambda_curve(study: dict, label: str) -> dict[str, CurvePoint | None]:
+    """'0', '0.2', ..., 'disp', 'disp-depth' -> the tuning split's CurvePoint of `label`."""
+    curve = {f"{lam:g}": curve_point(tuning_by_seed_pair(study, lam), label)
+             for lam in LAMBDA_GRID}
+    for reference in ("disp", "disp-depth"):
+        curve[reference] = curve_point(tuning_by_seed_pair(study, None, reference), label)
+    return curve
+
+
+def best_on_curve(curve: dict[str, CurvePoint | None]) -> float | None:
+    """The grid's lambda of lowest mean (the lower at a tie); None while a point is missing."""
+    points = {lam: curve[f"{lam:g}"] for lam in LAMBDA_GRID}
+    if any(p is None for p in points.values()):
+        return None
+    return min(LAMBDA_GRID, key=lambda lam: (points[lam].mean, lam))
+
+
+def against_best(study: dict, label: str, best: float) -> dict[float, Difference]:
+    """Each other lambda of the grid minus the best one on the tuning split (pretraining seeds
+    as the unit): does the best lambda beat it?"""
+    base = tuning_by_seed_pair(study, best)
+    out = {}
+    for lam in LAMBDA_GRID:
+        if lam != best:
+            d = paired_difference(tuning_by_seed_pair(study, lam), base, MEASURES[label].of,
+                                  UNIT_PRETRAINING)
+            if d is not None:
+                out[lam] = d
+    return out
+
+
+# --- the expected directions ---------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Verdict:
+    """One expected direction: the comparison it rests on and its verdict (pretraining seeds
+    as the unit), and the verdict the pairs' interval gives, labelled, where it differs."""
+
+    expectation: str
+    comparison: Comparison
+    relative: bool
+    verdict: str
+    by_pair: str
+
+
+def expected_directions(study: dict, lam: float | None, sparse: bool = False) -> list[Verdict]:
+    """The first round's expected directions, checked on the finished runs."""
+    checks = []
+
+    def add(expectation, variant, baseline, label, judge, relative=True):
+        c = compare(study, variant, baseline, label, sparse)
+        if c is not None:
+            checks.append(Verdict(expectation, c, relative, judge(c.by_seed), judge(c.by_pair)))
+
+    add(f"L_disp + L_depth: 60-80 m depth EPE -{LONG_RANGE_GAIN:g} % or better against L_disp",
+        "disp-depth", BASELINE, "depth EPE 60-80 m", lambda d: expect_lower(d, LONG_RANGE_GAIN))
+    add(f"L_disp + L_depth: 0-20 m depth EPE within +-{NEAR_RANGE_BAND:g} % of L_disp's (the "
+        "whole interval)", "disp-depth", BASELINE, "depth EPE 0-20 m",
+        lambda d: expect_within(d, NEAR_RANGE_BAND, NEAR_RANGE_BAND))
+    if lam is not None:
+        add(f"the fg/bg split (lambda {lam:g}) lowers D1 fg against the unsplit depth loss",
+            "fgbg", "disp-depth", "D1 fg", expect_lower, relative=False)
+        add(f"L_disp + fg/bg (lambda {lam:g}): D1 all no more than {D1_ALL_LIMIT:g} % "
+            "(relative) above L_disp's (the whole interval)", "fgbg", BASELINE, "D1 all",
+            lambda d: expect_within(d, D1_ALL_LIMIT))
+    return checks
+
+
+# --- mask sources compared at one lambda -----------------------------------------------------------
+
+SEMANTIC_MEASURES = ("D1 fg", "D1 all", "D1 bg", "depth EPE 50-80 m, fg",
+                     "disparity EPE 50-80 m, fg", "depth EPE 60-80 m")
+
+
+def source_comparisons(study: dict, lam: float, chosen: float | None, pairs) -> dict:
+    """(subject, other) variant pairs -> {measure: Comparison}, at lambda `lam`."""
+    out = {}
+    for subject, other in pairs:
+        a, b = variant_at(subject, lam, chosen), variant_at(other, lam, chosen)
+        out[(subject, other)] = {label: compare(study, a, b, label) for label in SEMANTIC_MEASURES}
+    return out
+
+
+WEIGHTED_PAIRS = (("fgbg", "fgbg-background-matched"), ("fgbg-oracle", "fgbg-background-matched"),
+                  ("fgbg-oracle", "fgbg"))
+CHOSEN_PAIRS = WEIGHTED_PAIRS + (("fgbg", "fgbg-depth-matched-any"),)
+VARIANTS = (*MAIN_VARIANTS, "fgbg-oracle", "fgbg-background-matched", "fgbg-depth-matched-any")

@@ -1,0 +1,79 @@
+"""What each mask source marks (pipeline.engine.mask_sources), over a dataset's training pairs:
+the pixel share, the true depth of the marked pixels, and whether they are vehicles.
+
+The question a control must answer before a conclusion rests on it: a mask "without semantics"
+must mark vehicles no more often than chance (the vehicles' share of the pixels with ground
+truth), the detector's masks nearly always.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.datasets import make_reader
+from pipeline.datasets.splits import read_split
+from pipeline.engine.mask_sources import (
+    DEPTH_MATCHED_SOURCES,
+    MASK_SOURCES,
+    DepthMatchedMasks,
+    ShuffledMasks,
+)
+from pipeline.geometry import depth_from_disparity
+from pipeline.masks.store import MaskStore
+from study.statistics import summarize
+
+FAR_DEPTH_M = 50.0
+
+
+def mask_source_stats(project, data: dict, masks_path, seed: int = 0) -> dict:
+    """Per mask source, over the training pairs of `data` (params.yaml's data.finetune, paths
+    relative to `project`) with the cache at `masks_path`: the share (%) of pixels each image's
+    mask marks (mean, sd over images); of the marked pixels with ground truth, the true depth
+    (median, share beyond 50 m); the share of them on true vehicles (obj_map) against chance;
+    the mean per-image IoU with the vehicles; the marked pixels with ground truth per such
+    pixel of the detector's mask (1.0: as many, as the depth-matched sources aim for)."""
+    ids = read_split(project / data["train_split"])
+    reader = make_reader(data["kind"], project / data["root"], ids=ids, **data["options"])
+    store = MaskStore(masks_path)
+    random_sources = {source: DepthMatchedMasks(store, reader, seed, source)
+                      for source in DEPTH_MATCHED_SOURCES}
+    random_sources["shuffled"] = ShuffledMasks(store, reader.ids, seed)
+    tally = {source: {"share": [], "depth": [], "on_vehicles": 0, "marked": 0, "iou": []}
+             for source in MASK_SOURCES}
+    vehicle_pixels = truth_pixels = detector_marked = 0
+    for image_id in reader.ids:
+        sample = reader.load(image_id)
+        vehicles = np.asarray(sample.foreground, dtype=bool)
+        masks = {"detector": store.mask(image_id), "oracle": vehicles,
+                 **{name: source.mask(image_id) for name, source in random_sources.items()}}
+        has_depth = sample.valid & (sample.disparity > 0)
+        vehicle_pixels += int((vehicles & has_depth).sum())
+        truth_pixels += int(has_depth.sum())
+        detector_marked += int((np.asarray(masks["detector"], dtype=bool) & has_depth).sum())
+        for source, mask in masks.items():
+            mask = np.asarray(mask, dtype=bool)
+            record = tally[source]
+            record["share"].append(100.0 * mask.mean())
+            marked = mask & has_depth
+            record["depth"].append(depth_from_disparity(sample.disparity[marked],
+                                                        sample.focal_baseline, 1.0))
+            record["on_vehicles"] += int((marked & vehicles).sum())
+            record["marked"] += int(marked.sum())
+            union = (mask | vehicles).sum()
+            record["iou"].append(float((mask & vehicles).sum() / union) if union else 1.0)
+    sources = {}
+    for source, record in tally.items():
+        depth = np.concatenate(record["depth"])
+        share = summarize(record["share"])
+        sources[source] = {
+            "share_mean": share.mean,
+            "share_sd": share.sd,
+            "depth_median": float(np.median(depth)) if depth.size else None,
+            "depth_far_share": float(100.0 * (depth > FAR_DEPTH_M).mean()) if depth.size else None,
+            "on_vehicles_share": 100.0 * record["on_vehicles"] / max(record["marked"], 1),
+            "iou_with_vehicles": summarize(record["iou"]).mean,
+            "marked_per_detector_pixel": record["marked"] / max(detector_marked, 1),
+        }
+    return {"images": len(reader.ids), "random_seed": seed,
+            "chance_on_vehicles_share": 100.0 * vehicle_pixels / max(truth_pixels, 1),
+            "sources": sources}

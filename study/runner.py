@@ -1,0 +1,177 @@
+"""Run a study's experiments through DVC's own queue and export each finished one.
+
+    run_study(project, recipe, planned, jobs)   (`python scripts/studies.py run`)
+
+Each planned run is queued as `dvc exp run --queue -n NAME -S ++key=value ...` (the recipe's
+overrides, then the run's own), `dvc queue start -j JOBS` works through the queue in DVC's
+temporary workspaces, and each experiment that succeeds is exported from its Git ref into
+results/ablation/<recipe>/<NAME>/ (its metrics and logs, EXPORTS) with run.json (the params it
+ran with, its wall time, the commit and the machine): commit that folder, as DVC's experiments
+live only in this clone.
+
+Resumable: a run whose folder holds run.json is not queued again, and one that finished in an
+earlier call but was not exported is exported without running. Runs that share a pretraining
+pretrain once: the training stages have no persistent outputs, so DVC's run cache gives the
+second experiment the first one's pretrained model (queue them with -j 1: two at once would both
+train it). Plans that depend on finished runs (the decisive study's lambda) are planned again
+after each export.
+
+On two cores, -j 2 is not faster than -j 1 (two torch processes slow each other more than 2x).
+To stop: `dvc queue stop` (after the running experiment) or `dvc queue kill NAME`; calling the
+same command again goes on with what is left.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import yaml
+
+from pipeline.machine import machine_description
+from study.experiments import ERROR_MAP, EXPORTS, PRETRAINED_EXPORTS, results_folder
+from study.recipes import set_flags
+
+POLL_SECONDS = 20
+QUEUED, RUNNING, FAILED, DONE = "queued", "running", "failed", "done"
+
+
+class StudyError(RuntimeError):
+    """An experiment failed or DVC refused a command: the message says which and how to see why."""
+
+
+def dvc(project: Path, *args: str, capture: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(["dvc", *args], cwd=project, check=False, text=True,
+                          capture_output=capture)
+
+
+def experiments_state(project: Path) -> dict[str, dict]:
+    """name -> {"state": queued | running | failed | done, "rev": the experiment's commit} of
+    the experiments DVC knows in this clone (`dvc exp show --json`)."""
+    shown = dvc(project, "exp", "show", "--json")
+    if shown.returncode != 0:
+        raise StudyError(f"dvc exp show failed: {shown.stderr.strip()}")
+    states = {}
+    for commit in json.loads(shown.stdout or "[]"):
+        for experiment in commit.get("experiments") or []:
+            name = experiment.get("name")
+            executor = experiment.get("executor") or {}
+            rev = experiment["revs"][0]["rev"] if experiment.get("revs") else None
+            states[name] = {"state": executor.get("state") or DONE, "rev": rev,
+                            "log": (executor.get("local") or {}).get("log")}
+    return states
+
+
+def is_done(folder: Path, name: str) -> bool:
+    return (folder / name / "run.json").is_file()
+
+
+def git_show(project: Path, rev: str, path: str) -> bytes | None:
+    shown = subprocess.run(["git", "show", f"{rev}:{path}"], cwd=project, capture_output=True,
+                           check=False)
+    return shown.stdout if shown.returncode == 0 else None
+
+
+def export(project: Path, rev: str, out: Path, error_map: bool, shared_pretraining: bool) -> None:
+    """Copy a finished experiment's metrics and logs from its commit `rev` into `out` (its first
+    error map where the report shows it), and where the recipe's runs share one pretraining,
+    the pretrained model's into pretrained/ the first time."""
+    out.mkdir(parents=True, exist_ok=True)
+    for target, source in EXPORTS.items():
+        content = git_show(project, rev, source)
+        if content is None:
+            raise StudyError(f"experiment {rev[:8]} has no {source}: not a finished run of this "
+                             "pipeline")
+        (out / target).write_bytes(content)
+    folder, suffix = ERROR_MAP
+    listed = subprocess.run(["git", "ls-tree", "--name-only", f"{rev}:{folder}"], cwd=project,
+                            capture_output=True, text=True, check=False).stdout.split()
+    maps = sorted(name for name in listed if name.endswith(suffix))
+    if error_map and maps:
+        (out / f"error_{maps[0].removesuffix(suffix)}.png").write_bytes(
+            git_show(project, rev, f"{folder}/{maps[0]}"))
+    pretrained = out.parent / "pretrained"
+    if shared_pretraining and not (pretrained / "evaluate.json").is_file():
+        pretrained.mkdir(parents=True, exist_ok=True)
+        for target, source in PRETRAINED_EXPORTS.items():
+            (pretrained / target).write_bytes(git_show(project, rev, source))
+
+
+def run_record(project: Path, name: str, recipe: str, overrides: dict, rev: str,
+               seconds: float | None) -> dict:
+    """run.json: what the experiment ran (overrides, commit, params), its wall time and where."""
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=project, check=True, text=True,
+                            capture_output=True).stdout.strip()
+    device = json.loads(git_show(project, rev, EXPORTS["finetune.json"]))["device"]
+    return {"name": name, "recipe": recipe, "overrides": overrides,
+            "seconds": None if seconds is None else round(seconds), "commit": commit,
+            "experiment": rev, "params": yaml.safe_load(git_show(project, rev, "params.yaml")),
+            "machine": machine_description(device)}
+
+
+def queue(project: Path, name: str, overrides: dict) -> None:
+    """Queue one experiment, first removing any experiment or queued task of the same name
+    (left by an interrupted or failed study: DVC refuses a name twice)."""
+    dvc(project, "queue", "remove", name)
+    dvc(project, "exp", "remove", name)
+    queued = dvc(project, "exp", "run", "--queue", "-n", name, *set_flags(overrides))
+    if queued.returncode != 0:
+        raise StudyError(f"dvc exp run --queue -n {name} failed: {queued.stderr.strip()}")
+    print(f"study: queued {name}", flush=True)
+
+
+def commit_time(project: Path, rev: str) -> int:
+    """When DVC committed the experiment `rev` (it does so when the experiment has finished)."""
+    return int(subprocess.run(["git", "log", "-1", "--format=%ct", rev], cwd=project, check=True,
+                              text=True, capture_output=True).stdout.strip())
+
+
+def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dict]]],
+              jobs: int = 1, shared_pretraining: bool = True,
+              pictured: Callable[[str], bool] = lambda name: False) -> int:
+    """Queue the runs `plan()` gives that have not been exported, start `jobs` workers, export
+    each as it finishes and plan again, until every planned run is exported; returns how many
+    were exported. StudyError when an experiment queued by this call fails (the worker goes on
+    with the rest of the queue)."""
+    folder = results_folder(project, recipe)
+    exported, queued_here, worker = 0, set(), False
+    # wall time of a run: from the previous run's end (or the call's start) to its own, which
+    # is the run's own with one worker
+    last_end = time.time()
+    while True:
+        planned = {name: overrides for name, overrides in plan() if not is_done(folder, name)}
+        if not planned:
+            return exported
+        states = experiments_state(project)
+        waiting = False
+        for name, overrides in planned.items():
+            state = states.get(name, {})
+            if state.get("state") == DONE:
+                end = commit_time(project, state["rev"])
+                seconds = end - last_end if name in queued_here and end > last_end else None
+                last_end = max(last_end, end)
+                export(project, state["rev"], folder / name, pictured(name), shared_pretraining)
+                record = run_record(project, name, recipe, overrides, state["rev"], seconds)
+                (folder / name / "run.json").write_text(json.dumps(record, indent=2) + "\n")
+                print(f"study: {name} done, metrics in {(folder / name).relative_to(project)}",
+                      flush=True)
+                exported += 1
+            elif state.get("state") == FAILED and name in queued_here:
+                log = f" ({state['log']})" if state.get("log") else ""
+                raise StudyError(f"experiment {name} failed: see `dvc queue logs {name}`{log}; "
+                                 "fix it and run the same command again")
+            elif state.get("state") in (QUEUED, RUNNING):
+                queued_here.add(name)  # queued by an earlier call: wait for it
+                waiting = True
+            else:
+                queue(project, name, overrides)
+                queued_here.add(name)
+                waiting = True
+        if waiting:
+            if not worker:
+                dvc(project, "queue", "start", "-j", str(jobs), capture=False)
+                worker = True
+            time.sleep(POLL_SECONDS)

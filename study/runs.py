@@ -1,0 +1,135 @@
+"""A study's finished runs, read from results/ablation/<profile>/, and how reports find them.
+
+A study is a dict run name -> entry, as `read_study` returns it; an entry holds "metrics" (the
+run's evaluate.json), "run" (its run.json: params, seconds, machine, commit) where there is one,
+the phases' records (pretrain.json, finetune.json, pretrained_evaluate.json) and the per-epoch
+L_disp of its training as (epoch, value) rows. Runs are found by the names the plans give them
+(study.experiments, study.decisive), keyed by their seeds for study.statistics.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import statistics
+from pathlib import Path
+
+from pipeline.machine import machine_label
+from study.decisive import (
+    FINETUNE_SEEDS,
+    PRETRAIN_SEEDS,
+    THIRD_SEED,
+    TUNING_SEEDS,
+    main_name,
+    tuning_variant,
+)
+from study.experiments import run_name, seed_of
+
+# every pretraining seed of the decisive study, both rounds
+DECISIVE_PRETRAIN_SEEDS = (*PRETRAIN_SEEDS, THIRD_SEED)
+# the files of a run's folder read besides evaluate.json and run.json
+RECORDS = ("pretrain.json", "finetune.json", "pretrained_evaluate.json")
+LOSS_LOGS = ("finetune_disp_per_epoch.tsv", "pretrain_disp_per_epoch.tsv")
+
+
+def read_study(folder: Path) -> dict[str, dict]:
+    """name -> entry of every finished run (and pretrained/, sgbm/) of a results folder; empty
+    when it holds none."""
+    study = {}
+    for path in sorted(folder.glob("*/evaluate.json")):
+        entry = {"metrics": json.loads(path.read_text())}
+        if (path.parent / "run.json").is_file():
+            entry["run"] = json.loads((path.parent / "run.json").read_text())
+        for name in RECORDS:
+            if (path.parent / name).is_file():
+                entry[name] = json.loads((path.parent / name).read_text())
+        for name in LOSS_LOGS:
+            if (path.parent / name).is_file():
+                entry[name] = read_loss(path.parent / name, "disp")
+        study[path.parent.name] = entry
+    return study
+
+
+def read_loss(path: Path, column: str) -> list[tuple[int, float]]:
+    """(step, value) rows of a DVCLive .tsv log."""
+    with path.open() as handle:
+        return [(int(row["step"]), float(row[column]))
+                for row in csv.DictReader(handle, delimiter="\t")]
+
+
+def records_of(study: dict, names=None) -> list[dict]:
+    """The run.json records of a study's runs (of `names` only, when given)."""
+    return [entry["run"] for name, entry in study.items()
+            if "run" in entry and (names is None or name in names)]
+
+
+def params_of(study: dict) -> dict | None:
+    """The params the study's first run ran with (None when no run has a record)."""
+    records = records_of(study)
+    return records[0]["params"] if records else None
+
+
+def machines_of(study: dict, names=None) -> tuple[list[str], int]:
+    """The machines the runs recorded (one line each, in run order) and how many runs
+    recorded none."""
+    records = records_of(study, names)
+    labels = list(dict.fromkeys(machine_label(r["machine"]) for r in records if "machine" in r))
+    return labels, sum("machine" not in r for r in records)
+
+
+def by_seed(study: dict, variant: str) -> dict[int, dict]:
+    """seed -> metrics of `variant`'s runs named <variant>-seed<N> (the paper's ablations)."""
+    runs = {}
+    for name, entry in study.items():
+        seed = seed_of(name, variant)
+        if seed is not None:
+            runs[seed] = entry["metrics"]
+    return runs
+
+
+def by_seed_pair(study: dict, variant: str, sparse: bool = False,
+                 record: str = "metrics") -> dict[tuple[int, int], dict]:
+    """(pretraining seed, finetuning seed) -> `record` (evaluate.json's metrics, or e.g.
+    "pretrained_evaluate.json") of `variant`'s finished runs of the decisive study."""
+    runs = {}
+    for p in DECISIVE_PRETRAIN_SEEDS:
+        for f in FINETUNE_SEEDS:
+            entry = study.get(main_name(variant, p, f, sparse))
+            if entry is not None and record in entry:
+                runs[(p, f)] = entry[record]
+    return runs
+
+
+def tuning_by_seed_pair(study: dict, lam: float | None,
+                        reference: str | None = None) -> dict[tuple[int, int], dict]:
+    """(pretraining seed, finetuning seed) -> metrics of the tuning runs of one lambda (or the
+    reference variant `reference`), over the pretraining seeds the tuning ran from."""
+    runs = {}
+    for p in TUNING_SEEDS:
+        for f in FINETUNE_SEEDS:
+            entry = study.get(run_name(tuning_variant(lam, reference, p), f))
+            if entry is not None:
+                runs[(p, f)] = entry["metrics"]
+    return runs
+
+
+def metrics_of(study: dict, name: str) -> dict | None:
+    """The metrics of the run called `name`, None when it has not run."""
+    return study.get(name, {}).get("metrics")
+
+
+def mean_metrics(runs: dict) -> dict | None:
+    """The mean over `runs` of every per-bin and all/fg/bg value (None when no run; a value is
+    None where any run's is)."""
+    if not runs:
+        return None
+    first = next(iter(runs.values()))
+    mean = {}
+    for key, value in first.items():
+        if isinstance(value, dict):
+            mean[key] = {k: (statistics.fmean(r[key][k] for r in runs.values())
+                             if all(r[key][k] is not None for r in runs.values()) else None)
+                         for k in value}
+        else:
+            mean[key] = value
+    return mean

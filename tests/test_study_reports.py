@@ -1,0 +1,352 @@
+"""The study's reports on hand-made records whose every verdict can be worked out by hand:
+reading runs (study.runs), the measures (study.measures), the paper's ablations page, the
+precision page and the two-run comparison, the decisive study's findings and page, the mask
+sources' statistics on real rendered data, and the report command on a real folder."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.datasets import make_reader
+from pipeline.datasets.synthetic import SynthConfig, render_dataset
+from pipeline.masks.store import MaskEntry, cache_attrs, write_mask_store
+from study import (
+    ablations_report,
+    decisive,
+    decisive_findings,
+    decisive_report,
+    figures,
+    precision_report,
+)
+from study.mask_statistics import mask_source_stats
+from study.measures import ALL_BINS, FAR, LONG, NEAR, pooled
+from study.runs import by_seed, by_seed_pair, machines_of, read_study
+
+PROJECT = Path(__file__).resolve().parents[1]
+
+
+def metrics(d1=(5.0, 10.0, 4.0), epe=1.0, depth=10.0, disparity=1.0, bias=0.0, pixels=100,
+            fg_pixels=10, **bins) -> dict:
+    """An evaluate.json with the same value in every bin; `bins` sets single bins, e.g.
+    depth_epe={"60-70": 3.0}."""
+    record = {"images": 40, "d1": dict(zip(("all", "fg", "bg"), d1)),
+              "epe": {"all": epe, "fg": epe, "bg": epe}}
+    for group, count in (("all", pixels), ("fg", fg_pixels), ("bg", pixels - fg_pixels)):
+        suffix = "" if group == "all" else f"_{group}"
+        record[f"depth_pixels{suffix}"] = dict.fromkeys(ALL_BINS, count)
+        record[f"depth_epe{suffix}"] = dict.fromkeys(ALL_BINS, depth)
+        record[f"epe_by_depth{suffix}"] = dict.fromkeys(ALL_BINS, disparity)
+        record[f"depth_bias{suffix}"] = dict.fromkeys(ALL_BINS, bias)
+        record[f"depth_median{suffix}"] = dict.fromkeys(ALL_BINS, depth)
+    for key, values in bins.items():
+        record[key].update(values)
+    return record
+
+
+MACHINE = {"cpu_model": "Some CPU", "cpu_count": 2, "torch": "2.14.1", "torch_threads": 2,
+           "cpu_flags": ["avx2"], "device": "cpu"}
+
+
+# --- reading and measures -----------------------------------------------------------------------
+
+def test_read_study_reads_each_finished_runs_records(tmp_path):
+    run = tmp_path / "disp-seed0"
+    run.mkdir()
+    (run / "evaluate.json").write_text(json.dumps(metrics(epe=1.25)))
+    (run / "run.json").write_text(json.dumps({"seconds": 7, "machine": MACHINE}))
+    (run / "finetune_disp_per_epoch.tsv").write_text("timestamp\tstep\tdisp\n0\t1\t2.5\n0\t2\t1.5\n")
+    (tmp_path / "unfinished").mkdir()  # no evaluate.json: not a run yet
+    study = read_study(tmp_path)
+    assert list(study) == ["disp-seed0"]
+    assert study["disp-seed0"]["finetune_disp_per_epoch.tsv"] == [(1, 2.5), (2, 1.5)]
+    assert machines_of(study) == (["Some CPU, 2 cores, torch 2.14.1, 2 threads"], 0)
+    assert read_study(tmp_path / "nothing") == {}
+
+
+def test_runs_are_found_by_their_own_variant_and_seeds():
+    study = {"disp-seed0": {"metrics": metrics(epe=1.0)},
+             "disp-depth-seed0": {"metrics": metrics(epe=2.0)},
+             "fgbg-p2-seed1": {"metrics": metrics(epe=3.0)},
+             "fgbg-p2-sparse-seed1": {"metrics": metrics(epe=4.0)}}
+    assert {s: m["epe"]["all"] for s, m in by_seed(study, "disp").items()} == {0: 1.0}
+    assert list(by_seed_pair(study, "fgbg")) == [(2, 1)]
+    assert by_seed_pair(study, "fgbg", sparse=True)[(2, 1)]["epe"]["all"] == 4.0
+
+
+def test_pooled_weights_each_bin_by_its_pixels():
+    m = metrics(depth_epe={"50-60": 1.0, "60-70": 2.0, "70-80": 4.0},
+                depth_pixels={"50-60": 10, "60-70": 30, "70-80": 0})
+    assert pooled(m, "depth_epe", FAR) == pytest.approx((1.0 * 10 + 2.0 * 30) / 40)
+    empty = metrics(depth_pixels=dict.fromkeys(ALL_BINS, 0))
+    assert pooled(empty, "depth_epe", NEAR) is None
+
+
+# --- the paper's ablations ----------------------------------------------------------------------
+
+def ablation_study(depth_gain=(8.0, 8.2, 7.8), split=(9.0, 9.4, 8.6), fg=(11.0, 11.2, 10.8)):
+    """L_disp, L_disp + L_depth and lambda 0.6 over seeds 0-2: 50-80 m depth EPE 10 m for
+    L_disp, `depth_gain` and `split` per seed; D1 fg 12 % for L_disp, `fg` for the split."""
+    study = {}
+    for seed in range(3):
+        study[f"disp-seed{seed}"] = {"metrics": metrics(d1=(5.0, 12.0, 4.0))}
+        study[f"disp-depth-seed{seed}"] = {"metrics": metrics(
+            d1=(5.0, 12.0, 4.0), depth_epe=dict.fromkeys(FAR, depth_gain[seed]))}
+        study[f"fgbg-l06-seed{seed}"] = {"metrics": metrics(
+            d1=(5.0, fg[seed], 4.0), depth_epe=dict.fromkeys(FAR, split[seed]))}
+    return study
+
+
+def checks_by_name(study: dict) -> dict:
+    return {check.expectation: check for check in ablations_report.expectations(study)}
+
+
+def test_a_far_gain_holds_only_where_its_interval_shows_it_and_is_big_enough():
+    checks = checks_by_name(ablation_study())
+    depth = checks["L_disp + L_depth: 50-80 m depth EPE -15 % or better"]
+    assert depth.verdict == "holds" and depth.measured.startswith("-20.0 % [")
+    assert depth.former is None  # the mean rule said yes too
+    split = checks["L_disp + lambda fg/bg (lambda 0.6): 50-80 m depth EPE -15 % or better"]
+    assert split.verdict == "shown, smaller than 15 %"
+
+
+def test_where_the_one_rule_changes_a_word_the_page_says_so():
+    # the depth loss: -20 % on the mean, but one seed gains nothing: not shown
+    study = ablation_study(depth_gain=(6.0, 6.0, 10.0))
+    check = checks_by_name(study)["L_disp + L_depth: 50-80 m depth EPE -15 % or better"]
+    assert check.verdict == "not shown" and check.former == "yes"
+    page = ablations_report.section_expectations(study)
+    assert "Words changed by the one verdict rule" in page
+    assert '"yes" then, *not shown* now' in page
+
+
+def test_the_fg_check_rests_on_the_interval_and_sgbm_on_each_seed():
+    checks = checks_by_name(ablation_study(fg=(11.0, 13.5, 10.0)))  # mean lower, not shown
+    fg = checks["fg/bg split lowers foreground D1 against L_disp"]
+    assert fg.verdict == "not shown" and fg.former == "yes"
+    study = ablation_study()
+    study["sgbm"] = {"metrics": metrics(d1=(14.0, 20.0, 12.0), epe=0.5)}
+    checks = checks_by_name(study)
+    assert checks["learned (L_disp + lambda fg/bg) beats SGBM on D1 all"].verdict == "holds"
+    assert checks["learned (L_disp + lambda fg/bg) beats SGBM on EPE all"].verdict == "fails"
+
+
+def test_late_trend_and_the_lr_drop_window():
+    epochs = list(enumerate([5.0, 3.0, 1.0, 0.9, 0.8, 0.7, 0.6], start=1))
+    assert ablations_report.late_trend(epochs) == pytest.approx(-50.0)
+    assert ablations_report.late_trend(epochs[:2]) is None
+    assert ablations_report.lr_drop_in_window({"epochs": 10, "milestones": [8]})
+    assert not ablations_report.lr_drop_in_window({"epochs": 10, "milestones": [5]})
+
+
+def test_the_ablations_page_has_its_tables_and_a_figure(tmp_path):
+    study = ablation_study()
+    study["fgbg-l0-seed0"] = {"metrics": metrics(d1=(5.5, 13.0, 4.0))}
+    study["pretrained"] = {"metrics": metrics(), "pretrain.json": {"seconds": 600},
+                           "pretrain_disp_per_epoch.tsv": [(1, 3.0), (2, 2.0), (3, 1.5)]}
+    params = {"model": {"width": 8, "num_hourglasses": 1, "maxdisp": 128},
+              "synth": {"height": 128, "width": 416, "focal": 360.0, "baseline": 1.08,
+                        "pretrain": {"images": 400}},
+              "finetune": {"epochs": 10, "milestones": [8]}}
+    context = ablations_report.Context(
+        recipe="benchmark-long", overrides={"pretrain": {"epochs": 40}}, params=params,
+        train_pairs=160, command="python scripts/report.py ablations", figure="figures/x.png",
+        discussion="benchmark-long_discussion.md", superseded="It supersedes X (commit abc).")
+    page = ablations_report.render(context, study)
+    for heading in ("## Table 3", "## Table 4", "## Table 5", "## Paired differences",
+                    "## The lambda curve (seed 0)", "## Convergence", "## Discussion"):
+        assert heading in page
+    assert "It supersedes X (commit abc)." in page and "(paper)" in page
+    assert figures.draw_ablations_lambda_curve(study, tmp_path / "curve.png")
+    assert (tmp_path / "curve.png").stat().st_size > 0
+
+
+# --- precision and two single runs --------------------------------------------------------------
+
+def precision_study() -> dict:
+    # EPE: bf16 higher by 0.1 on every seed (shown); D1 all: +1, -1, +0.5 (not shown)
+    values = {0: ((5.0, 1.0), (6.0, 1.1)), 1: ((5.0, 2.0), (4.0, 2.1)), 2: ((5.0, 3.0), (5.5, 3.1001))}
+    study = {}
+    for seed, ((d1_fp32, epe_fp32), (d1_bf16, epe_bf16)) in values.items():
+        study[f"fp32-seed{seed}"] = {"metrics": metrics(d1=(d1_fp32, 10.0, 4.0), epe=epe_fp32)}
+        study[f"bf16-seed{seed}"] = {"metrics": metrics(d1=(d1_bf16, 10.0, 4.0), epe=epe_bf16)}
+    return study
+
+
+def test_the_precision_page_says_not_shown_where_the_interval_holds_zero():
+    rows = {line.split(" | ")[0].lstrip("| "): line
+            for line in precision_report.report(precision_study(), "cmd").splitlines()
+            if line.startswith("| ")}
+    assert rows["EPE all"].endswith("| bf16 higher |")
+    assert rows["D1 all"].endswith("| not shown |")
+    assert "| 2.000 | 2.100 | +0.100 [" in rows["EPE all"]
+
+
+def test_two_single_runs_take_their_interval_from_the_seed_spread():
+    spread = by_seed(precision_study(), "fp32")
+    rows = {row["measure"]: row for row in precision_report.compare_single_runs(
+        metrics(d1=(5.0, 10.0, 4.0), epe=1.0), metrics(d1=(9.0, 10.0, 4.0), epe=1.0), spread)}
+    # fp32's D1 all has no spread over the seeds (5.0 each): any difference is shown
+    assert rows["D1 all"]["verdict"] == "higher"
+    assert rows["EPE all"]["verdict"] == "not shown"  # no difference against a 1 px spread
+
+
+# --- the decisive study --------------------------------------------------------------------------
+
+SEEDS = [(p, f) for p in (0, 1, 2) for f in (0, 1, 2)]
+JITTER = dict(zip(SEEDS, (0.02, -0.01, -0.01, 0.015, -0.02, 0.005, 0.01, -0.005, -0.005)))
+
+
+def add(study: dict, variant: str, make, sparse: bool = False) -> None:
+    """Runs of `variant` for every seed pair: make(jitter, pretraining seed) -> metrics."""
+    for (p, f), jitter in JITTER.items():
+        study[decisive.main_name(variant, p, f, sparse)] = {"metrics": make(jitter, p)}
+
+
+def far(value: float, **kwargs) -> dict:
+    """Metrics whose 60-80 m and 50-80 m depth EPE (all and fg) is `value`."""
+    values = dict.fromkeys(FAR, value)
+    return metrics(depth_epe=values, depth_epe_fg=dict(values), **kwargs)
+
+
+def test_a_consistent_gain_is_shown_and_disagreeing_pretrainings_are_not():
+    study = {}
+    add(study, "disp", lambda j, p: far(10.0 + j))
+    add(study, "disp-depth", lambda j, p: far(8.0 - j))
+    add(study, "fgbg", lambda j, p: far(10.0 + (-3.0 if p == 0 else 0.5) + j))
+    gain = decisive_findings.compare(study, "disp-depth", "disp", "depth EPE 60-80 m")
+    assert gain.by_seed.relative == pytest.approx(-20.0) and gain.verdict == "lower"
+    assert gain.by_seed.n == 3 and gain.by_pair.n == 9
+    split = decisive_findings.compare(study, "fgbg", "disp", "depth EPE 60-80 m")
+    assert split.verdict == "not shown"  # three pretrainings: -3, +0.5, +0.5
+    words = decisive_report.comparison("fg/bg", "L_disp", split)
+    assert "**not shown to differ**" in words and "3 pretraining seeds" in words
+    assert "9 pairs: [" in words
+
+
+def test_the_expected_directions_use_the_pretraining_seeds():
+    study = {}
+    near = dict.fromkeys(NEAR, 1.0)
+    add(study, "disp", lambda j, p: metrics(d1=(5.0 + j, 10.0, 4.0), depth_epe=dict(near)))
+    add(study, "disp-depth", lambda j, p: metrics(
+        depth_epe={**dict.fromkeys(NEAR, 1.01 + j / 100), **dict.fromkeys(LONG, 8.0)}))
+    add(study, "fgbg", lambda j, p: metrics(d1=(5.5 - j, 9.0 - j, 4.0)))
+    verdicts = {v.expectation.split(":")[0] + v.comparison.measure: v.verdict
+                for v in decisive_findings.expected_directions(study, 0.0)}
+    assert verdicts["L_disp + L_depthdepth EPE 60-80 m"] == "holds"
+    assert verdicts["L_disp + L_depthdepth EPE 0-20 m"] == "holds"
+    assert verdicts["L_disp + fg/bg (lambda 0)D1 all"] == "fails (higher)"
+    assert verdicts["the fg/bg split (lambda 0) lowers D1 fg against the unsplit depth lossD1 fg"] \
+        == "holds"
+
+
+def test_the_answer_follows_the_controls_at_each_lambda():
+    study = {}
+    lam = 0.0
+    context = decisive_report.Context(command="", recipe="decisive", params=None, planned=1,
+                                      lam=lam, fg_lam=None, figures={}, mask_stats=None,
+                                      estimate=None)
+    # at lambda 0.6 the detector's masks beat the background-matched pixels on D1 fg
+    add(study, "fgbg-l06", lambda j, p: far(9.0, d1=(5.0 + j, 9.0 + j, 4.0)))
+    add(study, "fgbg-background-matched-l06", lambda j, p: far(9.0, d1=(5.0 - j, 10.0 - j, 4.0)))
+    # at lambda 0 they do alike
+    add(study, "fgbg", lambda j, p: far(9.0 + j, d1=(5.0 + j, 9.0 + j, 4.0)))
+    add(study, "fgbg-background-matched", lambda j, p: far(9.0 - j, d1=(5.0 - j, 9.0 - j, 4.0)))
+    answer = decisive_report.section_answer(study, context)
+    assert "At lambda 0.6 the detector's masks train better than background pixels" in answer
+    assert "on D1 fg (3 pretraining seeds)" in answer
+    assert "At lambda 0 the detector's masks are not shown to train better" in answer
+
+
+def write_tuning(study: dict, d1_fg) -> None:
+    """Tuning runs of both tuning pretraining seeds: D1 all 9 %, D1 fg d1_fg(lambda, seed)."""
+    for p in decisive.TUNING_SEEDS:
+        for f in decisive.FINETUNE_SEEDS:
+            for lam in (0.0, 0.2, 0.4, 0.6, 0.8, 1.0):
+                name = f"{decisive.tuning_variant(lam, pretrain_seed=p)}-seed{f}"
+                study[name] = {"metrics": metrics(d1=(9.0 + 0.01 * f, d1_fg(lam, p) + 0.01 * f,
+                                                      4.0))}
+
+
+def test_the_lambda_curve_rests_on_both_tuning_seeds():
+    study = {}
+    write_tuning(study, lambda lam, p: 20 + abs(lam - 0.8) * 5)
+    curve = decisive_findings.lambda_curve(study, "D1 fg")
+    point = curve["0.8"]
+    assert point.pretrain_seeds == 2 and point.runs == 6 and point.mean == pytest.approx(20.01)
+    assert decisive_findings.best_on_curve(curve) == pytest.approx(0.8)
+    beaten = decisive_findings.against_best(study, "D1 fg", 0.8)
+    assert beaten[0.0].verdict == "higher"  # +4 points on every seed
+    assert curve["disp"] is None
+
+
+def test_bin_rows_give_disparity_beyond_80_m_and_depth_inside():
+    study = {}
+    add(study, "disp", lambda j, p: metrics(epe_by_depth={"80-inf": 2.0 + j}))
+    add(study, "disp-depth", lambda j, p: metrics(epe_by_depth={"80-inf": 2.5 + j}))
+    rows = {r.bin: r for r in decisive_findings.bin_rows(study, "disp-depth")}
+    assert rows["80-inf"].depth is None
+    assert rows["80-inf"].disparity.relative == pytest.approx(25.0)
+    assert rows["60-70"].depth.mean == pytest.approx(0.0) and rows["60-70"].pixels_fg == 10
+
+
+def test_the_decisive_page_draws_its_figures_and_counts_the_runs(tmp_path):
+    study = {}
+    add(study, "disp", lambda j, p: far(10.0 + j))
+    add(study, "disp-depth", lambda j, p: far(8.0 - j))
+    add(study, "fgbg-l06", lambda j, p: far(9.0 + j))
+    add(study, "fgbg-background-matched-l06", lambda j, p: far(9.5 - j))
+    for entry in study.values():
+        entry["run"] = {"seconds": 100, "machine": MACHINE}
+    assert figures.draw_bins(study, 0.0, tmp_path / "bins.png")
+    assert figures.draw_controls(study, 0.0, tmp_path / "controls.png")
+    assert not figures.draw_lambda(study, tmp_path / "lambda.png")  # no tuning run yet
+    context = decisive_report.Context(command="cmd", recipe="decisive", params=None,
+                                      planned=200, lam=0.0, fg_lam=None,
+                                      figures={"bins": "figures/bins.png"}, mask_stats=None,
+                                      estimate=None)
+    page = decisive_report.render(context, study)
+    assert f"in progress: {len(study)} of the 200 runs" in page
+    assert "![per-bin change](figures/bins.png)" in page
+    assert "*(lambda curve: no figure yet, its runs have not finished)*" in page
+
+
+# --- what each mask source marks ----------------------------------------------------------------
+
+def test_the_mask_statistics_tell_vehicles_from_background(tmp_path):
+    root = tmp_path / "data"
+    render_dataset(root, SynthConfig(num_images=3, seed=4, height=64, width=160), progress=False)
+    reader = make_reader("kitti2015", root)
+    (tmp_path / "split.txt").write_text("\n".join(reader.ids) + "\n")
+    # a "detector" that marks exactly the true vehicles
+    entries = {image_id: MaskEntry(mask=np.asarray(reader.load(image_id).foreground, bool),
+                                   boxes=np.zeros((0, 4)), scores=np.zeros(0), labels=np.zeros(0))
+               for image_id in reader.ids}
+    write_mask_store(tmp_path / "masks.h5", entries,
+                     cache_attrs("test", "hash", 0.2, 0.5, ["car"], "vehicles"))
+    data = {"kind": "kitti2015", "root": "data", "train_split": "split.txt", "options": {}}
+    stats = mask_source_stats(tmp_path, data, tmp_path / "masks.h5")
+    sources = stats["sources"]
+    assert sources["detector"]["on_vehicles_share"] == pytest.approx(100.0)
+    assert sources["oracle"]["iou_with_vehicles"] == pytest.approx(1.0)
+    assert sources["background-matched"]["on_vehicles_share"] == 0.0
+    assert 0 < stats["chance_on_vehicles_share"] < 100
+    # drawn from all pixels at the vehicles' depths, most of them are the vehicles again
+    assert sources["depth-matched-any"]["on_vehicles_share"] > stats["chance_on_vehicles_share"]
+
+
+# --- the command ---------------------------------------------------------------------------------
+
+def test_the_report_command_names_a_missing_study_and_recipe(tmp_path):
+    def report(*args):
+        return subprocess.run([sys.executable, "scripts/report.py", *args], cwd=PROJECT,
+                              capture_output=True, text=True, check=False)
+    missing = report("ablations", "--recipe", "no-such-recipe", "--out", str(tmp_path / "R.md"))
+    assert missing.returncode != 0 and "no run in results/ablation/no-such-recipe" in missing.stderr
+    empty = report("precision", "--study", str(tmp_path), "--out", str(tmp_path / "P.md"))
+    assert empty.returncode != 0 and "holds no fp32-seed<N>" in empty.stderr

@@ -14,6 +14,7 @@ stages:
       - pipeline/host_memory.py
       - pipeline/io.py
       - pipeline/machine.py
+      - pipeline/output_files.py
       - pipeline/runtime.py
       - pipeline/datasets
     params:
@@ -37,6 +38,7 @@ stages:
       - pipeline/host_memory.py
       - pipeline/io.py
       - pipeline/machine.py
+      - pipeline/output_files.py
       - pipeline/precision_check.py
       - pipeline/runtime.py
       - pipeline/datasets
@@ -72,6 +74,7 @@ stages:
         - pipeline/host_memory.py
         - pipeline/io.py
         - pipeline/machine.py
+        - pipeline/output_files.py
         - pipeline/runtime.py
         - pipeline/datasets
         - pipeline/masks
@@ -104,6 +107,7 @@ stages:
       - pipeline/host_memory.py
       - pipeline/io.py
       - pipeline/machine.py
+      - pipeline/output_files.py
       - pipeline/runtime.py
       - pipeline/pixel_statistics.py
       - pipeline/datasets
@@ -131,6 +135,7 @@ stages:
       - pipeline/io.py
       - pipeline/losses.py
       - pipeline/machine.py
+      - pipeline/output_files.py
       - pipeline/precision_check.py
       - pipeline/runtime.py
       - pipeline/datasets
@@ -176,6 +181,7 @@ stages:
       - pipeline/io.py
       - pipeline/losses.py
       - pipeline/machine.py
+      - pipeline/output_files.py
       - pipeline/precision_check.py
       - pipeline/runtime.py
       - pipeline/datasets
@@ -222,6 +228,7 @@ stages:
       - pipeline/io.py
       - pipeline/metrics.py
       - pipeline/machine.py
+      - pipeline/output_files.py
       - pipeline/runtime.py
       - pipeline/viz.py
       - pipeline/datasets

@@ -7,27 +7,26 @@ truncated file, and a resume check names the settings that changed the same way 
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import torch
 
+from pipeline.output_files import write_file
+
 
 def atomic_torch_save(obj, path) -> None:
-    """torch.save to a temporary file in the same folder, flushed to disk, then renamed over
-    `path`: a run killed (or a machine losing power) while saving keeps the previous file. A
-    save that fails (a full disk, an object torch cannot save) removes its temporary file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp")
-    try:
+    """torch.save through pipeline.output_files.write_file: to a temporary file in the same
+    folder, flushed to disk, then renamed over `path`, so a run killed (or a machine losing
+    power) while saving keeps the previous file. A save that fails removes its temporary; an
+    OSError (a full disk, a read-only folder) becomes OutputFileError naming `path`."""
+
+    def save(temporary: Path) -> None:
+        # Through a file handle: saved to a path, torch names the archive inside after the
+        # file, and the temporary's name (with its process id) would change the bytes.
         with open(temporary, "wb") as handle:
             torch.save(obj, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
+
+    write_file(path, save)
 
 
 def set_python_random_state(generator, state) -> None:

@@ -21,6 +21,7 @@ COMMANDS = {
     "sgbm": "OpenCV StereoSGBM disparities of a KITTI-layout set (the classical baseline)",
     "masks": "vehicle masks of a folder of images (HDF5, the masks stage's format)",
     "export": "export a trained model.pt to ONNX, checked against PyTorch with onnxruntime",
+    "summary": "evaluation metrics side by side (D1, EPE, depth EPE per bin), a screen wide",
 }
 
 
@@ -37,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; an error about the user's input prints its message and exits 1."""
+    # a path the OS accepts may not be valid UTF-8: print it escaped rather than fail on it
+    sys.stdout.reconfigure(errors="backslashreplace")
     args = build_parser().parse_args(argv)
     return exit_code_of(lambda: args.run(args), f"lrstereo {args.command}")
 

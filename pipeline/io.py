@@ -1,7 +1,13 @@
 """File formats: images, disparity PNGs, PFM, calibration files.
 
 Every reader raises `DataFormatError` naming the file and what is wrong with it, so a user with
-a broken dataset sees which file to fix.
+a broken dataset sees which file to fix. Every writer writes through pipeline.output_files
+(whole or not at all; a failed write is an OutputFileError naming the file).
+
+Images go through OpenCV as bytes (cv2.imdecode, cv2.imencode), never as a path: OpenCV takes
+a path as UTF-8 text, and a folder or file name with a byte that is not UTF-8 (which Python
+hands over as a surrogate character) crashes cv2.imread and cv2.imwrite with a segmentation
+fault. Python reads and writes any path the OS accepts.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ import numpy as np
 
 from pipeline.errors import UserError
 from pipeline.geometry import StereoCalibration
+from pipeline.output_files import OutputFileError, write_bytes, write_text
 
 # Disparity PNGs store uint16 values: disparity = value / scale, 0 = no ground truth.
 KITTI_DISPARITY_SCALE = 256.0  # KITTI 2012/2015, DrivingStereo half resolution
@@ -44,51 +51,78 @@ def _require_file(path) -> Path:
 
 # --- images ---------------------------------------------------------------------------------
 
+def _decode_image(path, flags: int, problem: str) -> np.ndarray:
+    """The image in file `path` decoded by OpenCV with `flags` (see the module docstring for
+    why from its bytes); DataFormatError saying `problem` when OpenCV cannot decode it."""
+    path = _require_file(path)
+    try:
+        data = path.read_bytes()
+    except OSError as error:
+        raise DataFormatError(path, f"cannot be read ({error.strerror})") from None
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags) if data else None
+    if image is None:
+        raise DataFormatError(path, problem)
+    return image
+
+
+def _encode(image: np.ndarray, suffix: str) -> bytes:
+    """`image` (in OpenCV's order: BGR, or one channel) as the bytes of a file of the format
+    `suffix` names; ValueError when OpenCV cannot write it so."""
+    try:
+        encoded, data = cv2.imencode(suffix, np.ascontiguousarray(image))
+    except cv2.error:
+        encoded = False
+    if not encoded:
+        raise ValueError(f"OpenCV cannot write a {image.dtype} image of shape {image.shape} as "
+                         f"{suffix or 'a file without a suffix'}")
+    return data.tobytes()
+
+
+def _write_encoded(path, image: np.ndarray) -> None:
+    """Write `image` (OpenCV's order) in the format of `path`'s suffix."""
+    try:
+        data = _encode(image, Path(path).suffix)
+    except ValueError as error:
+        raise OutputFileError(path, f"{error}; give a .png name") from None
+    write_bytes(path, data)
+
+
+def encode_image(rgb: np.ndarray, suffix: str = ".png") -> bytes:
+    """The bytes of the file `write_image` writes for an H x W x 3 uint8 RGB image."""
+    return _encode(cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR), suffix)
+
+
 def read_image(path) -> np.ndarray:
     """An 8-bit colour image as H x W x 3 uint8, RGB order."""
-    path = _require_file(path)
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise DataFormatError(path, "not a readable image (corrupt or unknown format)")
+    image = _decode_image(path, cv2.IMREAD_COLOR,
+                          "not a readable image (corrupt or unknown format)")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def write_image(path, rgb: np.ndarray) -> None:
     """Write an H x W x 3 uint8 RGB image (PNG gives byte-identical files for equal input)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)):
-        raise DataFormatError(path, "could not write image")
+    _write_encoded(path, cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
 
 
 def read_label_png(path) -> np.ndarray:
     """A single-channel label image (e.g. KITTI obj_map) as stored: uint8 or uint16."""
-    path = _require_file(path)
-    labels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if labels is None:
-        raise DataFormatError(path, "not a readable PNG")
+    labels = _decode_image(path, cv2.IMREAD_UNCHANGED, "not a readable PNG")
     if labels.ndim != 2:
         raise DataFormatError(path, f"expected a single-channel label image, got shape {labels.shape}")
     return labels
 
 
 def write_label_png(path, labels: np.ndarray) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if labels.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"label image must be uint8 or uint16, got {labels.dtype}")
-    if not cv2.imwrite(str(path), labels):
-        raise DataFormatError(path, "could not write label PNG")
+    _write_encoded(path, labels)
 
 
 # --- disparity PNGs -------------------------------------------------------------------------
 
 def read_disparity_png(path, scale: float = KITTI_DISPARITY_SCALE) -> np.ndarray:
     """Disparity in px as float32 H x W; 0 where the file has no ground truth."""
-    path = _require_file(path)
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise DataFormatError(path, "not a readable PNG")
+    raw = _decode_image(path, cv2.IMREAD_UNCHANGED, "not a readable PNG")
     if raw.dtype != np.uint16 or raw.ndim != 2:
         raise DataFormatError(
             path, f"disparity PNG must be single-channel uint16, got {raw.dtype} with shape {raw.shape}"
@@ -96,15 +130,28 @@ def read_disparity_png(path, scale: float = KITTI_DISPARITY_SCALE) -> np.ndarray
     return raw.astype(np.float32) / scale
 
 
-def write_disparity_png(path, disparity: np.ndarray, scale: float = KITTI_DISPARITY_SCALE) -> None:
-    """Write disparity (px) as uint16 * scale; non-finite or <= 0 values become 0 (invalid)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+def _disparity_raw(disparity: np.ndarray, scale: float) -> np.ndarray:
+    """uint16 disparity * scale; non-finite or <= 0 values become 0 (invalid)."""
     disparity = np.asarray(disparity, dtype=np.float64)
     disparity = np.where(np.isfinite(disparity) & (disparity > 0), disparity, 0.0)
-    raw = np.clip(np.round(disparity * scale), 0, np.iinfo(np.uint16).max).astype(np.uint16)
-    if not cv2.imwrite(str(path), raw):
-        raise DataFormatError(path, "could not write disparity PNG")
+    return np.clip(np.round(disparity * scale), 0, np.iinfo(np.uint16).max).astype(np.uint16)
+
+
+def encode_uint16_png(raw: np.ndarray) -> bytes:
+    """A single-channel uint16 array (a disparity or depth map) as the bytes of a PNG."""
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        raise ValueError(f"need an H x W uint16 array, got {raw.dtype} with shape {raw.shape}")
+    return _encode(raw, ".png")
+
+
+def encode_disparity_png(disparity: np.ndarray, scale: float = KITTI_DISPARITY_SCALE) -> bytes:
+    """The bytes of the disparity PNG `write_disparity_png` writes."""
+    return encode_uint16_png(_disparity_raw(disparity, scale))
+
+
+def write_disparity_png(path, disparity: np.ndarray, scale: float = KITTI_DISPARITY_SCALE) -> None:
+    """Write disparity (px) as uint16 * scale; non-finite or <= 0 values become 0 (invalid)."""
+    _write_encoded(path, _disparity_raw(disparity, scale))
 
 
 # --- PFM (Scene Flow) -----------------------------------------------------------------------
@@ -137,9 +184,8 @@ def read_pfm(path) -> np.ndarray:
     return np.flipud(data.reshape(shape)).astype(np.float32)
 
 
-def write_pfm(path, image: np.ndarray, little_endian: bool = True) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+def encode_pfm(image: np.ndarray, little_endian: bool = True) -> bytes:
+    """An H x W or H x W x 3 float image as the bytes of a PFM file (rows bottom-up)."""
     image = np.asarray(image, dtype=np.float32)
     if image.ndim == 2:
         header = b"Pf"
@@ -150,9 +196,12 @@ def write_pfm(path, image: np.ndarray, little_endian: bool = True) -> None:
     height, width = image.shape[:2]
     dtype = "<f4" if little_endian else ">f4"
     scale = -1.0 if little_endian else 1.0
-    with open(path, "wb") as handle:
-        handle.write(header + b"\n" + f"{width} {height}\n{scale}\n".encode())
-        handle.write(np.flipud(image).astype(dtype).tobytes())
+    return (header + b"\n" + f"{width} {height}\n{scale}\n".encode()
+            + np.flipud(image).astype(dtype).tobytes())
+
+
+def write_pfm(path, image: np.ndarray, little_endian: bool = True) -> None:
+    write_bytes(path, encode_pfm(image, little_endian))
 
 
 # --- calibration ----------------------------------------------------------------------------
@@ -245,16 +294,14 @@ def read_calibration(path, left_key: str, right_key: str) -> StereoCalibration:
 def write_calibration(path, calibration: StereoCalibration, left_key: str, right_key: str,
                       cx: float, cy: float) -> None:
     """Write a KITTI-style calibration file with the rectified left/right projection matrices."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     f = calibration.focal
 
     def projection(tx: float) -> str:
         values = [f, 0.0, cx, tx, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
         return " ".join(f"{v:.12e}" for v in values)
 
-    path.write_text(
-        f"{left_key}: {projection(0.0)}\n{right_key}: {projection(-f * calibration.baseline)}\n"
+    write_text(
+        path, f"{left_key}: {projection(0.0)}\n{right_key}: {projection(-f * calibration.baseline)}\n"
     )
 
 

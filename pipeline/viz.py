@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from pipeline.metrics import D1_ABSOLUTE_THRESHOLD_PX, D1_RELATIVE_THRESHOLD
+from pipeline.output_files import write_bytes
 
 # KITTI devkit disparity colour scale: control colours (RGB in 0..1) and the relative width
 # of the segment that follows each one; the value runs 0 (far) .. 1 (near).
@@ -113,8 +114,9 @@ def points_from_depth(depth: np.ndarray, rgb: np.ndarray, focal: float, cx: floa
     return points, np.asarray(rgb)[rows, cols].astype(np.uint8)
 
 
-def write_ply(path, points: np.ndarray, colors: np.ndarray) -> None:
-    """Write a binary little-endian PLY with float x, y, z and uchar red, green, blue per vertex."""
+def encode_ply(points: np.ndarray, colors: np.ndarray) -> bytes:
+    """The bytes of a binary little-endian PLY with float x, y, z and uchar red, green, blue
+    per vertex."""
     points = np.asarray(points, dtype=np.float32)
     colors = np.asarray(colors, dtype=np.uint8)
     if points.ndim != 2 or points.shape[1] != 3 or colors.shape != points.shape:
@@ -131,11 +133,12 @@ def write_ply(path, points: np.ndarray, colors: np.ndarray) -> None:
         "property uchar red\nproperty uchar green\nproperty uchar blue\n"
         "end_header\n"
     )
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as handle:
-        handle.write(header.encode("ascii"))
-        handle.write(vertex.tobytes())
+    return header.encode("ascii") + vertex.tobytes()
+
+
+def write_ply(path, points: np.ndarray, colors: np.ndarray) -> None:
+    """Write the point cloud as `encode_ply` gives it (through pipeline.output_files)."""
+    write_bytes(path, encode_ply(points, colors))
 
 
 def read_ply(path) -> tuple[np.ndarray, np.ndarray]:

@@ -9,7 +9,6 @@ Reads params `detector` (weights, and pipeline.masks.detector_training.DetectorT
 `data.pretrain` and `runtime` (device, precision).
 """
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ from pipeline.errors import exit_code_of
 from pipeline.masks.detector import build_detector, read_detector_checkpoint, save_detector
 from pipeline.masks.detector_training import DetectorTrainConfig, train_detector
 from pipeline.masks.label_spaces import COCO_NUM_CLASSES
+from pipeline.output_files import write_json
 from pipeline.runtime import resolve_device
 
 OUT = Path("models/detector/model.pt")
@@ -59,8 +59,7 @@ def main() -> int:
                       metadata={"weights": str(weights)})
         summary = {"weights": str(weights), "arch": config.arch}
     summary["seconds"] = round(time.perf_counter() - started, 1)
-    METRICS.parent.mkdir(parents=True, exist_ok=True)
-    METRICS.write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(METRICS, summary)
     return 0
 
 

@@ -8,7 +8,6 @@ fg/bg: by the dataset's own vehicle annotation (KITTI's obj_map) where the valid
 have one, else by the finetuning set's mask cache (data/masks/finetune.h5, stage masks@finetune).
 """
 
-import json
 import sys
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from pipeline.engine.model_evaluation import evaluate_model
 from pipeline.engine.stereo_prediction import load_model
 from pipeline.errors import exit_code_of
 from pipeline.masks.store import MaskStore
+from pipeline.output_files import write_json
 from pipeline.runtime import resolve_device
 
 RESULTS = Path("results/evaluate")
@@ -53,11 +53,6 @@ def foreground_masks(reader) -> MaskStore | None:
         return None
     print(f"evaluate: the dataset has no foreground annotation; fg/bg from the masks of {MASKS}")
     return MaskStore(MASKS).check(ids=reader.ids)
-
-
-def write_json(path: Path, value) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(value, indent=2) + "\n")
 
 
 def main() -> int:

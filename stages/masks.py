@@ -4,7 +4,6 @@
 the dataset has ground-truth foreground (obj_map), the masks' IoU / precision / recall.
 """
 
-import json
 import sys
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from pipeline.masks.label_spaces import foreground_labels, label_space_of
 from pipeline.masks.mask_cache_writer import write_mask_cache
 from pipeline.masks.quality import mask_quality
 from pipeline.masks.store import MaskStore, cache_attrs
+from pipeline.output_files import write_json
 from pipeline.runtime import resolve_device
 
 DETECTOR = Path("models/detector/model.pt")
@@ -50,9 +50,7 @@ def main(name: str) -> int:
     quality = {"images": len(reader)}
     if reader[0].foreground is not None:
         quality = mask_quality(MaskStore(out), reader, progress=True)
-    metrics = Path("results/masks") / name / "metrics.json"
-    metrics.parent.mkdir(parents=True, exist_ok=True)
-    metrics.write_text(json.dumps(quality, indent=2) + "\n")
+    write_json(Path("results/masks") / name / "metrics.json", quality)
     return 0
 
 

@@ -1,12 +1,12 @@
 """Stage stats: pixel statistics (paper Table 1) of the pretraining and finetuning sets."""
 
-import json
 import sys
 from pathlib import Path
 
 from params import dataset_reader, load_params
 
 from pipeline.errors import exit_code_of
+from pipeline.output_files import write_json
 from pipeline.pixel_statistics import pixel_statistics
 
 OUT = Path("results/stats/metrics.json")
@@ -21,8 +21,7 @@ def main() -> int:
             print(f"stats: {name} ({data[name]['kind']}) has no ground-truth foreground; skipped")
             continue
         stats[name] = pixel_statistics(reader, progress=True)
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(stats, indent=2) + "\n")
+    write_json(OUT, stats)
     return 0
 
 

@@ -15,7 +15,6 @@ or data. A checkpoint of the same settings and inputs (the pipeline package's co
 is resumed; one of others is deleted and the phase starts over (`run_training_phase`).
 """
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -41,6 +40,7 @@ from pipeline.errors import exit_code_of
 from pipeline.fingerprint import training_inputs
 from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig
 from pipeline.masks.store import MaskStore
+from pipeline.output_files import write_json
 
 PHASES = ("pretrain", "finetune")
 PRETRAINED = Path("models/pretrain/model.pt")
@@ -147,8 +147,7 @@ def main(phase: str) -> int:
     result = run_training_phase(reader, f"data/masks/{phase}.h5", model_config, train_config_,
                                 loss_config_, work_dir, logger=DVCLiveLogger(results / "live"),
                                 init_weights=start_from, mask_settings=expected_masks)
-    results.mkdir(parents=True, exist_ok=True)
-    (results / "metrics.json").write_text(json.dumps(result.summary(), indent=2) + "\n")
+    write_json(results / "metrics.json", result.summary())
     return 0
 
 

@@ -1,5 +1,7 @@
 """Round trips of every writer/reader pair in pipeline.io, its errors, and the geometry helpers."""
 
+import os
+
 import cv2
 import numpy as np
 import pytest
@@ -28,6 +30,7 @@ from pipeline.io import (
     write_label_png,
     write_pfm,
 )
+from pipeline.output_files import OutputFileError
 
 # --- images ---------------------------------------------------------------------------------
 
@@ -52,6 +55,35 @@ def test_read_image_errors_name_the_file(tmp_path):
     garbage.write_bytes(b"this is not a png at all" * 10)
     with pytest.raises(DataFormatError, match="garbage.png.*not a readable image"):
         read_image(garbage)
+
+
+def test_a_path_that_is_not_utf8_is_read_and_written(tmp_path):
+    # b"caf\xe9": a name Linux accepts and UTF-8 does not; Python hands it over with a
+    # surrogate, and cv2.imread / cv2.imwrite given it as a path crash (segmentation fault).
+    folder = tmp_path / os.fsdecode(b"caf\xe9")
+    rgb = np.random.default_rng(1).integers(0, 256, size=(4, 6, 3), dtype=np.uint8)
+    write_image(folder / "left.png", rgb)
+    np.testing.assert_array_equal(read_image(folder / "left.png"), rgb)
+    disparity = np.array([[1.5, 0.0], [40.25, 3.0]], dtype=np.float32)
+    write_disparity_png(folder / "disp.png", disparity)
+    np.testing.assert_array_equal(read_disparity_png(folder / "disp.png"), disparity)
+    labels = np.array([[0, 1], [2, 0]], dtype=np.uint8)
+    write_label_png(folder / "obj_map.png", labels)
+    np.testing.assert_array_equal(read_label_png(folder / "obj_map.png"), labels)
+    write_pfm(folder / "disp.pfm", disparity)
+    np.testing.assert_array_equal(read_pfm(folder / "disp.pfm"), disparity)
+    # the files are plain PNGs that OpenCV reads from their bytes like any other
+    raw = np.fromfile(os.fsencode(folder / "disp.png"), dtype=np.uint8)
+    assert cv2.imdecode(raw, cv2.IMREAD_UNCHANGED).dtype == np.uint16
+    with pytest.raises(DataFormatError, match="not a readable image"):
+        (folder / "empty.png").write_bytes(b"")
+        read_image(folder / "empty.png")
+
+
+def test_an_image_name_opencv_has_no_format_for_is_one_error(tmp_path):
+    with pytest.raises(OutputFileError, match=r"image\.xyz: OpenCV cannot write .* as \.xyz"):
+        write_image(tmp_path / "image.xyz", np.zeros((2, 2, 3), np.uint8))
+    assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16])

@@ -191,3 +191,59 @@ def test_a_file_that_is_no_detector_is_named(rendered, tmp_path, capsys):
     message = run_failing(["masks", "--images", str(images), "--out", str(tmp_path / "m.h5"),
                            "--weights", str(not_a_detector)], capsys)
     assert str(not_a_detector) in message and "Mask R-CNN state_dict" in message
+
+
+# --- an existing --out: only the same cache is replaced without --overwrite -----------------
+
+def test_an_out_that_is_not_a_mask_cache_is_refused_unless_overwrite(rendered, tmp_path, capsys):
+    _, images, detector = rendered
+    notes = tmp_path / "notes.h5"
+    notes.write_text("my notes, not a mask cache")
+    argv = ["masks", "--images", str(images), "--out", str(notes), "--weights", str(detector),
+            *RUN]
+    message = run_failing(argv, capsys)
+    assert f"--out {notes}: it exists and is not a mask cache" in message
+    assert "--overwrite" in message
+    assert notes.read_text() == "my notes, not a mask cache"
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["notes.h5"]  # no partial file
+    assert main([*argv, "--overwrite"]) == 0
+    with MaskStore(notes) as store:
+        assert store.ids == IDS
+
+
+def test_a_cache_of_the_same_settings_is_made_again_if_no_image_of_it_is_lost(rendered, tmp_path,
+                                                                              capsys):
+    _, images, detector = rendered
+    out = tmp_path / "masks.h5"
+    argv = ["masks", "--images", str(images), "--out", str(out), "--weights", str(detector), *RUN]
+    assert main(argv) == 0
+    first = out.read_bytes()
+    assert main(argv) == 0  # as the masks stage reruns: the same cache again
+    assert out.read_bytes() == first
+    # the same images with another threshold, or fewer images: another cache, refused
+    message = run_failing([*argv[:-len(RUN)], "--score-threshold", "0.1", *RUN[2:]], capsys)
+    assert "made with other settings (score_threshold differ)" in message
+    one_image = tmp_path / "one"
+    one_image.mkdir()
+    shutil.copy(images / f"{IDS[0]}.png", one_image)
+    message = run_failing(["masks", "--images", str(one_image), "--out", str(out), "--weights",
+                           str(detector), *RUN], capsys)
+    assert "a mask cache of other images too (2 not among these, first: 000001_10, 000002_10)" \
+        in message
+    assert out.read_bytes() == first
+    # a cache of some of the images is made again with all of them: nothing of it is lost
+    one_out = tmp_path / "one.h5"
+    assert main(["masks", "--images", str(one_image), "--out", str(one_out), "--weights",
+                 str(detector), *RUN]) == 0
+    assert main(["masks", "--images", str(images), "--out", str(one_out), "--weights",
+                 str(detector), *RUN]) == 0
+    with MaskStore(one_out) as store:
+        assert store.ids == IDS
+
+
+def test_an_out_that_is_a_folder_is_one_line(rendered, tmp_path, capsys):
+    _, images, detector = rendered
+    (tmp_path / "masks.h5").mkdir()
+    message = run_failing(["masks", "--images", str(images), "--out", str(tmp_path / "masks.h5"),
+                           "--weights", str(detector), "--overwrite", *RUN], capsys)
+    assert f"cannot write {tmp_path / 'masks.h5'}: it is a folder" in message

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -10,6 +12,8 @@ import numpy as np
 import pytest
 import torch
 from engine_train_helper import TINY_MODEL
+from output_failure_helpers import full_disk_for, run_lrstereo
+from process_helpers import kill_once_exists
 
 from pipeline.cli import main
 from pipeline.datasets import make_reader
@@ -145,7 +149,8 @@ def test_predict_refuses_a_pair_of_two_sizes_and_a_foreign_checkpoint(data_root,
                  str(data_root / "image_2" / "000000_10.png"), "--right",
                  str(data_root / "image_3" / "000000_10.png"), "--out", str(tmp_path / "out")])
     assert code == 1
-    assert "model_config" in capsys.readouterr().err
+    error = capsys.readouterr().err
+    assert "model_config" in error and "--maxdisp" in error and "--align-corners" in error
 
 
 def _predict(model_file, data_root, out, *options) -> int:
@@ -426,3 +431,55 @@ def test_two_ways_of_giving_pairs_at_once_is_a_usage_error(model_file, pair_fold
     assert "one way" in _one_error_line(capsys)
     assert main(["predict", "--checkpoint", str(model_file), "--left-dir", str(left_dir),
                  "--out", str(tmp_path / "out")]) == 2
+
+
+# --- writing: a full disk, a killed run, a folder name that is not UTF-8 ---------------------
+
+def test_a_full_disk_is_one_line_and_writes_none_of_the_outputs(data_root, model_file, tmp_path,
+                                                                capsys):
+    out = tmp_path / "out"
+    with full_disk_for(out / "points.ply"):  # the last file of the set meets the full disk
+        assert _predict(model_file, data_root, out, "--focal", "300", "--baseline", "0.5") == 1
+    assert list(out.iterdir()) == []  # none of the six files, and no temporary
+    error = _one_error_line(capsys)
+    assert f"cannot write {out / 'points.ply'}: No space left on device" in error
+
+
+# A write into predict's output folder that is killed half-way (SIGKILL runs no cleanup).
+KILLED_WRITE = """
+import sys, time
+from pathlib import Path
+from pipeline.output_files import write_file
+
+def write(temporary):
+    temporary.write_bytes(b"half a PNG")
+    Path(sys.argv[2]).touch()
+    time.sleep(600)
+
+write_file(sys.argv[1], write)
+"""
+
+
+def test_the_temporary_of_a_killed_run_is_removed_by_the_next_run(model_file, pair_folders,
+                                                                  tmp_path):
+    out = tmp_path / "out"
+    marker = tmp_path / "writing"
+    writer = subprocess.Popen([sys.executable, "-c", KILLED_WRITE, str(out / "disp_0" / "a.png"),
+                               str(marker)], stderr=subprocess.PIPE)
+    kill_once_exists(writer, marker)
+    assert [path.name for path in (out / "disp_0").iterdir()] == [f".a.partial-{writer.pid}.png"]
+    assert _predict_folders(model_file, pair_folders, out) == 0
+    assert sorted(path.name for path in (out / "disp_0").iterdir()) == ["a.png", "b.png", "c.png"]
+
+
+def test_pairs_and_an_out_in_a_folder_named_with_a_non_utf8_byte(data_root, model_file, tmp_path):
+    folder = tmp_path / os.fsdecode(b"caf\xe9")  # cv2.imread/imwrite crashed on such a name
+    folder.mkdir()
+    for side in ("image_2", "image_3"):
+        shutil.copy(data_root / side / "000000_10.png", folder / f"{side}.png")
+    result = run_lrstereo(["predict", "--checkpoint", str(model_file), "--left",
+                           str(folder / "image_2.png"), "--right", str(folder / "image_3.png"),
+                           "--out", str(folder / "out"), "--device", "cpu"])
+    assert result.returncode == 0, result.stderr
+    assert read_disparity_png(folder / "out" / "disparity.png").shape == (SYNTH.height,
+                                                                          SYNTH.width)

@@ -31,7 +31,9 @@ import torch.nn.functional as F
 from original_psmnet import ORIGINAL_CODE, ORIGINAL_MAP_TOLERANCE_PX
 from torch import nn
 
+from pipeline.engine.training_config import ModelConfig
 from pipeline.models import PSMNet, load_psmnet_checkpoint
+from pipeline.stereo import StereoModel
 
 # The original's package name; generic enough that it must not stay in sys.modules.
 ORIGINAL_PACKAGE = "models"
@@ -133,3 +135,17 @@ def test_align_corners_true_reproduces_the_original_as_torch_0_3_ran_it(publishe
                                                           right[..., :HALF_WIDTH])
     assert disparity.shape == original["old_torch"].shape == (1, HEIGHT, HALF_WIDTH)
     assert _max_difference(disparity, original["old_torch"]) <= ORIGINAL_MAP_TOLERANCE_PX
+
+
+def test_the_python_api_loads_the_original_tar_with_its_settings(published):
+    # what `lrstereo predict --checkpoint X.tar --maxdisp ... --no-align-corners` and
+    # pipeline.stereo.StereoModel.load run on; width, hourglasses, variant: the original's
+    checkpoint, left, right, original = published
+    model = StereoModel.load(checkpoint, device="cpu", precision="fp32", maxdisp=MAXDISP,
+                             align_corners=False)
+    assert model.config == ModelConfig(maxdisp=MAXDISP, width=32, num_hourglasses=3,
+                                       variant="stackhourglass", align_corners=False,
+                                       negate_cost=False)
+    with torch.no_grad():
+        disparity = model.network(left, right)
+    assert _max_difference(disparity, original["today"]) <= ORIGINAL_MAP_TOLERANCE_PX

@@ -57,3 +57,13 @@ def test_cli_writes_predictions_that_evaluate_scores(rendered, tmp_path, capsys)
 def test_cli_names_a_missing_root(tmp_path, capsys):
     assert lrstereo(["sgbm", "--root", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 1
     assert "nope" in capsys.readouterr().err
+
+
+def test_an_out_that_is_a_file_is_one_line_before_any_matching(rendered, tmp_path, capsys):
+    notes = tmp_path / "notes.txt"
+    notes.write_text("mine")
+    assert lrstereo(["sgbm", "--root", str(rendered), "--out", str(notes)]) == 1
+    error = capsys.readouterr().err.strip()
+    assert error == (f"lrstereo sgbm: error: cannot write {notes / '000000_10.png'}: {notes} is "
+                     "a file, not a folder; choose another path")
+    assert notes.read_text() == "mine"

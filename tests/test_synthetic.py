@@ -1,19 +1,26 @@
 """The synthetic benchmark: KITTI 2015 layout, exact ground truth, determinism."""
 
 import json
+import os
+import re
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
+from output_failure_helpers import read_only_folder
+from process_helpers import kill_once_exists
 
 from pipeline.classes import VEHICLE_CLASSES
 from pipeline.cli import main as lrstereo
+from pipeline.config_dicts import ConfigError
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import (
     SynthConfig,
+    SynthConfigError,
     image_id,
     make_scene,
     render_dataset,
@@ -29,6 +36,9 @@ from pipeline.io import (
     read_image,
     read_label_png,
 )
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stages"))
+import synth as synth_stage  # the synth stage: params.yaml's synth section into SynthConfigs
 
 # Tiny but keeps KITTI's f * B = 389 px*m.
 CONFIG = SynthConfig(num_images=3, seed=5, height=64, width=160, focal=180.0, baseline=2.16)
@@ -203,11 +213,64 @@ def test_sparse_ground_truth_on_scan_lines_only(tmp_path):
     assert np.allclose(occ[lines][finite], expected[finite], atol=1 / 256)
 
 
-def test_bad_config_names_the_field(tmp_path):
-    with pytest.raises(ValueError, match="sparse_density"):
-        render_dataset(tmp_path, SynthConfig(num_images=1, sparse=True, sparse_density=0.0))
-    with pytest.raises(ValueError, match="num_images"):
-        render_dataset(tmp_path, SynthConfig(num_images=0))
+@pytest.mark.parametrize(("field", "value", "wanted"), [
+    ("num_images", 0, "a whole number >= 1"),
+    ("num_images", 2.0, "a whole number >= 1"),
+    ("seed", -1, "a whole number >= 0"),
+    ("height", 0, "a whole number >= 1 px"),
+    ("width", True, "a whole number >= 1 px"),
+    ("focal", float("nan"), "a finite number > 0 px"),
+    ("focal", 0, "a finite number > 0 px"),
+    ("baseline", -1.0, "a finite number > 0 m"),
+    ("baseline", float("inf"), "a finite number > 0 m"),
+    ("camera_height", 0.0, "a finite number > 0 m"),
+    ("horizon_fraction", 1.0, "a finite number > 0 and < 1"),
+    ("sparse", "yes", "true or false"),
+    ("sparse_density", 0.0, "a finite number > 0 and <= 1"),
+    ("vehicle_count", (5, 2), "a whole number from 5 to 255"),
+    ("vehicle_count", (0, 300), "a whole number from 0 to 255"),
+    ("vehicle_count", (3,), "a pair [low, high]"),
+    ("near_vehicle_share", 1.5, "a finite number >= 0 and <= 1"),
+    ("min_vehicle_distance", -3.0, "a finite number > 0 m"),
+    ("max_vehicle_distance", 2.0, "a finite number > 3 m"),
+    ("backdrop_distance", (400.0, 200.0), "a finite number >= 400 m"),
+    ("sensor_noise", float("nan"), "a finite number >= 0"),
+])
+def test_a_value_no_dataset_can_be_rendered_with_is_refused_naming_the_field(field, value,
+                                                                             wanted):
+    with pytest.raises(SynthConfigError, match=f"^{field} must be {re.escape(wanted)}, got ") as raised:
+        SynthConfig(**{field: value})
+    assert raised.value.field == field and isinstance(raised.value, UserError)
+
+
+def test_the_synth_stage_refuses_the_same_values_naming_its_key():
+    synth = {"baseline": -1, "pretrain": {"images": 2, "seed": 0},
+             "finetune": {"images": 2, "seed": 1}}
+    with pytest.raises(ConfigError, match=r"params section 'synth': baseline must be a finite "
+                                          r"number > 0 m, got -1"):
+        synth_stage.synth_configs(synth)
+    synth = {"pretrain": {"images": 0, "seed": 0}, "finetune": {"images": 2, "seed": 1}}
+    with pytest.raises(ConfigError, match="num_images must be a whole number >= 1, got 0"):
+        synth_stage.synth_configs(synth)
+
+
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--baseline", "-1"], "--baseline must be a finite number > 0 m, got -1.0"),
+    (["--focal", "nan"], "--focal must be a finite number > 0 px, got nan"),
+    (["--num", "0"], "--num must be a whole number >= 1, got 0"),
+    (["--height", "0"], "--height must be a whole number >= 1 px, got 0"),
+    (["--camera-height=-inf"], "--camera-height must be a finite number > 0 m, got -inf"),
+    (["--sparse", "--sparse-density", "1.5"],
+     "--sparse-density must be a finite number > 0 and <= 1, got 1.5"),
+    (["--workers", "0"], "--workers must be a whole number >= 1 (render processes), got 0"),
+])
+def test_cli_synth_names_the_flag_of_a_bad_value_and_renders_nothing(tmp_path, capsys, flags,
+                                                                     message):
+    out = tmp_path / "bench"
+    assert lrstereo(["synth", "--out", str(out), "--quiet", *flags]) == 1
+    error = capsys.readouterr().err
+    assert error.strip().splitlines() == [f"lrstereo synth: error: {message}"]
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_cli_synth_writes_a_readable_benchmark(tmp_path):
@@ -306,6 +369,32 @@ def test_an_interrupted_replace_leaves_the_old_dataset_untouched(tmp_path, stop)
         assert sorted(path.name for path in tmp_path.iterdir()) == ["bench"]
 
 
+def test_what_a_killed_render_left_is_removed_by_the_next_render(tmp_path):
+    out = tmp_path / "bench"
+    render = subprocess.Popen(
+        [sys.executable, "-m", "pipeline.cli", "synth", "--out", str(out), "--num", "100000",
+         "--height", "32", "--width", "64", "--quiet"], stderr=subprocess.PIPE)
+    rendering = tmp_path / f".bench.rendering-{render.pid}"
+    kill_once_exists(render, rendering / "annotations" / "000000_10.json")
+    assert sorted(path.name for path in tmp_path.iterdir()) == [rendering.name]  # no bench
+    assert render_dataset(out, TWO, progress=False) == ["000000_10", "000001_10"]
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["bench"]
+
+
+def test_a_render_killed_between_the_two_renames_of_its_swap_gets_the_old_set_back(tmp_path):
+    out, fresh = tmp_path / "bench", tmp_path / "fresh"
+    render_dataset(fresh, TWO, progress=False)
+    before = _files(fresh)
+    # what the swap leaves when killed after moving the old set aside: a process that is gone
+    finished = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True, check=True)
+    os.replace(fresh, tmp_path / f".bench.old-{int(finished.stdout)}")
+    with pytest.raises(UserError, match="not empty"):  # the old set is back in its place
+        render_dataset(out, THREE, progress=False)
+    assert _files(out) == before
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["bench"]
+
+
 def test_replace_refuses_a_folder_that_holds_more_than_a_dataset(tmp_path):
     out = tmp_path / "bench"
     render_dataset(out, TWO, progress=False)
@@ -331,3 +420,14 @@ def test_cli_synth_refuses_a_used_folder_unless_replace(tmp_path, capsys):
     assert len(make_reader("kitti2015", out)) == 3  # untouched
     assert lrstereo([*argv, "--num", "2", "--replace"]) == 0
     assert len(make_reader("kitti2015", out)) == 2
+
+
+def test_cli_synth_into_a_read_only_folder_is_one_line_and_leaves_nothing(tmp_path, capsys):
+    with read_only_folder(tmp_path):
+        assert lrstereo(["synth", "--out", str(tmp_path / "bench"), "--num", "1", "--height",
+                         "32", "--width", "64", "--quiet"]) == 1
+        assert list(tmp_path.iterdir()) == []
+    error = capsys.readouterr().err.strip()
+    assert "\n" not in error
+    assert error.startswith(f"lrstereo synth: error: cannot write {tmp_path / 'bench'}: ")
+    assert "choose a folder you may write to" in error

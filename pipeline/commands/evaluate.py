@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import inspect
-import json
 import sys
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from pipeline.datasets import READERS, make_reader
 from pipeline.errors import UserError
 from pipeline.masks.store import MaskStore
 from pipeline.metrics import DEFAULT_DEPTH_EDGES
+from pipeline.output_files import check_output_file, write_json
 from pipeline.prediction_scoring import INVALID_PREDICTION_POLICY, evaluate_prediction_folder
 
 
@@ -118,6 +118,7 @@ def print_summary(metrics: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_output_file(args.out)  # before the scoring: a folder named --out is said at once
     try:
         reader = make_reader(args.kind, args.gt, **reader_options(args))
         masks, foreground_line = foreground_masks(args.masks, reader)
@@ -125,8 +126,7 @@ def run(args: argparse.Namespace) -> int:
     except (UserError, ValueError) as error:
         print(f"lrstereo evaluate: error: {error}", file=sys.stderr)
         return 1
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(metrics, indent=2) + "\n")
+    write_json(args.out, metrics)
     print_summary(metrics)
     print(foreground_line)
     print(f"wrote {args.out}")

@@ -3,13 +3,16 @@
     lrstereo masks --images DIR --out masks.h5 --weights coco|DETECTOR_FILE
                    [--arch resnet50_fpn] [--classes car,truck,van,bus,bicycle,motorcycle]
                    [--score-threshold 0.5] [--mask-threshold 0.5] [--batch-size 1]
-                   [--device auto] [--precision auto] [--quiet]
+                   [--device auto] [--precision auto] [--overwrite] [--quiet]
 
 Every .png, .jpg and .jpeg directly in DIR is one image, its id the file name without the
 extension. The cache is the masks stage's, written by the same code (pipeline.masks.mask_cache_writer):
 per image the union mask of the kept vehicle instances and their boxes, scores and labels, and
 the detector settings as attributes (pipeline.masks.store; read it with MaskStore). Like the
-stage, a run is resumable (OUT.partial.h5) and an existing OUT is replaced atomically.
+stage, a run is resumable (OUT.partial.h5) and OUT is written atomically. An existing OUT is
+replaced only when it is a mask cache made with the same settings of no other images than
+these (a run that makes it again, or adds images put in DIR since); any other file there is
+refused, before the detector runs, unless --overwrite is given.
 
 --weights:
 - coco: torchvision's COCO Mask R-CNN of --arch (resnet50_fpn, the paper's detector, or
@@ -48,10 +51,15 @@ from pipeline.masks.label_spaces import (
     label_space_of,
     vehicle_label_map,
 )
-from pipeline.masks.mask_cache_writer import write_mask_cache
+from pipeline.masks.mask_cache_writer import (
+    cache_replacement_problem,
+    mask_cache_settings,
+    write_mask_cache,
+)
 from pipeline.masks.store import MaskStore, cache_attrs
 from pipeline.models.weights import read_checkpoint_file
-from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES, resolve_device
+from pipeline.output_files import check_output_file
+from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES, resolve_device, resolve_precision
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 DEFAULT_ARCH = "resnet50_fpn"  # the paper's off-the-shelf detector
@@ -89,6 +97,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", choices=PRECISION_CHOICES, default="auto",
                         help="auto (default: fp16 on CUDA, bf16 on a CPU with bf16 in "
                              "hardware, else fp32), fp32, bf16 or fp16 (CUDA only)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace --out even when it is not a mask cache of these settings "
+                             "and of no other images (default: refuse)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -177,9 +188,19 @@ def load_mask_detector(weights: str, arch: str | None, image_shape, score_thresh
     return detector, arch, num_classes, path
 
 
+def check_replaceable(out: Path, settings: dict, ids, overwrite: bool) -> None:
+    """Refuse (MasksArgumentError) an --out whose file writing the cache would destroy (see
+    cache_replacement_problem), unless --overwrite."""
+    problem = cache_replacement_problem(out, settings, ids)
+    if problem is not None and not overwrite:
+        raise MasksArgumentError(f"--out {out}: {problem}; pass --overwrite to replace it, or "
+                                 "choose another --out")
+
+
 def run(args: argparse.Namespace) -> int:
     classes = _class_names(args.classes)
     _check_settings(args)
+    check_output_file(args.out)
     image_paths = image_paths_in(args.images)
     try:
         device = resolve_device(args.device)
@@ -202,11 +223,15 @@ def run(args: argparse.Namespace) -> int:
 
     attrs = cache_attrs(arch, weights_fingerprint(weights_file), args.score_threshold,
                         args.mask_threshold, classes, label_space)
+    labels = foreground_labels(classes, label_space)
+    precision = resolve_precision(args.precision, device)
+    check_replaceable(args.out, mask_cache_settings(attrs, args.score_threshold,
+                                                    args.mask_threshold, labels, precision),
+                      image_paths, args.overwrite)
     out = write_mask_cache(
         detector, image_paths, args.out, attrs, batch_size=args.batch_size, device=device,
         score_threshold=args.score_threshold, mask_threshold=args.mask_threshold,
-        foreground_labels=foreground_labels(classes, label_space), progress=not args.quiet,
-        precision=args.precision)
+        foreground_labels=labels, progress=not args.quiet, precision=precision)
 
     with MaskStore(out) as store:
         instances = sum(len(store.instances(image_id)["labels"]) for image_id in store.ids)

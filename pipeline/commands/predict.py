@@ -26,6 +26,18 @@ else the left file's stem (the left file's folder name when stems repeat, as wit
 <scene>/im0.png). depth and ply need --focal/--baseline, or a KITTI root's calib_cam_to_cam/.
 A pair whose outputs all exist is skipped (--overwrite predicts it again), so an interrupted run
 goes on where it stopped. Pairs may differ in size. The end prints the seconds per pair.
+
+The checkpoint is a model.pt written by training, which records the model's settings (a
+settings flag given with it must agree), or one without them, such as the original PSMNet
+release's .tar, with the settings as flags:
+
+    lrstereo predict --checkpoint pretrained_sceneflow.tar --maxdisp 192 --align-corners ...
+                     [--width 32] [--num-hourglasses 3] [--variant stackhourglass]
+                     [--no-negate-cost]
+
+--maxdisp and --align-corners/--no-align-corners are needed there; the others default to the
+original's. The work is pipeline.engine.stereo_prediction's StereoModel and StereoPrediction,
+the objects the Python API (pipeline.stereo) gives.
 """
 
 from __future__ import annotations
@@ -48,8 +60,15 @@ from pipeline.engine.prediction_outputs import (
     DEFAULT_POINT_CLOUD_MAX_DEPTH,
     OUTPUT_FORMATS,
 )
-from pipeline.engine.stereo_prediction import BatchResult, predict_files, predict_pairs
+from pipeline.engine.stereo_prediction import (
+    MODEL_SETTING_FLAGS,
+    ORIGINAL_PSMNET,
+    BatchResult,
+    predict_files,
+    predict_pairs,
+)
 from pipeline.errors import UserError
+from pipeline.models.psmnet import VARIANTS
 from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES
 
 PROG = "lrstereo predict"
@@ -57,7 +76,9 @@ PROG = "lrstereo predict"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True, type=Path,
-                        help="model.pt written by training (holds the model settings)")
+                        help="model.pt written by training (holds the model settings), or a "
+                             "checkpoint without them such as the original PSMNet's .tar, "
+                             "with the model settings below")
     inputs = parser.add_argument_group(
         "input, one of", "--left/--right (one pair, or files and globs), "
                          "--left-dir/--right-dir, --kitti-root")
@@ -99,6 +120,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", choices=PRECISION_CHOICES, default="auto",
                         help="auto (default: fp16 on CUDA, bf16 on a CPU with bf16 in "
                              "hardware, else fp32), fp32, bf16 or fp16 (CUDA only)")
+    original = ORIGINAL_PSMNET
+    settings = parser.add_argument_group(
+        "model settings", "for a checkpoint that does not record them (the original PSMNet's "
+                          ".tar): --maxdisp and --align-corners/--no-align-corners are needed, "
+                          "the others default to the original's; a model.pt records its own, "
+                          "and a flag given with it must agree")
+    settings.add_argument("--maxdisp", type=int, default=None, metavar="N",
+                          help=f"disparity levels (the original's: {original.maxdisp})")
+    settings.add_argument("--width", type=int, default=None, metavar="N",
+                          help=f"base channel count (default {original.width})")
+    settings.add_argument("--num-hourglasses", type=int, default=None, metavar="N",
+                          help=f"hourglasses, 1..3 (default {original.num_hourglasses})")
+    settings.add_argument("--variant", choices=VARIANTS, default=None,
+                          help=f"network variant (default {original.variant})")
+    settings.add_argument("--align-corners", action=argparse.BooleanOptionalAction,
+                          default=None,
+                          help="align_corners of the upsampling: the original's checkpoints "
+                               "were trained with it (README 'Start from published weights')")
+    settings.add_argument("--negate-cost", action=argparse.BooleanOptionalAction, default=None,
+                          help="regress over softmax(-cost) (default: no, as the original)")
 
 
 def _usage_error(message: str) -> int:
@@ -136,18 +177,25 @@ def _print_summary(result: BatchResult, out_dir: Path) -> None:
           f"mean {statistics.fmean(result.model_seconds):.3f}; skipped pairs not counted)")
 
 
+def _model_settings(args: argparse.Namespace) -> dict:
+    """The model settings flags given, {ModelConfig field: value}."""
+    return {name: getattr(args, name) for name in MODEL_SETTING_FLAGS
+            if getattr(args, name) is not None}
+
+
 def run(args: argparse.Namespace) -> int:
     if (args.focal is None) != (args.baseline is None):
         return _usage_error("give --focal and --baseline together (depth needs both)")
     problem = _input_problem(args)
     if problem is not None:
         return _usage_error(problem)
+    settings = _model_settings(args)
     try:
         if args.left is not None and args.format is None and is_single_pair(args.left, args.right):
             paths = predict_files(args.checkpoint, args.left[0], args.right[0], args.out,
                                   focal=args.focal, baseline=args.baseline, cx=args.cx,
                                   cy=args.cy, device=args.device, max_depth=args.max_depth,
-                                  precision=args.precision)
+                                  precision=args.precision, settings=settings)
             for name, path in paths.items():
                 print(f"wrote {name}: {path}")
             return 0
@@ -164,7 +212,8 @@ def run(args: argparse.Namespace) -> int:
                                formats=args.format or DEFAULT_OUTPUT_FORMATS,
                                calibration=calibration, device=args.device,
                                max_depth=args.max_depth, method_name=args.method_name,
-                               overwrite=args.overwrite, precision=args.precision)
+                               overwrite=args.overwrite, precision=args.precision,
+                               settings=settings)
     except (UserError, ValueError, RuntimeError) as error:  # RuntimeError: --device cuda, no GPU
         print(f"{PROG}: error: {error}", file=sys.stderr)
         return 1

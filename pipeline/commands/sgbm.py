@@ -20,6 +20,7 @@ from tqdm import tqdm
 from pipeline.baselines.opencv_sgbm import SGBMConfig, sgbm_disparity
 from pipeline.datasets import make_reader
 from pipeline.io import DataFormatError, write_disparity_png
+from pipeline.output_files import check_output_file
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     except (DataFormatError, ValueError) as error:
         print(f"lrstereo sgbm: error: {error}", file=sys.stderr)
         return 1
-    args.out.mkdir(parents=True, exist_ok=True)
+    # before any matching: an --out that is a file, or below one, is said at once
+    check_output_file(args.out / f"{reader.ids[0]}.png")
     matched = total = 0
     for image_id in tqdm(reader.ids, desc="sgbm", unit="pair"):
         sample = reader.load(image_id)

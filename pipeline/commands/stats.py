@@ -10,11 +10,11 @@ foreground/) where it has one, else the masks of --masks; the command prints whi
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from pipeline.commands.evaluate import add_masks_argument, foreground_masks
 from pipeline.datasets import READERS, make_reader
+from pipeline.output_files import check_output_file, write_json
 from pipeline.pixel_statistics import GROUPS, pixel_statistics
 
 
@@ -33,13 +33,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_output_file(args.out)  # before the counting: a folder named --out is said at once
     options = {"split_file": args.split} if args.split is not None else {}
     reader = make_reader(args.kind, args.root, **options)
     masks, foreground_line = foreground_masks(args.masks, reader)
     stats = pixel_statistics(reader, near_far_depth=args.near_far_depth, progress=True,
                              masks=masks)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(stats, indent=2) + "\n")
+    write_json(args.out, stats)
     print(f"{stats['images']} images, {stats['valid_pixels']} valid pixels "
           f"(near/far at {stats['near_far_depth']:g} m)")
     for group in GROUPS:

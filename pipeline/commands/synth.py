@@ -7,6 +7,9 @@ DIR receives image_2/, image_3/, disp_occ_0/, disp_noc_0/, obj_map/, calib_cam_t
 annotations/, and reads back with `make_reader("kitti2015", DIR)`. A DIR that is not empty is
 refused unless --replace is given; then the dataset in it is replaced whole, and only once the
 new one is completely rendered (see pipeline.datasets.synthetic.render_dataset).
+
+Every value is checked before anything is rendered or any folder touched (SynthConfig does it,
+for the synth stage's params too): a bad one exits 1 with one line naming its flag.
 """
 
 from __future__ import annotations
@@ -15,10 +18,15 @@ import argparse
 import sys
 from pathlib import Path
 
-from pipeline.datasets.synthetic import SynthConfig, render_dataset
+from pipeline.datasets.synthetic import SynthConfig, SynthConfigError, render_dataset
 from pipeline.errors import UserError
 
 _DEFAULTS = SynthConfig()
+
+# The flag of each SynthConfig field this command sets, for its error messages.
+FLAGS = {"num_images": "--num", "seed": "--seed", "height": "--height", "width": "--width",
+         "focal": "--focal", "baseline": "--baseline", "camera_height": "--camera-height",
+         "sparse_density": "--sparse-density"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,12 +53,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+class SynthFlagError(UserError, ValueError):
+    """A flag of `lrstereo synth` that no dataset can be rendered with."""
+
+
+def config_of(args: argparse.Namespace) -> SynthConfig:
+    """The SynthConfig of the flags; a value it refuses is an error naming the flag."""
+    try:
+        return SynthConfig(
+            num_images=args.num, seed=args.seed, height=args.height, width=args.width,
+            focal=args.focal, baseline=args.baseline, camera_height=args.camera_height,
+            sparse=args.sparse, sparse_density=args.sparse_density,
+        )
+    except SynthConfigError as error:
+        raise SynthFlagError(f"{FLAGS.get(error.field, error.field)} {error.problem}") from None
+
+
 def run(args: argparse.Namespace) -> int:
-    config = SynthConfig(
-        num_images=args.num, seed=args.seed, height=args.height, width=args.width,
-        focal=args.focal, baseline=args.baseline, camera_height=args.camera_height,
-        sparse=args.sparse, sparse_density=args.sparse_density,
-    )
+    config = config_of(args)
+    if args.workers < 1:
+        raise SynthFlagError(f"--workers must be a whole number >= 1 (render processes), got "
+                             f"{args.workers}")
     try:
         ids = render_dataset(args.out, config, progress=not args.quiet, workers=args.workers,
                              replace=args.replace)

@@ -2,8 +2,9 @@
 
 `pairs_from_folders`, `pairs_from_patterns` and `pairs_from_kitti_root` return
 `StereoPairFiles` (name, left, right, optional KITTI calibration file), each pair named by
-what names its outputs; `read_pair` reads one pair's images and `read_kitti_calibration` its
-calibration. Errors name the flag (--left-dir, --left, --kitti-root ...) and what to give.
+what names its outputs; `read_pair` reads one pair's images (or checks a pair of RGB arrays, as
+the Python API takes them) and `read_kitti_calibration` its calibration. Errors name the flag
+(--left-dir, --left, --kitti-root ...) or the argument, and what to give.
 """
 
 from __future__ import annotations
@@ -47,6 +48,13 @@ class PairCalibration:
     baseline: float
     cx: float | None = None
     cy: float | None = None
+
+    def principal_point(self, image_shape) -> tuple[float, float]:
+        """(cx, cy) for an image of shape (H, W, ...): the given ones, else the image centre
+        ((W - 1) / 2, (H - 1) / 2), as every depth output and point cloud takes it."""
+        height, width = image_shape[:2]
+        return ((width - 1) / 2.0 if self.cx is None else self.cx,
+                (height - 1) / 2.0 if self.cy is None else self.cy)
 
 
 
@@ -217,13 +225,30 @@ def read_kitti_calibration(path) -> PairCalibration:
 
 
 
-def read_pair(left_path, right_path) -> tuple[np.ndarray, np.ndarray]:
-    """The left and right RGB images; DataFormatError naming the right one when sizes differ."""
-    left_rgb, right_rgb = read_image(left_path), read_image(right_path)
-    if left_rgb.shape != right_rgb.shape:
-        raise DataFormatError(
-            right_path, f"right image is {right_rgb.shape[1]}x{right_rgb.shape[0]} but the left "
-            f"image {left_path} is {left_rgb.shape[1]}x{left_rgb.shape[0]}: give a rectified pair "
-            "of one size"
+def _rgb_array(image: np.ndarray, side: str) -> np.ndarray:
+    """An image given as an array, checked: H x W x 3 uint8 RGB, at least one pixel."""
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3 or 0 in image.shape:
+        raise PredictionInputError(
+            f"the {side} image array is {' x '.join(map(str, image.shape))} {image.dtype}: give "
+            "H x W x 3 uint8 RGB (as pipeline.io.read_image returns; OpenCV's cv2.imread gives "
+            "BGR: convert with cv2.cvtColor(image, cv2.COLOR_BGR2RGB))"
         )
+    return image
+
+
+
+def read_pair(left, right) -> tuple[np.ndarray, np.ndarray]:
+    """The left and right RGB images (H x W x 3 uint8) of two image files, or two such arrays
+    (checked, not copied); DataFormatError naming the right file (PredictionInputError for
+    arrays) when the sizes differ."""
+    left_rgb = _rgb_array(left, "left") if isinstance(left, np.ndarray) else read_image(left)
+    right_rgb = _rgb_array(right, "right") if isinstance(right, np.ndarray) else read_image(right)
+    if left_rgb.shape != right_rgb.shape:
+        left_name = "" if isinstance(left, np.ndarray) else f" {left}"
+        sizes = (f"right image is {right_rgb.shape[1]}x{right_rgb.shape[0]} but the left image"
+                 f"{left_name} is {left_rgb.shape[1]}x{left_rgb.shape[0]}: give a rectified pair "
+                 "of one size")
+        if isinstance(right, np.ndarray):
+            raise PredictionInputError(f"the {sizes}")
+        raise DataFormatError(right, sizes)
     return left_rgb, right_rgb

@@ -2,18 +2,19 @@
 
 One pair into a folder (`write_prediction`, the layout of pipeline.engine.stereo_prediction's
 docstring), or many pairs by format (`pair_output_paths`, `pair_writers`). Every set goes
-through `write_all_or_nothing`: each file to a temporary name in its folder, renamed into place
-only once all are written.
+through `write_all_or_nothing` (pipeline.output_files.write_files): each file to a temporary
+name in its folder, renamed into place only once all are written. A run killed midway leaves
+no output file half-written; its hidden temporaries are removed by the next run that writes
+into the same folders (pipeline.output_files).
 """
 
 from __future__ import annotations
 
+import io
 import math
-import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from pipeline.engine.model_evaluation import PREDICTIONS_FOLDER
@@ -22,12 +23,13 @@ from pipeline.errors import UserError
 from pipeline.geometry import MIN_DISPARITY, depth_from_disparity
 from pipeline.io import (
     KITTI_DISPARITY_SCALE,
-    DataFormatError,
-    write_disparity_png,
-    write_image,
-    write_pfm,
+    encode_disparity_png,
+    encode_image,
+    encode_pfm,
+    encode_uint16_png,
 )
-from pipeline.viz import colorize_depth, colorize_disparity, points_from_depth, write_ply
+from pipeline.output_files import write_bytes, write_files
+from pipeline.viz import colorize_depth, colorize_disparity, encode_ply, points_from_depth
 
 # KITTI's depth benchmark stores depth PNGs as uint16 metres * 256, like its disparity PNGs.
 DEPTH_PNG_SCALE = KITTI_DISPARITY_SCALE
@@ -91,29 +93,22 @@ def check_output_folder(out_dir, with_depth: bool) -> None:
 
 def write_all_or_nothing(writers: dict[Path, Callable[[Path], None]]) -> None:
     """Write each file through `writers[path](temporary path)` in the path's folder, then rename
-    all of them into place; when any write fails, none of the new files is left behind.
+    all of them into place; when any write fails, none of the new files is left behind and an
+    OSError is an OutputFileError naming the file (pipeline.output_files.write_files)."""
+    write_files(writers)
 
-    The temporary name keeps the suffix: cv2.imwrite picks the format by it and np.save would
-    append ".npy" otherwise.
-    """
-    temporaries = {path: path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
-                   for path in writers}
-    try:
-        for path, write in writers.items():
-            try:
-                write(temporaries[path])
-            except (OSError, DataFormatError) as error:  # e.g. a full disk (cv2 says only False)
-                reason = getattr(error, "strerror", None) or "the file could not be created"
-                raise PredictionArgumentError(
-                    f"{path}: could not be written ({reason}); no output of this prediction "
-                    "was written"
-                ) from None
-        for path, temporary in temporaries.items():
-            os.replace(temporary, path)
-    finally:
-        for temporary in temporaries.values():
-            if temporary.is_file():  # only what a write left: not a folder someone put there
-                temporary.unlink()
+
+
+def _bytes_writer(encode: Callable[[], bytes]) -> Callable[[Path], None]:
+    """A writer for write_all_or_nothing: the file's bytes, encoded when the file is written."""
+    return lambda temporary: temporary.write_bytes(encode())
+
+
+
+def _npy_bytes(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, array)
+    return buffer.getvalue()
 
 
 
@@ -126,14 +121,18 @@ def depth_map(disparity: np.ndarray, focal: float, baseline: float) -> np.ndarra
 
 
 
-def write_depth_png(path, depth: np.ndarray) -> None:
-    """uint16 depth * 256 (KITTI depth format); 0 for no depth or beyond the uint16 range."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+def encode_depth_png(depth: np.ndarray) -> bytes:
+    """uint16 depth * 256 (KITTI depth format) as PNG bytes; 0 for no depth or beyond the
+    uint16 range."""
     raw = np.round(np.asarray(depth, dtype=np.float64) * DEPTH_PNG_SCALE)
     raw = np.where((raw > 0) & (raw <= np.iinfo(np.uint16).max), raw, 0).astype(np.uint16)
-    if not cv2.imwrite(str(path), raw):
-        raise DataFormatError(path, "could not write depth PNG")
+    return encode_uint16_png(raw)
+
+
+
+def write_depth_png(path, depth: np.ndarray) -> None:
+    """Write encode_depth_png(depth) to `path` (through pipeline.output_files)."""
+    write_bytes(path, encode_depth_png(depth))
 
 
 
@@ -147,22 +146,21 @@ def write_prediction(out_dir, left_rgb: np.ndarray, disparity: np.ndarray,
     check_output_folder(out_dir, with_depth)
     paths = output_paths(out_dir, with_depth)
     writers = {
-        paths["disparity"]: lambda path: write_disparity_png(path, disparity),
-        paths["disparity_color"]: lambda path: write_image(path, colorize_disparity(disparity)),
+        paths["disparity"]: _bytes_writer(lambda: encode_disparity_png(disparity)),
+        paths["disparity_color"]: _bytes_writer(
+            lambda: encode_image(colorize_disparity(disparity))),
     }
     if with_depth:
-        height, width = disparity.shape
-        cx = (width - 1) / 2.0 if cx is None else cx
-        cy = (height - 1) / 2.0 if cy is None else cy
+        cx, cy = PairCalibration(focal, baseline, cx, cy).principal_point(disparity.shape)
         depth = depth_map(disparity, focal, baseline)
         points, colors = points_from_depth(depth, left_rgb, focal, cx, cy, max_depth)
         writers.update({
-            paths["depth_npy"]: lambda path: np.save(path, depth),
-            paths["depth_png"]: lambda path: write_depth_png(path, depth),
-            paths["depth_color"]: lambda path: write_image(path, colorize_depth(depth, max_depth)),
-            paths["points"]: lambda path: write_ply(path, points, colors),
+            paths["depth_npy"]: _bytes_writer(lambda: _npy_bytes(depth)),
+            paths["depth_png"]: _bytes_writer(lambda: encode_depth_png(depth)),
+            paths["depth_color"]: _bytes_writer(
+                lambda: encode_image(colorize_depth(depth, max_depth))),
+            paths["points"]: _bytes_writer(lambda: encode_ply(points, colors)),
         })
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
     write_all_or_nothing(writers)
     return paths
 
@@ -213,30 +211,29 @@ def pair_output_paths(out_dir, name: str, formats: Sequence[str], with_depth: bo
 def pair_writers(paths: dict[str, Path], left_rgb: np.ndarray, disparity: np.ndarray,
                   calibration: PairCalibration | None, max_depth: float,
                   model_seconds: float) -> dict[Path, Callable[[Path], None]]:
-    """{path: write(temporary path)} for one pair's outputs."""
+    """{path: write(temporary path)} for one pair's outputs (for write_all_or_nothing)."""
     writers = {}
     if "kitti" in paths:
-        writers[paths["kitti"]] = lambda path: write_disparity_png(path, disparity)
+        writers[paths["kitti"]] = _bytes_writer(lambda: encode_disparity_png(disparity))
     if "middlebury_disparity" in paths:
-        writers[paths["middlebury_disparity"]] = lambda path: write_pfm(path, disparity)
+        writers[paths["middlebury_disparity"]] = _bytes_writer(lambda: encode_pfm(disparity))
         # Middlebury: "the file must contain only that number"
-        writers[paths["middlebury_time"]] = lambda path: path.write_text(f"{model_seconds:.6f}")
+        writers[paths["middlebury_time"]] = _bytes_writer(
+            lambda: f"{model_seconds:.6f}".encode("ascii"))
     if "disparity_color" in paths:
-        writers[paths["disparity_color"]] = (
-            lambda path: write_image(path, colorize_disparity(disparity)))
+        writers[paths["disparity_color"]] = _bytes_writer(
+            lambda: encode_image(colorize_disparity(disparity)))
     if calibration is not None:
-        height, width = disparity.shape
-        cx = (width - 1) / 2.0 if calibration.cx is None else calibration.cx
-        cy = (height - 1) / 2.0 if calibration.cy is None else calibration.cy
+        cx, cy = calibration.principal_point(disparity.shape)
         depth = depth_map(disparity, calibration.focal, calibration.baseline)
         if "depth_npy" in paths:
-            writers[paths["depth_npy"]] = lambda path: np.save(path, depth)
-            writers[paths["depth_png"]] = lambda path: write_depth_png(path, depth)
+            writers[paths["depth_npy"]] = _bytes_writer(lambda: _npy_bytes(depth))
+            writers[paths["depth_png"]] = _bytes_writer(lambda: encode_depth_png(depth))
         if "depth_color" in paths:
-            writers[paths["depth_color"]] = (
-                lambda path: write_image(path, colorize_depth(depth, max_depth)))
+            writers[paths["depth_color"]] = _bytes_writer(
+                lambda: encode_image(colorize_depth(depth, max_depth)))
         if "points" in paths:
             points, colors = points_from_depth(depth, left_rgb, calibration.focal, cx, cy,
                                                max_depth)
-            writers[paths["points"]] = lambda path: write_ply(path, points, colors)
+            writers[paths["points"]] = _bytes_writer(lambda: encode_ply(points, colors))
     return writers

@@ -18,6 +18,15 @@ Every argument is checked before the model is loaded, and the outputs are writte
 each to a temporary file in the output folder, renamed into place only once all are written, so
 a failure never leaves part of a new output set.
 
+The work is done by two objects, the Python API (`pipeline.stereo` gives them to users) and
+`lrstereo predict` alike: `StereoModel` (a loaded network with its settings, device and
+precision; `StereoModel.load`, `predict`) and `StereoPrediction` (one pair's disparity, and with
+a calibration its depth, colour maps, point cloud; `save` writes the files above).
+`StereoModel.load` takes a model.pt written by the trainer, which records its model settings
+(any setting also given must agree), or a checkpoint without them, such as the original PSMNet
+release's .tar, with the settings given (`MODEL_SETTING_FLAGS`; at least
+`REQUIRED_MODEL_SETTINGS`, the rest default to the original's).
+
 Many pairs (`predict_pairs`; pairs found by `pairs_from_folders`, `pairs_from_patterns` or
 `pairs_from_kitti_root`) are predicted one at a time, so pairs of different sizes mix freely,
 and written in the formats asked for, each pair's outputs named by the pair's name:
@@ -39,10 +48,11 @@ from __future__ import annotations
 
 import re
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -65,58 +75,318 @@ from pipeline.engine.prediction_outputs import (
     PredictionArgumentError,
     check_depth_arguments,
     check_output_folder,
+    depth_map,
     pair_output_paths,
     pair_writers,
     write_all_or_nothing,
     write_prediction,
 )
-from pipeline.engine.training_checkpoint import read_model_config
 from pipeline.engine.training_config import ModelConfig, build_model
+from pipeline.errors import UserError
 from pipeline.models import CheckpointError, load_psmnet_checkpoint
 from pipeline.models.inference import predict_disparity
+from pipeline.models.weights import read_checkpoint_file, read_state_dict, state_settings
 from pipeline.runtime import resolve_device, resolve_precision
+from pipeline.viz import colorize_depth, colorize_disparity, points_from_depth
+
+# lrstereo predict's flag of each model setting (ModelConfig's fields), as errors name them.
+MODEL_SETTING_FLAGS = {
+    "maxdisp": "--maxdisp",
+    "width": "--width",
+    "num_hourglasses": "--num-hourglasses",
+    "variant": "--variant",
+    "align_corners": "--align-corners/--no-align-corners",
+    "negate_cost": "--negate-cost/--no-negate-cost",
+}
+# What a checkpoint without a model_config (the original PSMNet's .tar, a bare state_dict) must
+# be given: settings its tensors do not show that change the output. The others default to
+# the original release's (width 32, 3 hourglasses, stackhourglass, negate_cost false); a width,
+# hourglass count or variant its tensors do not fit fails loading, naming what they show.
+REQUIRED_MODEL_SETTINGS = ("maxdisp", "align_corners")
+# The original release's published checkpoints (pipeline.models.weights, README "Start from
+# published weights"); align_corners True is how its author trained them.
+ORIGINAL_PSMNET = ModelConfig(maxdisp=192, width=32, num_hourglasses=3,
+                              variant="stackhourglass", align_corners=True, negate_cost=False)
 
 
-def load_model(checkpoint, device: torch.device | str = "cpu") -> tuple[torch.nn.Module, ModelConfig]:
-    """The model saved in a model.pt by the trainer, rebuilt from its model_config, in eval mode.
+class ModelSettingsError(UserError, ValueError):
+    """Model settings given for a checkpoint are unknown, of the wrong type, cannot be built, or
+    differ from those its model.pt records."""
 
-    Raises CheckpointError naming the file when it is not such a model.pt or does not fit the
-    settings it stores.
-    """
-    stored = read_model_config(checkpoint)
+
+def _and(items) -> str:
+    items = list(items)
+    return ", ".join(items[:-1]) + (" and " if len(items) > 1 else "") + items[-1]
+
+
+def _named(names) -> str:
+    return _and(f"{name} ({MODEL_SETTING_FLAGS[name]})" for name in names)
+
+
+def _flag(name: str, value) -> str:
+    """The lrstereo predict flag that gives `value`: '--align-corners', '--no-negate-cost'."""
+    flag = MODEL_SETTING_FLAGS[name].split("/")
+    return (flag[0] if value else flag[1]) if isinstance(value, bool) else flag[0]
+
+
+def _listed(config: ModelConfig, names) -> str:
+    return ", ".join(f"{name} {getattr(config, name)}" for name in names)
+
+
+def checked_model_settings(settings: Mapping | None) -> dict:
+    """The settings given (None values dropped), each a known ModelConfig field of its type;
+    ModelSettingsError naming the setting (and its flag) otherwise."""
+    given = {name: value for name, value in (settings or {}).items() if value is not None}
+    unknown = sorted(set(given) - set(MODEL_SETTING_FLAGS))
+    if unknown:
+        raise ModelSettingsError(f"unknown model setting {', '.join(map(str, unknown))}: the "
+                                 f"settings are {', '.join(MODEL_SETTING_FLAGS)}")
+    defaults = ModelConfig()
+    for name, value in given.items():
+        wanted = type(getattr(defaults, name))
+        if not isinstance(value, wanted) or (wanted is int and isinstance(value, bool)):
+            raise ModelSettingsError(f"the model setting {_named([name])} must be a "
+                                     f"{wanted.__name__}, got {value!r}")
+    return given
+
+
+def _model_config(checkpoint, given: dict) -> tuple[ModelConfig, bool]:
+    """The settings to build `checkpoint`'s model with, and whether the file recorded them."""
+    saved = read_checkpoint_file(checkpoint, "train one, or fix the path")
+    stored = saved.get("model_config") if isinstance(saved, dict) else None
+    if not isinstance(stored, dict):
+        missing = [name for name in REQUIRED_MODEL_SETTINGS if name not in given]
+        if missing:
+            defaulted = [name for name in MODEL_SETTING_FLAGS
+                         if name not in REQUIRED_MODEL_SETTINGS]
+            raise CheckpointError(
+                checkpoint, "holds no 'model_config' (not a model.pt written by the trainer, "
+                f"e.g. the original PSMNet's .tar), so give its model settings {_named(missing)} "
+                f"(the original's: {_listed(ORIGINAL_PSMNET, missing)}); the others default to "
+                f"the original's ({_listed(ORIGINAL_PSMNET, defaulted)})"
+            )
+        return replace(ORIGINAL_PSMNET, **given), False
     unknown = sorted(set(stored) - set(ModelConfig.__dataclass_fields__))
     if unknown:
         raise CheckpointError(checkpoint, f"model_config holds settings this version does not "
                                           f"know ({', '.join(unknown)}): it was written by "
                                           "another version of the project")
     model_config = ModelConfig(**stored)
+    differing = [name for name in MODEL_SETTING_FLAGS
+                 if name in given and given[name] != getattr(model_config, name)]
+    if differing:
+        given_ones = _and(f"{name} {given[name]} ({_flag(name, given[name])})"
+                          for name in differing)
+        were, them = ("was", "it") if len(differing) == 1 else ("were", "them")
+        raise ModelSettingsError(
+            f"{checkpoint} records its model settings ({_listed(model_config, differing)}), but "
+            f"{given_ones} {were} given: leave {them} out, a model.pt runs with the settings it "
+            "was trained with"
+        )
+    return model_config, True
+
+
+def load_model(checkpoint, device: torch.device | str = "cpu",
+               settings: Mapping | None = None) -> tuple[torch.nn.Module, ModelConfig]:
+    """The model of a checkpoint, in eval mode on `device`, and its settings.
+
+    A model.pt written by the trainer is rebuilt from its model_config; `settings` given with
+    it must agree. A checkpoint without a model_config (the original PSMNet's .tar, a bare
+    state_dict) is built from `settings` ({ModelConfig field: value}, None = not given): at
+    least REQUIRED_MODEL_SETTINGS, the rest the original's (ORIGINAL_PSMNET).
+
+    Raises CheckpointError naming the file when it is neither, or does not fit the settings it
+    stores or is given; ModelSettingsError for settings that cannot be used.
+    """
+    given = checked_model_settings(settings)
+    model_config, recorded = _model_config(checkpoint, given)
     try:
         model = build_model(model_config)
-    except ValueError as error:  # e.g. a width of 0 in an edited file
-        raise CheckpointError(checkpoint, f"model_config cannot be built: {error}") from None
-    load_psmnet_checkpoint(checkpoint, model, strict=True)
+    except ValueError as error:  # e.g. a width of 0 in an edited file, a maxdisp of 100 given
+        if recorded:
+            raise CheckpointError(checkpoint, f"model_config cannot be built: {error}") from None
+        raise ModelSettingsError(f"the model settings given for {checkpoint} cannot be built: "
+                                 f"{error} ({_named(given)})") from None
+    try:
+        load_psmnet_checkpoint(checkpoint, model, strict=True)
+    except CheckpointError as error:
+        if recorded:
+            raise
+        raise CheckpointError(checkpoint, _settings_hint(checkpoint, model_config, given,
+                                                         error.problem)) from None
     return model.to(device).eval(), model_config
+
+
+def _settings_hint(checkpoint, model_config: ModelConfig, given: dict, problem: str) -> str:
+    """Why a checkpoint without a model_config does not fit the settings given: the settings
+    its tensors show that differ (with the flags that give them), else `problem` as it is."""
+    shown = state_settings(read_state_dict(checkpoint))
+    if shown.get("variant") == "basic":  # the basic variant has no hourglasses to compare
+        shown.pop("num_hourglasses", None)
+    differing = [name for name in MODEL_SETTING_FLAGS
+                 if name in shown and shown[name] != getattr(model_config, name)]
+    if not differing:
+        return f"{problem}; it does not fit the model settings given"
+    defaulted = [name for name in differing if name not in given]
+    return (f"its tensors are of {_and(f'{name} {shown[name]}' for name in differing)}, but the "
+            f"model was built with {_listed(model_config, differing)}"
+            + (f" ({_and(defaulted)}: the original's, by default)" if defaulted else "")
+            + f": give {' '.join(f'{_flag(name, shown[name])} {shown[name]}' for name in differing)}")
+
+
+
+def inference_target(device: torch.device | str = "auto",
+                     precision: str = "auto") -> tuple[torch.device, str]:
+    """The torch device ("auto", "cpu", "cuda" or a torch.device) and the precision resolved on
+    it (pipeline.runtime); a UserError naming the setting when either cannot be used."""
+    if not isinstance(device, torch.device):
+        try:
+            device = resolve_device(device)
+        except (ValueError, RuntimeError) as error:  # unknown; 'cuda' without a GPU
+            raise PredictionArgumentError(str(error)) from None
+    return device, resolve_precision(precision, device)
+
+
+
+@dataclass(frozen=True, eq=False)
+class StereoPrediction:
+    """One pair's prediction: `disparity` (H x W float32, px) of the `left` image (H x W x 3
+    uint8 RGB), and with a `calibration` its depth, depth colours and point cloud.
+
+    Everything is computed as `lrstereo predict` writes it: `save(out_dir)` writes the files of
+    its one-pair form (the module docstring), `point_cloud()` is what its points.ply and
+    `--format ply` hold.
+    """
+
+    left: np.ndarray
+    disparity: np.ndarray
+    calibration: PairCalibration | None = None
+
+    def _required_calibration(self, what: str) -> PairCalibration:
+        if self.calibration is None:
+            raise PredictionArgumentError(f"{what} needs the focal length and baseline: give "
+                                          "predict(..., focal=F_PX, baseline=B_M)")
+        return self.calibration
+
+    @property
+    def depth(self) -> np.ndarray | None:
+        """H x W float32 depth in metres, Z = f * B / d, 0 where d <= MIN_DISPARITY; None without
+        a calibration."""
+        if self.calibration is None:
+            return None
+        return depth_map(self.disparity, self.calibration.focal, self.calibration.baseline)
+
+    @property
+    def colored_disparity(self) -> np.ndarray:
+        """H x W x 3 uint8 RGB: the KITTI colour scale (disparity_color.png)."""
+        return colorize_disparity(self.disparity)
+
+    def colored_depth(self, max_depth: float = DEFAULT_POINT_CLOUD_MAX_DEPTH) -> np.ndarray:
+        """H x W x 3 uint8 RGB: red = near to blue = max_depth (m) (depth_color.png)."""
+        calibration = self._required_calibration("colored_depth")
+        check_depth_arguments(calibration.focal, calibration.baseline, calibration.cx,
+                              calibration.cy, max_depth)
+        return colorize_depth(self.depth, max_depth)
+
+    def point_cloud(self, max_depth: float = DEFAULT_POINT_CLOUD_MAX_DEPTH
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) float32 points (x right, y down, z forward, m; left camera frame) of the pixels
+        with depth <= max_depth, and their (N, 3) uint8 colours from the left image."""
+        calibration = self._required_calibration("point_cloud")
+        check_depth_arguments(calibration.focal, calibration.baseline, calibration.cx,
+                              calibration.cy, max_depth)
+        cx, cy = calibration.principal_point(self.disparity.shape)
+        return points_from_depth(self.depth, self.left, calibration.focal, cx, cy, max_depth)
+
+    def save(self, out_dir, max_depth: float = DEFAULT_POINT_CLOUD_MAX_DEPTH) -> dict[str, Path]:
+        """Write disparity.png, disparity_color.png and with a calibration depth.npy, depth.png,
+        depth_color.png and points.ply into out_dir, all or none; returns {name: path}."""
+        if self.calibration is None:
+            return write_prediction(out_dir, self.left, self.disparity, max_depth=max_depth)
+        known = self.calibration
+        return write_prediction(out_dir, self.left, self.disparity, known.focal, known.baseline,
+                                known.cx, known.cy, max_depth)
+
+
+
+class StereoModel:
+    """A PSMNet ready to predict: `network` (eval mode) with its `config` (ModelConfig), the
+    `device` it runs on and the `precision` (resolved: fp32, bf16 or fp16) of its forward pass.
+
+        model = StereoModel.load("models/finetune/model.pt")
+        prediction = model.predict("left.png", "right.png", focal=721.5, baseline=0.54)
+    """
+
+    def __init__(self, network: torch.nn.Module, config: ModelConfig,
+                 device: torch.device | str = "auto", precision: str = "auto",
+                 checkpoint=None):
+        self.device, self.precision = inference_target(device, precision)
+        self.network = network.to(self.device).eval()
+        self.config = config
+        self.checkpoint = None if checkpoint is None else Path(checkpoint)
+
+    @classmethod
+    def load(cls, checkpoint, device: torch.device | str = "auto", precision: str = "auto", *,
+             maxdisp: int | None = None, width: int | None = None,
+             num_hourglasses: int | None = None, variant: str | None = None,
+             align_corners: bool | None = None, negate_cost: bool | None = None
+             ) -> StereoModel:
+        """The model of a checkpoint: a model.pt written by the trainer (its settings are read
+        from it; a setting given must agree), or one without settings, such as the original
+        PSMNet's .tar, with at least maxdisp and align_corners given (the original's: 192 and
+        True, README "Start from published weights"; width, num_hourglasses, variant and
+        negate_cost default to its 32, 3, "stackhourglass", False).
+
+        device: "auto" (the GPU when there is one), "cpu", "cuda" or a torch.device; precision:
+        "auto" (fp16 on CUDA, bf16 on a CPU with bf16 in hardware, else fp32), "fp32", "bf16" or
+        "fp16" (CUDA only). A UserError names the file or setting that cannot be used.
+        """
+        settings = {"maxdisp": maxdisp, "width": width, "num_hourglasses": num_hourglasses,
+                    "variant": variant, "align_corners": align_corners,
+                    "negate_cost": negate_cost}
+        torch_device, resolved = inference_target(device, precision)
+        network, config = load_model(checkpoint, torch_device, settings)
+        return cls(network, config, torch_device, resolved, checkpoint)
+
+    def predict(self, left, right, focal: float | None = None, baseline: float | None = None,
+                cx: float | None = None, cy: float | None = None) -> StereoPrediction:
+        """The prediction of one rectified pair, two image files or two H x W x 3 uint8 RGB
+        arrays of any (one) size. With the focal length (px) and baseline (m) it has depth and a
+        point cloud too; the principal point (cx, cy) defaults to the image centre."""
+        check_depth_arguments(focal, baseline, cx, cy, DEFAULT_POINT_CLOUD_MAX_DEPTH)
+        left_rgb, right_rgb = read_pair(left, right)
+        disparity = predict_disparity(self.network, left_rgb, right_rgb, self.device,
+                                      self.precision)
+        calibration = None if focal is None else PairCalibration(focal, baseline, cx, cy)
+        return StereoPrediction(left_rgb, disparity, calibration)
+
+    def __repr__(self) -> str:
+        settings = ", ".join(f"{name}={getattr(self.config, name)!r}"
+                             for name in MODEL_SETTING_FLAGS)
+        return (f"StereoModel({settings}, device={str(self.device)!r}, "
+                f"precision={self.precision!r})")
 
 
 
 def predict_files(checkpoint, left_path, right_path, out_dir, focal: float | None = None,
                   baseline: float | None = None, cx: float | None = None, cy: float | None = None,
                   device: str = "auto", max_depth: float = DEFAULT_POINT_CLOUD_MAX_DEPTH,
-                  precision: str = "fp32") -> dict[str, Path]:
-    """Load model.pt, predict the pair of image files, write the outputs; returns {name: path}.
+                  precision: str = "fp32", settings: Mapping | None = None) -> dict[str, Path]:
+    """Load the checkpoint (`settings`: as `load_model`), predict the pair of image files, write
+    the outputs; returns {name: path}.
 
     Every argument is checked before inference (the calibration and output folder even before
     the model is loaded); a bad one raises a UserError naming it (PredictionArgumentError,
-    DataFormatError for an image, CheckpointError) and writes nothing.
+    DataFormatError for an image, CheckpointError, ModelSettingsError) and writes nothing.
     """
     check_depth_arguments(focal, baseline, cx, cy, max_depth)
     check_output_folder(out_dir, with_depth=focal is not None)
-    torch_device = resolve_device(device)
-    precision = resolve_precision(precision, torch_device)
+    settings = checked_model_settings(settings)
+    torch_device, precision = inference_target(device, precision)
     left_rgb, right_rgb = read_pair(left_path, right_path)
-    model, _ = load_model(checkpoint, torch_device)
-    disparity = predict_disparity(model, left_rgb, right_rgb, torch_device, precision)
-    return write_prediction(out_dir, left_rgb, disparity, focal, baseline, cx, cy, max_depth)
+    model = StereoModel.load(checkpoint, torch_device, precision, **settings)
+    prediction = model.predict(left_rgb, right_rgb, focal, baseline, cx, cy)
+    return prediction.save(out_dir, max_depth)
 
 
 
@@ -185,18 +455,20 @@ def predict_pairs(checkpoint, pairs: Sequence[StereoPairFiles], out_dir,
                   calibration: PairCalibration | None = None, device: str = "auto",
                   max_depth: float = DEFAULT_POINT_CLOUD_MAX_DEPTH,
                   method_name: str = DEFAULT_METHOD_NAME, overwrite: bool = False,
-                  progress: bool = True, precision: str = "fp32") -> BatchResult:
+                  progress: bool = True, precision: str = "fp32",
+                  settings: Mapping | None = None) -> BatchResult:
     """Predict each pair one at a time and write its outputs in `formats` (all or none per
     pair); a pair whose outputs all exist is skipped unless `overwrite`.
 
     `calibration` (the --focal/--baseline flags) applies to every pair; pairs with a KITTI
-    calibration file use theirs. The arguments, calibration files and output paths are checked
-    before the model is loaded. An image that cannot be read, or a pair of two sizes, stops the
+    calibration file use theirs; `settings` are the model's, as `load_model` takes them. The
+    arguments, calibration files and output paths are checked before the model is loaded. An image that cannot be read, or a pair of two sizes, stops the
     run with a DataFormatError naming the file; the pairs written before it stay, so a rerun
     goes on from there.
     """
     out_dir = Path(out_dir)
     _check_batch_arguments(out_dir, formats, method_name, calibration, max_depth)
+    settings = checked_model_settings(settings)
     require_unique_names(list(pairs), "the pairs")
     calibrations = _calibrations(pairs, formats, calibration)
     all_paths = [pair_output_paths(out_dir, pair.name, formats, known is not None, method_name)
@@ -217,16 +489,13 @@ def predict_pairs(checkpoint, pairs: Sequence[StereoPairFiles], out_dir,
     if not todo:
         return result
 
-    torch_device = resolve_device(device)
-    precision = resolve_precision(precision, torch_device)
-    model, _ = load_model(checkpoint, torch_device)
+    model = StereoModel.load(checkpoint, device, precision, **settings)
     for pair, known, paths in tqdm(todo, desc="predict", unit="pair", disable=not progress):
         started = time.perf_counter()
         left_rgb, right_rgb = read_pair(pair.left, pair.right)
         model_started = time.perf_counter()
         # one pair at a time through the padded full-image path: any size, sizes may differ
-        disparity = predict_disparity(model, left_rgb, right_rgb, torch_device,
-                                      precision)  # waits for it
+        disparity = model.predict(left_rgb, right_rgb).disparity  # waits for it
         model_seconds = time.perf_counter() - model_started
         for path in paths.values():
             path.parent.mkdir(parents=True, exist_ok=True)

@@ -5,7 +5,13 @@ Resumable: finished images go to a partial file next to the output (`<out>.parti
 `<out>.partial-<rank>-of-<world>.h5` per rank under torchrun), written after every batch. A rerun
 with the same settings skips the images already there; with other settings it starts over. The
 final cache is written once everything is done, deterministically and atomically, and the
-partial files are removed.
+partial files are removed. The partial files are the one kind of file the project writes in place
+(a batch at a time, each batch closed on disk before the next); a run killed midway leaves
+them to resume from, and a damaged one is started over. A write that fails (a full disk, a
+read-only folder) is an OutputFileError naming the file (pipeline.output_files).
+
+`cache_replacement_problem` says when an existing output file is not a cache of the same
+images and settings, which `lrstereo masks` refuses to replace without --overwrite.
 
 Multi-GPU: under torchrun (WORLD_SIZE > 1) each rank takes the shard ids[rank::world] into its
 own partial file; rank 0 waits at a barrier and merges the shards into the final file. A rerun
@@ -44,6 +50,7 @@ from pipeline.io import read_image
 from pipeline.masks.store import (
     MaskCacheError,
     MaskEntry,
+    MaskStore,
     canonical_attrs,
     open_for_writing,
     read_attrs,
@@ -52,6 +59,7 @@ from pipeline.masks.store import (
     write_entry,
     write_mask_store,
 )
+from pipeline.output_files import check_output_file, failures_named
 from pipeline.runtime import autocast, barrier, init_distributed, resolve_precision, teardown
 
 ENTRY_DATASETS = {"mask", "boxes", "scores", "labels"}
@@ -133,7 +141,7 @@ def open_partial(path: Path, settings: Mapping) -> set[str]:
         except (OSError, ValueError):
             pass  # unreadable: start over
         path.unlink()
-    with open_for_writing(path) as h5file:
+    with failures_named(path), open_for_writing(path) as h5file:
         write_attrs(h5file, settings)
         h5file.require_group("images")
     return set()
@@ -141,7 +149,7 @@ def open_partial(path: Path, settings: Mapping) -> set[str]:
 
 def append_to_partial(path: Path, ids: list[str], entries: list[MaskEntry]) -> None:
     # Open and close per batch: a closed file is consistent on disk if the run dies later.
-    with open_for_writing(path, "a") as h5file:
+    with failures_named(path), open_for_writing(path, "a") as h5file:
         for image_id, entry in zip(ids, entries):
             write_entry(h5file, image_id, entry)
 
@@ -186,6 +194,49 @@ def merge_partials(partial_paths, out_path, ids, attrs: Mapping) -> Path:
     return Path(out_path)
 
 
+# --- the settings a cache records, and what an existing output file is ---------------------
+
+def mask_cache_settings(attrs: Mapping, score_threshold: float, mask_threshold: float,
+                        foreground_labels, precision: str) -> dict:
+    """The attributes a cache made with these settings records (less image_count and
+    format_version), in canonical form; `precision` as resolved (pipeline.runtime)."""
+    settings = canonical_attrs({
+        **attrs,
+        "score_threshold": float(score_threshold),
+        "mask_threshold": float(mask_threshold),
+        "foreground_labels": sorted(int(label) for label in foreground_labels),
+        "precision": precision,
+    })
+    for key in ("score_threshold", "mask_threshold"):
+        if key in attrs and canonical_attrs({key: attrs[key]})[key] != settings[key]:
+            raise ValueError(f"attrs[{key!r}]={attrs[key]} disagrees with the argument {settings[key]}")
+    return settings
+
+
+def cache_replacement_problem(out_path, settings: Mapping, ids) -> str | None:
+    """Why writing the cache of `ids` to `out_path` would destroy what is there, or None: when
+    there is no such file, or it is a mask cache made with `settings` (`mask_cache_settings`)
+    of no image but `ids`, which a run makes again (or completes, for images added since)."""
+    out_path = Path(out_path)
+    if not out_path.exists():
+        return None
+    try:
+        store = MaskStore(out_path)
+    except MaskCacheError:
+        return "it exists and is not a mask cache"
+    with store:
+        differing = sorted(key for key, value in canonical_attrs(settings).items()
+                           if store.attrs.get(key) != value)
+        if differing:
+            return (f"it is a mask cache made with other settings ({', '.join(differing)} "
+                    "differ)")
+        others = sorted(set(store.ids) - set(ids))
+        if others:
+            return (f"it is a mask cache of other images too ({len(others)} not among these, "
+                    f"first: {', '.join(others[:3])})")
+    return None
+
+
 # --- the stage's loop -----------------------------------------------------------------------
 
 def write_mask_cache(
@@ -223,23 +274,15 @@ def write_mask_cache(
             f"the detector drops boxes below {detector.roi_heads.score_thresh} itself, above the "
             f"score threshold {score_threshold}: build it with box_score_thresh <= {score_threshold}"
         )
-    settings = canonical_attrs(
-        {
-            **attrs,
-            "score_threshold": float(score_threshold),
-            "mask_threshold": float(mask_threshold),
-            "foreground_labels": sorted(int(label) for label in foreground_labels),
-            "precision": precision,
-        }
-    )
-    for key in ("score_threshold", "mask_threshold"):
-        if key in attrs and canonical_attrs({key: attrs[key]})[key] != settings[key]:
-            raise ValueError(f"attrs[{key!r}]={attrs[key]} disagrees with the argument {settings[key]}")
+    settings = mask_cache_settings(attrs, score_threshold, mask_threshold, foreground_labels,
+                                   precision)
+    check_output_file(out_path)  # a folder of that name: said before any image is detected
 
     context = init_distributed(device)
     rank, world_size = context.rank, context.world_size
     my_partial = partial_path(out_path, rank, world_size)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
+    with failures_named(out_path):
+        out_path.parent.mkdir(parents=True, exist_ok=True)
     finished = open_partial(my_partial, settings)
     todo = [image_id for image_id in shard_ids(ids, rank, world_size) if image_id not in finished]
     if max_images is not None:

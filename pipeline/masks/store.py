@@ -10,8 +10,8 @@ Layout::
 
 Writes are deterministic: equal inputs give byte-identical files (no object times, pinned HDF5
 format version, entries in sorted id order, no timestamps or paths in the attributes), and
-atomic (a temporary file in the same folder, then os.replace), so a crash never leaves a
-half-written cache under the final name.
+atomic (pipeline.output_files: a temporary file in the same folder, flushed, then renamed), so
+a crash never leaves a half-written cache under the final name.
 
 Compression: gzip level 1, one chunk per mask. Measured by bench/bench_mask_store.py (200
 synthetic vehicle masks of 375 x 1242, 23 % foreground, ragged borders; medians in
@@ -34,6 +34,7 @@ import h5py
 import numpy as np
 
 from pipeline.errors import UserError
+from pipeline.output_files import write_file
 
 FORMAT_VERSION = 1
 COMPRESSION = "gzip"
@@ -197,22 +198,17 @@ def write_mask_store(path, entries: Mapping[str, MaskEntry], attrs: Mapping) -> 
     `entries` may be any mapping (a dict, or a lazy one reading from partial files).
     `image_count` and `format_version` are added to the attributes here.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     ids = sorted(entries.keys())
     all_attrs = {**attrs, "image_count": len(ids), "format_version": FORMAT_VERSION}
-    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
+
+    def write(temporary: Path) -> None:
         with open_for_writing(temporary) as h5file:
             write_attrs(h5file, all_attrs)
             h5file.require_group("images")
             for image_id in ids:
                 write_entry(h5file, image_id, entries[image_id])
-        os.replace(temporary, path)
-    finally:
-        if temporary.exists():
-            temporary.unlink()
-    return path
+
+    return write_file(path, write)
 
 
 # --- reading --------------------------------------------------------------------------------

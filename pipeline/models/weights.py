@@ -6,6 +6,10 @@ the BatchNorm `num_batches_tracked` buffers; PyTorch fills those in itself, so t
 reported missing. Such a file holds plain values and tensors only, so it loads with
 weights_only=True.
 
+For inference such a checkpoint needs its settings given (it records none):
+`lrstereo predict --checkpoint X.tar --maxdisp 192 --align-corners`, or
+`pipeline.stereo.StereoModel.load("X.tar", maxdisp=192, align_corners=True)`.
+
 The original's checkpoints (KITTI 2015, KITTI 2012, Scene Flow of 2018) fit
 `PSMNet(maxdisp=192, width=32, num_hourglasses=3, variant="stackhourglass", negate_cost=False,
 align_corners=True)`:
@@ -58,6 +62,7 @@ class CheckpointError(UserError, ValueError):
 
     def __init__(self, path, problem: str):
         self.path = Path(path)
+        self.problem = problem  # the message without the file name, for a caller's hint
         super().__init__(f"{path}: {problem}")
 
 
@@ -125,6 +130,21 @@ def _key_list(keys) -> str:
     shown = ", ".join(keys[:KEYS_SHOWN])
     more = f" and {len(keys) - KEYS_SHOWN} more" if len(keys) > KEYS_SHOWN else ""
     return f"{len(keys)} ({shown}{more})"
+
+
+def state_settings(state: dict) -> dict:
+    """The settings a PSMNet state_dict's tensors show: variant, width (dres0's first 3D conv:
+    width x 2 width x 3 x 3 x 3) and, for the stacked variant, num_hourglasses (its classif<k>
+    heads); {} for a state_dict of another network."""
+    width_weight = state.get("dres0.0.0.weight")
+    if not isinstance(width_weight, torch.Tensor) or width_weight.dim() != 5:
+        return {}
+    modules = {key.split(".")[0] for key in state}
+    if "classify" in modules:
+        return {"variant": "basic", "width": int(width_weight.shape[0])}
+    hourglasses = sum(1 for name in modules if re.fullmatch(r"classif\d+", name))
+    return {"variant": "stackhourglass", "width": int(width_weight.shape[0]),
+            "num_hourglasses": hourglasses}
 
 
 def model_settings(model: nn.Module) -> dict:

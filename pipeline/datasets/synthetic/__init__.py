@@ -42,7 +42,7 @@ Deterministic: image i of a config is drawn from numpy's Generator seeded with (
 same config writes byte-identical files, and any subset of images can be rendered alone.
 
 Submodules, each importing only those above it:
-- `synth_config`: SynthConfig, what to render.
+- `synth_config`: SynthConfig, what to render (every value checked when it is made).
 - `scene`: the Scene type, the surface codes of a cast ray and the box materials.
 - `vehicle_shapes`: vehicle class shares and sizes, paints, the boxes one vehicle is built of.
 - `scene_sampling`: make_scene, drawing scene i from its own generator in named steps.
@@ -62,11 +62,12 @@ from pipeline.datasets.synthetic.dataset_writer import (
 )
 from pipeline.datasets.synthetic.scene_sampling import make_scene
 from pipeline.datasets.synthetic.stereo_pair import render_example
-from pipeline.datasets.synthetic.synth_config import SynthConfig
+from pipeline.datasets.synthetic.synth_config import SynthConfig, SynthConfigError
 
 __all__ = [
     "OutputFolderError",
     "SynthConfig",
+    "SynthConfigError",
     "image_id",
     "make_scene",
     "render_dataset",

@@ -1,13 +1,14 @@
 """Ground truth and files: KITTI 2015 disparity maps, object maps, annotations, render_dataset.
 
 render_dataset writes a whole set into a temporary sibling folder and swaps it in only when it
-is complete, so an interrupted render never leaves a half-written or mixed dataset.
+is complete, so an interrupted render never leaves a half-written or mixed dataset. Each file
+goes through pipeline.output_files (a failed write is one OutputFileError naming the file).
 """
 
 from __future__ import annotations
 
-import json
 import os
+import re
 import shutil
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -25,6 +26,12 @@ from pipeline.io import (
     write_disparity_png,
     write_image,
     write_label_png,
+)
+from pipeline.output_files import (
+    OutputFileError,
+    failures_named,
+    process_is_running,
+    write_json,
 )
 
 
@@ -83,9 +90,7 @@ def write_example(out_dir, config: SynthConfig, index: int) -> None:
                       left_key, right_key, cx=config.cx, cy=config.cy)
     annotation = {"image_id": name, "height": config.height, "width": config.width,
                   "instances": instances}
-    annotation_path = out_dir / "annotations" / f"{name}.json"
-    annotation_path.parent.mkdir(parents=True, exist_ok=True)
-    annotation_path.write_text(json.dumps(annotation, indent=2) + "\n")
+    write_json(out_dir / "annotations" / f"{name}.json", annotation)
 
 
 def _write_example_job(job) -> int:
@@ -132,27 +137,50 @@ def render_dataset(out_dir, config: SynthConfig, progress: bool = True, workers:
     are never mixed in one folder; replace=True deletes only a folder holding nothing but the
     RENDERED_FOLDERS. The set is rendered into a temporary sibling folder and only then renamed
     to out_dir; an old out_dir is moved aside just before and deleted only after the new one is
-    in place. An interrupted render therefore leaves out_dir as it was.
+    in place. An interrupted render therefore leaves out_dir as it was. A render killed outright
+    (SIGKILL, a power loss) cannot remove its hidden sibling folders; the next render into
+    out_dir removes them (`_clear_stale_siblings`). The config checked itself when it was made
+    (SynthConfig).
     """
-    _check_config(config)
     out_dir = Path(out_dir).absolute()  # "." has no name to build a sibling's from
+    _clear_stale_siblings(out_dir)
     _check_output_folder(out_dir, replace)
 
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    rendering = out_dir.with_name(f".{out_dir.name}.rendering-{os.getpid()}")
-    _render_into(rendering, config, progress, workers)
-    _swap_in(rendering, out_dir)
+    rendering = _sibling_name(out_dir, "rendering", os.getpid())
+    try:
+        with failures_named(out_dir):  # a folder that cannot be made or renamed: one line
+            out_dir.parent.mkdir(parents=True, exist_ok=True)
+            _render_into(rendering, config, progress, workers)
+            _swap_in(rendering, out_dir)
+    except OutputFileError as error:  # said of out_dir, not of a file in the hidden folder
+        raise OutputFileError(out_dir, error.reason) from error
     return [image_id(i) for i in range(config.num_images)]
 
 
-def _check_config(config: SynthConfig) -> None:
-    """Refuse settings no dataset can be rendered with, before any folder is touched."""
-    if config.num_images < 1:
-        raise ValueError(f"num_images must be >= 1, got {config.num_images}")
-    if not 0 < config.sparse_density <= 1:
-        raise ValueError(f"sparse_density must be in (0, 1], got {config.sparse_density}")
-    if not 0 < config.horizon_fraction < 1:
-        raise ValueError(f"horizon_fraction must be in (0, 1), got {config.horizon_fraction}")
+def _sibling_name(out_dir: Path, role: str, pid: int) -> Path:
+    """A hidden sibling of out_dir: `.<name>.rendering-<pid>` (the set being rendered) or
+    `.<name>.old-<pid>` (the set being replaced, during the swap)."""
+    return out_dir.with_name(f".{out_dir.name}.{role}-{pid}")
+
+
+def _clear_stale_siblings(out_dir: Path) -> None:
+    """Remove what a killed render into out_dir left: its half-rendered folder; and its old
+    set, which is deleted when out_dir holds the new one and put back when the kill came
+    between the two renames of the swap (out_dir missing)."""
+    sibling = re.compile(re.escape(f".{out_dir.name}.") + r"(?P<role>rendering|old)-(?P<pid>\d+)")
+    try:
+        entries = sorted(out_dir.parent.iterdir())
+    except OSError:  # no such folder yet, or one that may not be listed: nothing of ours there
+        return
+    for path in entries:
+        match = sibling.fullmatch(path.name)
+        if match is None or not path.is_dir() or process_is_running(int(match["pid"])):
+            continue
+        if match["role"] == "old" and not out_dir.exists():
+            with failures_named(out_dir):  # the swap was cut off: the old set is the dataset
+                os.replace(path, out_dir)
+        else:
+            shutil.rmtree(path, ignore_errors=True)
 
 
 def _render_into(rendering: Path, config: SynthConfig, progress: bool, workers: int) -> None:
@@ -178,7 +206,7 @@ def _render_into(rendering: Path, config: SynthConfig, progress: bool, workers: 
 def _swap_in(rendering: Path, out_dir: Path) -> None:
     """The new set is complete: swap it in, then delete the old one."""
     if out_dir.exists():
-        old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+        old = _sibling_name(out_dir, "old", os.getpid())
         shutil.rmtree(old, ignore_errors=True)
         os.replace(out_dir, old)
         os.replace(rendering, out_dir)

@@ -31,7 +31,7 @@ def test_the_table_has_a_row_per_file_and_fits_a_screen(tmp_path):
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
     assert max(len(line) for line in lines) <= 80
-    first = [line.split()[1:] for line in lines if line.startswith("pretrained")][0]
+    first = next(line.split()[1:] for line in lines if line.startswith("pretrained"))
     assert first == ["24.36", "34.65", "22.35", "2.970", "3.987", "2.771"]
     assert "1.966" in done.stdout and "70-80" in done.stdout and "80-inf" not in done.stdout
     # the depth rows: one number per bin up to 80 m

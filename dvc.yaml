@@ -2,32 +2,39 @@
 # import closure: tests/test_dvc_deps.py checks it) and on exactly the params it reads.
 stages:
   synth:
-    cmd: python stages/synth.py
-    deps:
-      - stages/synth.py
-      - stages/params.py
-      - pipeline/__init__.py
-      - pipeline/classes.py
-      - pipeline/config_dicts.py
-      - pipeline/errors.py
-      - pipeline/geometry.py
-      - pipeline/host_memory.py
-      - pipeline/io.py
-      - pipeline/machine.py
-      - pipeline/output_files.py
-      - pipeline/runtime.py
-      - pipeline/datasets
-    params:
-      - synth
-    outs:
-      - data/synth/pretrain
-      - data/synth/kitti
+    # one stage per set; a set no stage of the run reads is not rendered (stages/synth.py)
+    foreach:
+      pretrain: data/synth/pretrain
+      finetune: data/synth/kitti
+    do:
+      cmd: python stages/synth.py ${key}
+      deps:
+        - stages/synth.py
+        - stages/stage_params.py
+        - pipeline/__init__.py
+        - pipeline/classes.py
+        - pipeline/config_dicts.py
+        - pipeline/errors.py
+        - pipeline/geometry.py
+        - pipeline/host_memory.py
+        - pipeline/io.py
+        - pipeline/machine.py
+        - pipeline/output_files.py
+        - pipeline/runtime.py
+        - pipeline/datasets
+      params:
+        - synth
+        - data.${key}.root
+        # the detector trains on the pretraining set's annotations (stages/synth.py: used)
+        - detector.weights
+      outs:
+        - ${item}
 
   detector:
     cmd: python stages/detector.py
     deps:
       - stages/detector.py
-      - stages/params.py
+      - stages/stage_params.py
       - pipeline/__init__.py
       - pipeline/checkpoint_files.py
       - pipeline/classes.py
@@ -43,10 +50,10 @@ stages:
       - pipeline/runtime.py
       - pipeline/datasets
       - pipeline/masks
-      - data/splits
-      - ${data.pretrain.root}
+      # the synthetic pretraining set's instance annotations, where it trains (weights: train);
+      # with coco or a checkpoint the folder holds only a note
+      - data/synth/pretrain
     params:
-      - data.pretrain
       - detector
       - runtime.device
       - runtime.precision
@@ -63,7 +70,7 @@ stages:
       cmd: python stages/masks.py ${key}
       deps:
         - stages/masks.py
-        - stages/params.py
+        - stages/stage_params.py
         - pipeline/__init__.py
         - pipeline/checkpoint_files.py
         - pipeline/classes.py
@@ -99,7 +106,7 @@ stages:
     cmd: python stages/stats.py
     deps:
       - stages/stats.py
-      - stages/params.py
+      - stages/stage_params.py
       - pipeline/__init__.py
       - pipeline/config_dicts.py
       - pipeline/errors.py
@@ -123,8 +130,8 @@ stages:
     cmd: python stages/train.py pretrain
     deps:
       - stages/train.py
-      - stages/live_logger.py
-      - stages/params.py
+      - stages/dvclive_logger.py
+      - stages/stage_params.py
       - pipeline/__init__.py
       - pipeline/checkpoint_files.py
       - pipeline/config_dicts.py
@@ -154,13 +161,13 @@ stages:
       - masks.classes
       - masks.score_threshold
       - masks.mask_threshold
+    # no persistent outputs: the checkpoint lives in models/pretrain/ outside DVC, so that the
+    # run cache restores a finished pretraining (stages/train.py)
     outs:
       - models/pretrain/model.pt
-      - models/pretrain/checkpoint.pt:
-          persist: true
-      - results/pretrain/live:
-          cache: false
-          persist: true
+      # cached, not in Git: a stage with an uncached output that is no metric or plot gets no
+      # run-cache entry
+      - results/pretrain/live
     metrics:
       - results/pretrain/metrics.json:
           cache: false
@@ -169,8 +176,8 @@ stages:
     cmd: python stages/train.py finetune
     deps:
       - stages/train.py
-      - stages/live_logger.py
-      - stages/params.py
+      - stages/dvclive_logger.py
+      - stages/stage_params.py
       - pipeline/__init__.py
       - pipeline/checkpoint_files.py
       - pipeline/config_dicts.py
@@ -203,11 +210,9 @@ stages:
       - masks.mask_threshold
     outs:
       - models/finetune/model.pt
-      - models/finetune/checkpoint.pt:
-          persist: true
-      - results/finetune/live:
-          cache: false
-          persist: true
+      # cached, not in Git: a stage with an uncached output that is no metric or plot gets no
+      # run-cache entry
+      - results/finetune/live
     metrics:
       - results/finetune/metrics.json:
           cache: false
@@ -216,7 +221,7 @@ stages:
     cmd: python stages/evaluate.py
     deps:
       - stages/evaluate.py
-      - stages/params.py
+      - stages/stage_params.py
       - pipeline/__init__.py
       - pipeline/checkpoint_files.py
       - pipeline/config_dicts.py

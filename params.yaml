@@ -110,13 +110,22 @@ runtime:
   device: auto                 # auto | cpu | cuda
   # auto | fp32 | bf16 | fp16: autocast's mixed precision for training, evaluation, prediction
   # and the detector. auto: fp16 on CUDA, bf16 on a CPU with bf16 in hardware (avx512_bf16 or
-  # AMX), fp32 on other CPUs; the training metrics record which (docs/PRECISION.md: why)
+  # AMX), fp32 on other CPUs; a training uses bf16 on the CPU only where this CPU's kernels
+  # pass a check of its convolutions (docs/REPRODUCIBILITY.md); the training metrics record
+  # which ran (docs/PRECISION.md: why bf16)
   precision: auto
   # true: training recomputes the feature extraction's and the 3D aggregation's activations in
   # backward instead of keeping them: the same weights, about 0.55x the memory for about 1.3x
-  # the time (bench/README.md, 8)
+  # the time (bench/README.md, section 1)
   activation_checkpointing: false
   # true: glibc keeps freed memory in the process instead of handing big tensors' pages back
   # to the kernel and faulting them in again every step (pipeline/host_memory.py): no value
-  # changes; bench/README.md, 21-22
+  # changes; bench/README.md, section 7
   keep_freed_memory: true
+  # training processes per machine: 1 trains in the stage's own process; N > 1 makes the
+  # training stages launch torch's torchrun themselves (DDP, one process per GPU, gloo on the
+  # CPU; batch_size stays the global batch). nnodes > 1: every machine runs the same stage and
+  # they meet at rendezvous (host:port of one of them: torchrun's --rdzv_endpoint)
+  nproc_per_node: 1
+  nnodes: 1
+  rendezvous: localhost:29400

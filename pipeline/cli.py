@@ -39,7 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; an error about the user's input prints its message and exits 1."""
     # a path the OS accepts may not be valid UTF-8: print it escaped rather than fail on it
-    sys.stdout.reconfigure(errors="backslashreplace")
+    if hasattr(sys.stdout, "reconfigure"):  # not where a caller replaced stdout
+        sys.stdout.reconfigure(errors="backslashreplace")
     args = build_parser().parse_args(argv)
     return exit_code_of(lambda: args.run(args), f"lrstereo {args.command}")
 

@@ -8,7 +8,7 @@ from. Params are compared as values; files are compared by content:
   (which images, in which order: a new split changes it) and `files` (the name relative to the
   root, the size and the sha256 of every file the samples are read from: another dataset at the
   same path, or one changed image, changes it). Reading every byte once costs about a second per
-  few hundred MB (bench/bench_manifest.py measures it on the pretraining set);
+  few hundred MB (docs/WHAT-WE-TRIED.md: 0.13 s for the default pretraining set);
 - `source_fingerprint(folder)`: the Python source under a folder (names and contents);
 - `training_inputs(reader, masks_path)`: a training set, its mask cache and the code of this
   package, keyed as a training checkpoint records them. The code is among them so that a

@@ -4,7 +4,7 @@ glibc gives allocations above its mmap threshold (128 KB, rising with use to at 
 fresh memory maps and unmaps them on free, and it gives the top of its heap back to the kernel
 once more than its trim threshold is free. A training step allocates and frees the same large
 tensors every step, so the kernel faults in and zeroes their pages again every step: on the
-2-core Intel Xeon VM of bench/README.md section 21 that was 1.2 of the paper-config step's
+2-core Intel Xeon VM of bench/README.md section 7 that was 1.2 of the paper-config step's
 6.4 s (1.10x faster without it) and 55 of the 65 s of a 384x1248 step (2.50x faster without).
 
 `keep_freed_memory()` asks glibc (mallopt, at run time) to serve every allocation from its

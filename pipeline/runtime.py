@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 from dataclasses import dataclass
 
 import torch
@@ -36,10 +37,14 @@ def torchrun_local_rank() -> int:
     return int(os.environ.get("LOCAL_RANK", "0"))
 
 
+class DeviceError(UserError, RuntimeError):
+    """A device setting this machine cannot run."""
+
+
 def resolve_device(name: str, local_rank: int | None = None) -> torch.device:
     """The torch device for a device setting: auto = CUDA when available, else the CPU.
 
-    "cuda" without a visible GPU is an error. local_rank picks the GPU (None: this process's,
+    "cuda" without a visible GPU is a DeviceError. local_rank picks the GPU (None: this process's,
     from torchrun's LOCAL_RANK).
     """
     if name not in DEVICE_CHOICES:
@@ -48,7 +53,8 @@ def resolve_device(name: str, local_rank: int | None = None) -> torch.device:
         name = "cuda" if torch.cuda.is_available() else "cpu"
     if name == "cuda":
         if not torch.cuda.is_available():
-            raise RuntimeError("device 'cuda' was asked for but no GPU is visible: use 'auto' or 'cpu'")
+            raise DeviceError("device 'cuda' was asked for but no GPU is visible: use 'auto' "
+                              "or 'cpu'")
         return torch.device("cuda", torchrun_local_rank() if local_rank is None else local_rank)
     return torch.device("cpu")
 
@@ -132,6 +138,25 @@ class DistributedContext:
 def launched_with_torchrun() -> bool:
     """True in a process started by torchrun with more than one process."""
     return int(os.environ.get("WORLD_SIZE", "1")) > 1
+
+
+def torchrun_command(script_args: list[str], nproc_per_node: int, nnodes: int = 1,
+                     rendezvous: str = "localhost:29400", run_id: str = "lrstereo") -> list[str]:
+    """The command that runs `script_args` (a script and its arguments) under torch's own
+    launcher, torchrun (torch.distributed.run), as `nproc_per_node` processes on each of
+    `nnodes` machines: on one machine a standalone rendezvous; on several, every machine runs
+    the same command and they meet at `rendezvous` (host:port of one of them, c10d)."""
+    if nproc_per_node < 1 or nnodes < 1:
+        raise ValueError(f"nproc_per_node and nnodes must be >= 1, got {nproc_per_node} and "
+                         f"{nnodes}")
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node",
+               str(nproc_per_node)]
+    if nnodes == 1:
+        command.append("--standalone")
+    else:
+        command += ["--nnodes", str(nnodes), "--rdzv_backend", "c10d", "--rdzv_endpoint",
+                    rendezvous, "--rdzv_id", run_id]
+    return command + list(script_args)
 
 
 def init_distributed(device: torch.device) -> DistributedContext:

@@ -11,7 +11,7 @@ have one, else by the finetuning set's mask cache (data/masks/finetune.h5, stage
 import sys
 from pathlib import Path
 
-from params import apply_runtime_settings, dataset_reader, eval_settings, load_params
+from stage_params import apply_runtime_settings, dataset_reader, eval_settings, load_params
 
 from pipeline.engine.model_evaluation import evaluate_model
 from pipeline.engine.stereo_prediction import load_model

@@ -7,7 +7,7 @@ the dataset has ground-truth foreground (obj_map), the masks' IoU / precision / 
 import sys
 from pathlib import Path
 
-from params import apply_runtime_settings, dataset_reader, load_params, mask_settings
+from stage_params import apply_runtime_settings, dataset_reader, load_params, mask_settings
 
 from pipeline.errors import exit_code_of
 from pipeline.masks.detector import (

@@ -3,7 +3,7 @@
 import sys
 from pathlib import Path
 
-from params import dataset_reader, load_params
+from stage_params import dataset_reader, load_params
 
 from pipeline.errors import exit_code_of
 from pipeline.output_files import write_json

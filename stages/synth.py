@@ -1,17 +1,23 @@
-"""Stage synth: render the embedded benchmark's pretraining and finetuning sets.
+"""Stages synth@pretrain and synth@finetune: render one set of the embedded benchmark
+(`python stages/synth.py SET`), where the params use it.
 
 Reads params `synth`: the rig and scene settings (pipeline.datasets.synthetic.SynthConfig),
 `workers`, and per set (`pretrain`, `finetune`) its number of images, seed and whether its
 ground truth is sparse (e.g. `-S synth.finetune.sparse=true`: LiDAR-like ground truth for
 finetuning and evaluation only; the pretraining set's files, and so everything trained on
-them, stay as they are).
+them, stay as they are); and `data.<SET>.root` and `detector.weights`, which say whether the
+set is used: it is when data.<SET>.root is its folder, and the pretraining set also when the
+detector trains on its instance annotations (detector.weights: train). A set no stage reads
+(a run on real data) is not rendered: its folder holds only a note saying why, so that the
+stages after it do not hash or read images they do not use.
 """
 
+import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from params import load_params
+from stage_params import SYNTHETIC_SETS, dataset_section, load_params
 
 from pipeline.config_dicts import (
     ConfigError,
@@ -22,8 +28,11 @@ from pipeline.config_dicts import (
 )
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
 from pipeline.errors import exit_code_of
+from pipeline.output_files import write_text
 
-OUTPUTS = {"pretrain": Path("data/synth/pretrain"), "finetune": Path("data/synth/kitti")}
+OUTPUTS = SYNTHETIC_SETS
+# what a set's folder holds when no stage of the run reads it
+UNUSED_NOTE = "NOT_RENDERED.txt"
 # SynthConfig fields that each set gives (synth.<set>), not the section itself
 PER_SET_FIELDS = ("num_images", "seed", "sparse")
 
@@ -52,18 +61,41 @@ def synth_configs(synth: dict) -> dict[str, SynthConfig]:
     return configs
 
 
-def main() -> int:
-    synth = load_params()["synth"]
-    configs = synth_configs(synth)
+def used(params: dict, name: str) -> bool:
+    """Whether the run reads the synthetic set `name` (see the module's doc)."""
+    root = Path(dataset_section(params["data"], name).root)
+    if root.resolve() == OUTPUTS[name].resolve():
+        return True
+    return name == "pretrain" and params["detector"].get("weights", "train") == "train"
+
+
+def write_unused(out_dir: Path, name: str) -> None:
+    """The folder of a set no stage reads: a note, no images."""
+    note = (f"The synthetic {name} set is not rendered: data.{name}.root points elsewhere"
+            + (" and the detector does not train on it" if name == "pretrain" else "") + ".\n")
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    write_text(out_dir / UNUSED_NOTE, note)
+
+
+def main(name: str) -> int:
+    params = load_params()
+    synth = params["synth"]
+    config = synth_configs(synth)[name]
     workers = checked_value(synth.get("workers", 1), int, "synth.workers")
     if workers < 1:
         raise ConfigError(f"synth.workers must be >= 1 (render processes), got {workers}")
-    for name, out_dir in OUTPUTS.items():
-        config = configs[name]
-        print(f"synth: {config.num_images} pairs of {config.height}x{config.width} -> {out_dir}")
-        render_dataset(out_dir, config, workers=workers, replace=True)
+    out_dir = OUTPUTS[name]
+    if not used(params, name):
+        print(f"synth: the {name} set is not used by this run's params; not rendered")
+        write_unused(out_dir, name)
+        return 0
+    print(f"synth: {config.num_images} pairs of {config.height}x{config.width} -> {out_dir}")
+    render_dataset(out_dir, config, workers=workers, replace=True)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(exit_code_of(main, "stage synth"))
+    if len(sys.argv) != 2 or sys.argv[1] not in OUTPUTS:
+        sys.exit(f"usage: python stages/synth.py {{{'|'.join(OUTPUTS)}}}")
+    sys.exit(exit_code_of(lambda: main(sys.argv[1]), f"stage synth@{sys.argv[1]}"))

@@ -10,17 +10,26 @@ made with, and its own section (pretrain or finetune). Finetuning trains with th
 section; pretraining with its own pretrain.loss, so that an experiment on the loss
 (`dvc exp run -S loss.lambda=...`) can reuse one pretrained model.
 
-models/<phase>/checkpoint.pt is a DVC `persist` output: it outlives a change of params, code
-or data. A checkpoint of the same settings and inputs (the pipeline package's code among them)
-is resumed; one of others is deleted and the phase starts over (`run_training_phase`).
+Processes: with runtime.nproc_per_node (or nnodes) above 1 the stage launches itself under
+torch's torchrun, one process per GPU (gloo on the CPU), batch_size staying the global batch.
+
+The phase's work files, models/<phase>/checkpoint.pt and its DVCLive log models/<phase>/live/,
+are not DVC outputs: they outlive a kill and a change of params, code or data, and DVC's run
+cache can restore a finished stage (so experiments that share a pretraining train it once). A
+checkpoint of the same settings and inputs (the pipeline package's code among them) is resumed;
+one of others is started over from scratch, and replaced at the end of the first new epoch
+(`run_training_phase`). At the end the log is copied to results/<phase>/live/ for DVC's plots.
 """
 
+import os
+import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
 
-from live_logger import DVCLiveLogger
-from params import (
+from dvclive_logger import DVCLiveLogger
+from stage_params import (
     RuntimeSettings,
     apply_runtime_settings,
     dataset_reader,
@@ -34,13 +43,14 @@ from pipeline.config_dicts import ConfigError, checked_value, config_from_dict
 from pipeline.datasets.training import StereoTrainingDataset
 from pipeline.engine.mask_sources import DEPTH_MATCHED_SOURCES, DepthMatchedMasks, ShuffledMasks
 from pipeline.engine.trainer import TrainingLogger, TrainingResult, train
-from pipeline.engine.training_checkpoint import CHECKPOINT_NAME, CheckpointMismatchError
+from pipeline.engine.training_checkpoint import CheckpointMismatchError
 from pipeline.engine.training_config import ModelConfig, TrainConfig
 from pipeline.errors import exit_code_of
 from pipeline.fingerprint import training_inputs
 from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig
 from pipeline.masks.store import MaskStore
 from pipeline.output_files import write_json
+from pipeline.runtime import launched_with_torchrun, torchrun_command
 
 PHASES = ("pretrain", "finetune")
 PRETRAINED = Path("models/pretrain/model.pt")
@@ -112,8 +122,9 @@ def run_training_phase(reader, masks_path, model_config: ModelConfig, train_conf
     mask_settings: attributes the cache must have been made with (e.g. score_threshold,
     mask_threshold, classes); a cache of other settings is refused (MaskCacheError). The
     content fingerprints of the images and the cache join the checkpoint's settings: a
-    checkpoint in work_dir of the same settings and inputs is resumed; one of other settings
-    or inputs is deleted and training starts over.
+    checkpoint in work_dir of the same settings and inputs is resumed; with one of other
+    settings or inputs training starts over (that checkpoint stays until the first new epoch
+    replaces it).
     """
     masks = MaskStore(masks_path).check(mask_settings, ids=reader.ids)
     started = time.perf_counter()
@@ -123,32 +134,52 @@ def run_training_phase(reader, masks_path, model_config: ModelConfig, train_conf
     dataset = StereoTrainingDataset(reader, crop_size=train_config.crop, train=True,
                                     seed=train_config.seed,
                                     **mask_source(train_config, masks, reader))
-    try:
-        return train(model_config, train_config, loss_config, dataset, work_dir,
-                     init_weights=init_weights, logger=logger, inputs=inputs)
-    except CheckpointMismatchError as error:
-        print(f"Starting this phase over: {error.path} {error.reason}.")
-        (Path(work_dir) / CHECKPOINT_NAME).unlink()
-        return train(model_config, train_config, loss_config, dataset, work_dir,
-                     init_weights=init_weights, logger=logger, inputs=inputs)
+    def start_over(mismatch: CheckpointMismatchError) -> None:
+        # the old checkpoint stays until the first new epoch replaces it: a run that fails
+        # before that (an unreadable input, say) loses nothing
+        print(f"Starting this phase over: {mismatch.path} {mismatch.reason}.", flush=True)
+
+    return train(model_config, train_config, loss_config, dataset, work_dir,
+                 init_weights=init_weights, logger=logger, inputs=inputs, on_mismatch=start_over)
 
 
 def main(phase: str) -> int:
     params = load_params()
-    apply_runtime_settings(params)
+    runtime = apply_runtime_settings(params)
     reader = dataset_reader(params["data"], phase, "train_split")
     model_config, loss_config_, train_config_ = phase_configs(params, phase)
     start_from = init_weights(params, phase, train_config_)
+    if runtime.processes > 1 and not launched_with_torchrun():
+        # every setting checked above, in this process: the launched ones train
+        command = torchrun_command([__file__, phase], runtime.nproc_per_node, runtime.nnodes,
+                                   runtime.rendezvous, run_id=f"lrstereo-{phase}")
+        print(f"launching {runtime.processes} training processes: {' '.join(command[1:])}",
+              flush=True)
+        return subprocess.run(command, check=False).returncode
     masks = mask_settings(params)
     # the cache must have been made with today's masks settings (the masks stage records them)
     expected_masks = {"score_threshold": masks.score_threshold,
                       "mask_threshold": masks.mask_threshold, "classes": list(masks.classes)}
     work_dir, results = Path("models") / phase, Path("results") / phase
     result = run_training_phase(reader, f"data/masks/{phase}.h5", model_config, train_config_,
-                                loss_config_, work_dir, logger=DVCLiveLogger(results / "live"),
+                                loss_config_, work_dir, logger=DVCLiveLogger(work_dir / "live"),
                                 init_weights=start_from, mask_settings=expected_masks)
-    write_json(results / "metrics.json", result.summary())
+    if result.world_size == 1 or launched_rank() == 0:
+        publish_log(work_dir / "live", results / "live")
+        write_json(results / "metrics.json", result.summary())
     return 0
+
+
+def launched_rank() -> int:
+    """This process's rank under torchrun (0 alone writes the stage's outputs)."""
+    return int(os.environ.get("RANK", "0"))
+
+
+def publish_log(work_log: Path, published: Path) -> None:
+    """The finished phase's DVCLive log, copied from its work folder to the stage's output."""
+    if published.exists():
+        shutil.rmtree(published)
+    shutil.copytree(work_log, published)
 
 
 if __name__ == "__main__":

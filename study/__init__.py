@@ -1,17 +1,20 @@
-"""The studies: the paper's ablations (docs/RESULTS-<profile>.md, written up by
-scripts/report.py) and the decisive study (docs/RESULTS.md, scripts/decisive_report.py), their
-experiments (run as DVC experiments by scripts/ablation.py) and the analysis of their metrics.
+"""The studies: the paper's ablations (docs/RESULTS-<recipe>.md), the decisive study
+(docs/RESULTS.md) and the precision study (docs/PRECISION.md), run as DVC experiments on named
+recipes and reported from their exported metrics.
 
-It lives beside the library, not in it: `pipeline` knows nothing of DVC or params.yaml, while
-the study is made of params.yaml overrides run through `dvc exp run`.
+It lives beside the library, not in it: `pipeline` knows nothing of DVC or params.yaml, while a
+study is made of params.yaml overrides run through `dvc exp run`. It is installed with the
+library because its command lines (scripts/studies.py, scripts/report.py, scripts/exp.py) and
+bench/ import it: bench's intervals come from its one statistics module.
 
-- experiments: the parts of the study, the name and the overrides of each run, the files a
-  finished run's folder holds.
-- analysis: a study's metrics records read into plain data; seed means, paired differences,
-  trends and the checks of the expected directions computed from them.
-- report_text: the Markdown of docs/RESULTS-<profile>.md from the analysis.
-- decisive: the decisive study's plan (own-loss pretraining, seeds, tuning split, mask controls,
-  sparse ground truth), its chosen lambda and its cost estimate.
-- decisive_analysis: its paired differences with intervals, per-bin errors and verdicts.
-- decisive_text: docs/RESULTS.md from them, every comparison in words made from its interval.
+Bottom up:
+- statistics: pairing by seeds, the t interval, the one verdict rule; nothing else computes
+  an interval or a verdict (tests/test_statistics.py).
+- measures: the one registry of measures of a run's metrics; runs: reading the records;
+  tables: Markdown.
+- experiments (the paper's ablations) and decisive: the plans, each run's name and overrides;
+  recipes: named sets of params (recipes/<name>.yaml) as `dvc exp run -S` flags.
+- runner: the runs through DVC's queue, each exported to results/ablation/<recipe>/<run>/.
+- ablations_report, decisive_findings + decisive_report, precision_report, figures,
+  mask_statistics: the pages.
 """

@@ -50,7 +50,7 @@ import yaml
 from study.experiments import LAMBDA_GRID, PAPER_LAMBDA, lambda_name, run_name
 from study.recipes import with_recipe
 
-# the parts, as scripts/ablation.py --parts names them
+# the parts, as `python scripts/studies.py --parts` names them
 FIRST_ROUND = ("tuning", "main", "controls", "sparse")
 SECOND_ROUND = ("weighted", "seed2", "fg-lambda")
 PARTS = FIRST_ROUND + SECOND_ROUND

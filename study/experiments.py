@@ -14,7 +14,7 @@ RESULTS = Path("results") / "ablation"
 # the recipe of the paper's ablations of record (docs/RESULTS-benchmark-long.md)
 DEFAULT_RECIPE = "benchmark-long"
 PARTS = ("variants", "depth", "lambda", "sweep", "sgbm", "precision")
-# what scripts/ablation.py runs without --parts: the paper's ablations (precision is the speed
+# what scripts/studies.py runs without --parts: the paper's ablations (precision is the speed
 # issue's question, run on its own recipe: `--recipe default --parts precision`)
 DEFAULT_PARTS = ("variants", "depth", "lambda", "sweep", "sgbm")
 # the precision part: the whole training (pretrain and finetune) and evaluation at each

@@ -36,7 +36,8 @@ from study.experiments import ERROR_MAP, EXPORTS, PRETRAINED_EXPORTS, results_fo
 from study.recipes import set_flags
 
 POLL_SECONDS = 20
-QUEUED, RUNNING, FAILED, DONE = "queued", "running", "failed", "done"
+SHOW_ATTEMPTS = 5
+QUEUED, RUNNING, FAILED, SUCCESS, DONE = "queued", "running", "failed", "success", "done"
 
 
 class StudyError(RuntimeError):
@@ -51,8 +52,13 @@ def dvc(project: Path, *args: str, capture: bool = True) -> subprocess.Completed
 def experiments_state(project: Path) -> dict[str, dict]:
     """name -> {"state": queued | running | failed | done, "rev": the experiment's commit} of
     the experiments DVC knows in this clone (`dvc exp show --json`)."""
-    shown = dvc(project, "exp", "show", "--json")
-    if shown.returncode != 0:
+    for attempt in range(SHOW_ATTEMPTS):
+        shown = dvc(project, "exp", "show", "--json")
+        if shown.returncode == 0:
+            break
+        # a worker setting up its temporary workspace makes `dvc exp show` fail for a moment
+        time.sleep(POLL_SECONDS)
+    else:
         raise StudyError(f"dvc exp show failed: {shown.stderr.strip()}")
     states = {}
     for commit in json.loads(shown.stdout or "[]"):
@@ -60,7 +66,10 @@ def experiments_state(project: Path) -> dict[str, dict]:
             name = experiment.get("name")
             executor = experiment.get("executor") or {}
             rev = experiment["revs"][0]["rev"] if experiment.get("revs") else None
-            states[name] = {"state": executor.get("state") or DONE, "rev": rev,
+            # a finished experiment shows "success" while the queue remembers its task, and no
+            # executor after
+            state = executor.get("state") or DONE
+            states[name] = {"state": DONE if state == SUCCESS else state, "rev": rev,
                             "log": (executor.get("local") or {}).get("log")}
     return states
 
@@ -69,35 +78,35 @@ def is_done(folder: Path, name: str) -> bool:
     return (folder / name / "run.json").is_file()
 
 
-def git_show(project: Path, rev: str, path: str) -> bytes | None:
-    shown = subprocess.run(["git", "show", f"{rev}:{path}"], cwd=project, capture_output=True,
-                           check=False)
-    return shown.stdout if shown.returncode == 0 else None
+def read_at(project: Path, rev: str):
+    """The project's files as experiment `rev` left them, Git's and DVC's cache's alike."""
+    from dvc.api import DVCFileSystem
+
+    return DVCFileSystem(str(project), rev=rev)
 
 
 def export(project: Path, rev: str, out: Path, error_map: bool, shared_pretraining: bool) -> None:
     """Copy a finished experiment's metrics and logs from its commit `rev` into `out` (its first
     error map where the report shows it), and where the recipe's runs share one pretraining,
     the pretrained model's into pretrained/ the first time."""
+    files = read_at(project, rev)
     out.mkdir(parents=True, exist_ok=True)
     for target, source in EXPORTS.items():
-        content = git_show(project, rev, source)
-        if content is None:
+        if not files.exists(source):
             raise StudyError(f"experiment {rev[:8]} has no {source}: not a finished run of this "
                              "pipeline")
-        (out / target).write_bytes(content)
+        (out / target).write_bytes(files.read_bytes(source))
     folder, suffix = ERROR_MAP
-    listed = subprocess.run(["git", "ls-tree", "--name-only", f"{rev}:{folder}"], cwd=project,
-                            capture_output=True, text=True, check=False).stdout.split()
-    maps = sorted(name for name in listed if name.endswith(suffix))
+    maps = sorted(path for path in files.ls(folder, detail=False) if path.endswith(suffix)) \
+        if files.exists(folder) else []
     if error_map and maps:
-        (out / f"error_{maps[0].removesuffix(suffix)}.png").write_bytes(
-            git_show(project, rev, f"{folder}/{maps[0]}"))
+        name = Path(maps[0]).name.removesuffix(suffix)
+        (out / f"error_{name}.png").write_bytes(files.read_bytes(maps[0]))
     pretrained = out.parent / "pretrained"
     if shared_pretraining and not (pretrained / "evaluate.json").is_file():
         pretrained.mkdir(parents=True, exist_ok=True)
         for target, source in PRETRAINED_EXPORTS.items():
-            (pretrained / target).write_bytes(git_show(project, rev, source))
+            (pretrained / target).write_bytes(files.read_bytes(source))
 
 
 def run_record(project: Path, name: str, recipe: str, overrides: dict, rev: str,
@@ -105,10 +114,11 @@ def run_record(project: Path, name: str, recipe: str, overrides: dict, rev: str,
     """run.json: what the experiment ran (overrides, commit, params), its wall time and where."""
     commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=project, check=True, text=True,
                             capture_output=True).stdout.strip()
-    device = json.loads(git_show(project, rev, EXPORTS["finetune.json"]))["device"]
+    files = read_at(project, rev)
+    device = json.loads(files.read_bytes(EXPORTS["finetune.json"]))["device"]
     return {"name": name, "recipe": recipe, "overrides": overrides,
             "seconds": None if seconds is None else round(seconds), "commit": commit,
-            "experiment": rev, "params": yaml.safe_load(git_show(project, rev, "params.yaml")),
+            "experiment": rev, "params": yaml.safe_load(files.read_bytes("params.yaml")),
             "machine": machine_description(device)}
 
 
@@ -136,6 +146,11 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
     each as it finishes and plan again, until every planned run is exported; returns how many
     were exported. StudyError when an experiment queued by this call fails (the worker goes on
     with the rest of the queue)."""
+    edited = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "params.yaml", "dvc.yaml"],
+                            cwd=project, check=False).returncode
+    if edited:
+        raise StudyError("params.yaml or dvc.yaml has uncommitted changes, which every queued "
+                         "experiment would carry: commit or stash them first")
     folder = results_folder(project, recipe)
     exported, queued_here, worker = 0, set(), False
     # wall time of a run: from the previous run's end (or the call's start) to its own, which
@@ -163,8 +178,8 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                 log = f" ({state['log']})" if state.get("log") else ""
                 raise StudyError(f"experiment {name} failed: see `dvc queue logs {name}`{log}; "
                                  "fix it and run the same command again")
-            elif state.get("state") in (QUEUED, RUNNING):
-                queued_here.add(name)  # queued by an earlier call: wait for it
+            elif state.get("state") in (QUEUED, RUNNING) or name in queued_here:
+                queued_here.add(name)  # queued by an earlier call, or starting: wait for it
                 waiting = True
             else:
                 queue(project, name, overrides)

@@ -10,7 +10,7 @@ item of the second batch, so the process sits mid-epoch, after one optimizer ste
 epoch, until it is killed. The stall only delays; it changes no data, so a run without it
 trains on exactly the same batches.
 
---live-dir DIR: log with the stages' DVCLive logger (stages/live_logger.py) into DIR.
+--live-dir DIR: log with the stages' DVCLive logger (stages/dvclive_logger.py) into DIR.
 --summary-json FILE: rank 0 writes the run's summary (TrainingResult.summary()) to FILE.
 
 --replica-check-dir DIR (under torchrun): the helper joins the process group itself (so train()
@@ -78,7 +78,7 @@ def live_logger(live_dir):
     if live_dir is None:
         return None
     sys.path.insert(0, str(STAGES))  # as `python stages/train.py` finds its modules
-    from live_logger import DVCLiveLogger
+    from dvclive_logger import DVCLiveLogger
 
     return DVCLiveLogger(live_dir)
 

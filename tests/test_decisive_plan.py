@@ -1,7 +1,7 @@
 """The decisive study's plan (study/decisive.py): which runs, with which overrides, in which order.
 
 A pretraining is trained once only if every run that shares it comes in one block; lambda is
-read from the tuning runs' records as scripts/ablation.py writes them.
+read from the tuning runs' records as the study runner (study.runner) writes them.
 """
 
 from __future__ import annotations

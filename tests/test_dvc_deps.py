@@ -114,11 +114,16 @@ def test_the_closure_finds_imports_inside_functions_and_relative_ones(tmp_path):
     assert uncovered(closure, ["stages/run.py", "lib", "${item.root}"]) == ["stages/helpers.py"]
 
 
-def test_every_written_output_of_the_training_stages_is_declared():
+def test_the_training_stages_declare_their_model_and_keep_their_work_files_out_of_dvc():
+    """model.pt is the stage's output; the checkpoint is a work file outside DVC (a persistent
+    output would stop DVC's run cache from restoring a finished training)."""
     from pipeline.engine.training_checkpoint import CHECKPOINT_NAME, MODEL_NAME
 
     stages = stages_of(PROJECT / "dvc.yaml")
     for phase in ("pretrain", "finetune"):
         outs = {next(iter(out)) if isinstance(out, dict) else out for out in stages[phase]["outs"]}
-        for name in (CHECKPOINT_NAME, MODEL_NAME):
-            assert f"models/{phase}/{name}" in outs
+        assert f"models/{phase}/{MODEL_NAME}" in outs
+        assert f"models/{phase}/{CHECKPOINT_NAME}" not in outs
+        persistent = [out for out in stages[phase]["outs"]
+                      if isinstance(out, dict) and next(iter(out.values())).get("persist")]
+        assert persistent == []

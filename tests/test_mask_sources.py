@@ -8,13 +8,12 @@ Real rendered images and a real HDF5 mask cache; the training dataset the stages
 
 from __future__ import annotations
 
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 from engine_train_helper import TINY_TRAIN
+from stage_scripts import load_stage
 
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
@@ -32,8 +31,7 @@ from pipeline.engine.mask_sources import (
 from pipeline.engine.training_config import TrainConfig
 from pipeline.masks.store import MaskEntry, MaskStore, cache_attrs, write_mask_store
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stages"))
-from train import mask_source  # stages/train.py
+mask_source = load_stage("train").mask_source  # stages/train.py
 
 NO_INSTANCES = {"boxes": np.zeros((0, 4)), "scores": np.zeros(0), "labels": np.zeros(0)}
 

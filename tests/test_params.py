@@ -1,7 +1,7 @@
 """params.yaml as the stages read it: every section refuses unknown keys and misread values.
 
-The stage scripts import their shared module as `params` (their folder is first on sys.path
-when DVC runs `python stages/<stage>.py`); the tests put that folder on sys.path the same way.
+The stage scripts import their shared module `stage_params` from their own folder, which DVC's
+`python stages/<stage>.py` puts first on sys.path; tests/stage_scripts.py does the same.
 """
 
 import copy
@@ -11,16 +11,14 @@ from pathlib import Path
 
 import pytest
 import yaml
-
-PROJECT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(PROJECT / "stages"))
-
-import detector as detector_stage
-import params
-import synth as synth_stage
-import train as train_stage
+from stage_scripts import load_stage, stage_module
 
 from pipeline.config_dicts import ConfigError
+
+PROJECT = Path(__file__).resolve().parents[1]
+params = stage_module("stage_params")
+detector_stage, synth_stage, train_stage = (load_stage(name)
+                                            for name in ("detector", "synth", "train"))
 
 COMMITTED = params.load_params(PROJECT / "params.yaml")
 
@@ -112,18 +110,45 @@ def test_a_key_another_section_sets_is_refused_not_overwritten(section, key, set
 
 @pytest.mark.parametrize("runtime, message", [
     ({"device": "auto", "amp": True}, r"runtime.amp was replaced by runtime.precision: fp16"),
-    ({"device": "auto", "precision": "fp8", "activation_checkpointing": False,
-      "keep_freed_memory": True},
-     r"precision 'fp8' is unknown; use one of"),
-    ({"device": "tpu", "precision": "fp32", "activation_checkpointing": False,
-      "keep_freed_memory": True},
-     r"device 'tpu' is unknown"),
+    ({"precision": "fp8"}, r"precision 'fp8' is unknown; use one of"),
+    ({"device": "tpu"}, r"device 'tpu' is unknown"),
+    ({"nproc_per_node": 0}, r"'runtime': nproc_per_node must be >= 1, got 0"),
+    ({"rendezvous": "nohost"}, r"rendezvous must be host:port"),
 ])
 def test_bad_runtime_settings_name_the_fix(runtime, message):
     values = copy.deepcopy(COMMITTED)
-    values["runtime"] = runtime
+    values["runtime"] = runtime if "amp" in runtime else {**values["runtime"], **runtime}
     with pytest.raises(ConfigError, match=message):
         build_all(values)
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("maxdisp", 0, r"params section 'model': maxdisp must be a positive multiple of 16"),
+    ("maxdisp", 30, r"params section 'model': maxdisp must be a positive multiple of 16"),
+    ("width", 0, r"params section 'model': width must be >= 1"),
+    ("num_hourglasses", 4, r"params section 'model': num_hourglasses must be 1..3"),
+    ("variant", "wide", r"params section 'model': variant must be one of"),
+])
+def test_a_model_the_network_cannot_build_is_refused_by_the_model_section(key, value, message):
+    values = copy.deepcopy(COMMITTED)
+    values["model"][key] = value
+    with pytest.raises(ConfigError, match=message):
+        build_all(values)
+
+
+def test_a_missing_gpu_is_one_line_naming_the_key_before_any_work(tmp_path):
+    values = copy.deepcopy(COMMITTED)
+    values["runtime"]["device"] = "cuda"
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(values))
+    result = subprocess.run([sys.executable, str(PROJECT / "stages" / "detector.py")],
+                            cwd=tmp_path, capture_output=True, text=True, check=False)
+    import torch
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    assert result.returncode == 1
+    assert result.stderr.strip() == ("stage detector: error: runtime.device: device 'cuda' was "
+                                     "asked for but no GPU is visible: use 'auto' or 'cpu'")
+    assert not (tmp_path / "models").exists()
 
 
 def test_the_runtime_precision_and_checkpointing_reach_both_training_phases():

@@ -1,10 +1,13 @@
 """The whole DVC pipeline, end to end, in a temporary git repository with tiny params.
 
 `dvc repro` runs every stage; `dvc exp run -S loss.lambda=...` reruns only finetune and evaluate
-(pretraining has a loss of its own); `dvc metrics diff` lists the d1 and depth keys;
-scripts/ablation.py runs a part of the study as experiments and exports their metrics.
+(pretraining has a loss of its own); `dvc metrics diff` lists the d1 and depth keys; two
+training processes from params give the weights of torchrun launched by hand; a run on other
+data with a given detector renders no synthetic set; scripts/studies.py queues a part of the
+study with DVC's queue, trains the shared pretraining once, and exports the metrics.
 """
 
+import io
 import json
 import os
 import shutil
@@ -59,7 +62,7 @@ def merge(base: dict, update: dict) -> dict:
 @pytest.fixture(scope="module")
 def repo(tmp_path_factory):
     root = tmp_path_factory.mktemp("pipeline")
-    for name in ("pipeline", "stages", "scripts", "profiles"):
+    for name in ("pipeline", "stages", "scripts", "recipes"):
         shutil.copytree(PROJECT / name, root / name, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(PROJECT / "dvc.yaml", root / "dvc.yaml")
     params = merge(yaml.safe_load((PROJECT / "params.yaml").read_text()), TINY)
@@ -85,8 +88,8 @@ def repo(tmp_path_factory):
 
 def test_repro_runs_every_stage_and_writes_metrics(repo):
     root, _, log = repo
-    for stage in ("synth", "detector", "masks@pretrain", "masks@finetune", "stats", "pretrain",
-                  "finetune", "evaluate"):
+    for stage in ("synth@pretrain", "synth@finetune", "detector", "masks@pretrain",
+                  "masks@finetune", "stats", "pretrain", "finetune", "evaluate"):
         assert f"Running stage '{stage}'" in log
     metrics = json.loads((root / "results/evaluate/metrics.json").read_text())
     assert metrics["images"] == 2
@@ -132,9 +135,9 @@ def test_editing_an_imported_module_makes_its_stages_stale(repo):
         io_text = io_module.read_text()
         io_module.write_text(io_text + "\n# an edit\n")
         try:
-            assert stale_stages(root, env) == {"synth", "detector", "masks@pretrain",
-                                               "masks@finetune", "stats", "pretrain",
-                                               "finetune", "evaluate"}
+            assert stale_stages(root, env) == {"synth@pretrain", "synth@finetune", "detector",
+                                               "masks@pretrain", "masks@finetune", "stats",
+                                               "pretrain", "finetune", "evaluate"}
         finally:
             io_module.write_text(io_text)
     finally:
@@ -145,7 +148,8 @@ def test_experiment_reruns_only_training_and_changes_metrics(repo):
     root, env, _ = repo
     before = (root / "results/evaluate/metrics.json").read_text()
     log = run(["dvc", "exp", "run", "-S", "loss.lambda=0.2"], root, env)
-    for stage in ("synth", "detector", "masks@pretrain", "masks@finetune", "stats", "pretrain"):
+    for stage in ("synth@pretrain", "synth@finetune", "detector", "masks@pretrain",
+                  "masks@finetune", "stats", "pretrain"):
         assert f"Running stage '{stage}'" not in log
     for stage in ("finetune", "evaluate"):
         assert f"Running stage '{stage}'" in log
@@ -180,44 +184,88 @@ def test_plots_diff_renders_every_declared_plot_without_a_remote(repo):
     assert {"0-10", "70-80"} <= {row["bin"] for row in depth_rows}
 
 
-def test_ablation_runs_paired_experiments_on_one_pretraining_and_exports_metrics(repo):
+def test_two_training_processes_from_params_give_the_weights_of_torchrun_by_hand(repo):
     root, env, _ = repo
-    (root / "profiles" / "tiny.yaml").write_text("pretrain:\n  loss: {variant: disp}\n")
+    run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
+    # 2 images per process: BatchNorm of the coarsest SPP branch needs more than one value
+    log = run(["dvc", "exp", "run", "-S", "runtime.nproc_per_node=2", "-S", "pretrain.batch_size=4",
+               "pretrain"], root, env)
+    assert "launching 2 training processes" in log
+    summary = json.loads((root / "results/pretrain/metrics.json").read_text())
+    assert summary["world_size"] == 2
+    from_params = (root / "models/pretrain/model.pt").read_bytes()
+    # the documented way without the params: torchrun launched by hand, a fresh start
+    (root / "models/pretrain/checkpoint.pt").unlink()
+    shutil.rmtree(root / "models/pretrain/live")
+    torchrun = Path(sys.executable).with_name("torchrun")
+    run([str(torchrun), "--standalone", "--nproc_per_node", "2", "stages/train.py", "pretrain"],
+        root, env)
+    import torch
+    first = torch.load(io.BytesIO(from_params), weights_only=True)["state_dict"]
+    second = torch.load(root / "models/pretrain/model.pt", weights_only=True)["state_dict"]
+    assert first.keys() == second.keys()
+    assert all(torch.equal(first[key], second[key]) for key in first)
+    run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
+    run(["dvc", "checkout", "-q"], root, env)
+
+
+def test_a_run_on_other_data_with_a_given_detector_renders_no_synthetic_set(repo, tmp_path):
+    root, env, _ = repo
+    run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
+    run(["dvc", "checkout", "-q"], root, env)
+    # "real" data: a copy of the synthetic sets elsewhere, and the trained detector as a file
+    shutil.copytree(root / "data/synth/pretrain", tmp_path / "real_pretrain")
+    shutil.copytree(root / "data/synth/kitti", tmp_path / "real_finetune")
+    shutil.copy(root / "models/detector/model.pt", tmp_path / "detector.pt")
+    log = run(["dvc", "exp", "run", "-S", f"data.pretrain.root={tmp_path / 'real_pretrain'}",
+               "-S", f"data.finetune.root={tmp_path / 'real_finetune'}",
+               "-S", f"detector.weights={tmp_path / 'detector.pt'}"], root, env)
+    assert "the pretrain set is not used by this run's params" in log
+    assert "the finetune set is not used by this run's params" in log
+    for folder in ("data/synth/pretrain", "data/synth/kitti"):
+        assert sorted(p.name for p in (root / folder).iterdir()) == ["NOT_RENDERED.txt"]
+    lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
+    detector_deps = {dep["path"] for dep in lock["detector"]["deps"]}
+    assert str(tmp_path / "real_pretrain") not in detector_deps
+    assert json.loads((root / "results/evaluate/metrics.json").read_text())["images"] == 2
+    run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
+    run(["dvc", "checkout", "-q"], root, env)
+
+
+def test_the_study_runner_queues_its_runs_trains_a_shared_pretraining_once_and_exports(repo):
+    root, env, _ = repo
+    (root / "recipes" / "tiny.yaml").write_text("pretrain:\n  loss: {variant: disp}\n")
     run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
     run(["git", "add", "-A"], root, env)
-    run(["git", "commit", "-qm", "tiny profile"], root, env)
-    ablation = [sys.executable, "scripts/ablation.py", "--profile", "tiny", "--parts", "variants",
-                "--seeds", "0"]
+    run(["git", "commit", "-qm", "tiny recipe"], root, env)
+    studies = [sys.executable, "scripts/studies.py", "run", "--recipe", "tiny", "--parts",
+               "variants", "--seeds", "0"]
 
     with (root / "params.yaml").open("a") as params:
         params.write("# an uncommitted edit\n")
-    refused = subprocess.run(ablation, cwd=root, env=env, capture_output=True, text=True,
+    refused = subprocess.run(studies, cwd=root, env=env, capture_output=True, text=True,
                              check=False)
     assert refused.returncode != 0 and "uncommitted" in refused.stderr
     run(["git", "checkout", "--", "params.yaml"], root, env)
 
-    stop = root / "results" / "ablation" / "tiny" / "STOP"
-    stop.parent.mkdir(parents=True)
-    stop.touch()
-    stopped = run(ablation, root, env)  # a STOP file: nothing runs, and it is used up
-    assert "stopped before disp-seed0" in stopped and "Running stage" not in stopped
-    assert not stop.exists()
-
-    log = run(ablation, root, env)
-    assert log.count("Running stage 'pretrain'") == 1  # shared by the three variants
-    assert log.count("Running stage 'finetune'") == 3
+    log = run(studies, root, env)
+    assert log.count("study: queued") == 3 and "3 run(s) exported" in log
     study = root / "results" / "ablation" / "tiny"
-    d1 = {}
+    d1, pretrainings = {}, set()
     for name, variant in (("disp-seed0", "disp"), ("disp-depth-seed0", "disp+depth"),
                           ("fgbg-l06-seed0", "disp+fgbg")):
         record = json.loads((study / name / "run.json").read_text())
         assert record["params"]["loss"]["variant"] == variant
         assert record["params"]["pretrain"]["loss"]["variant"] == "disp"
+        assert record["experiment"] and record["machine"]["cpu_count"] >= 1
         assert (study / name / "finetune_loss.tsv").read_text().startswith("step\t")
         d1[name] = json.loads((study / name / "evaluate.json").read_text())["d1"]["all"]
+        # DVC's run cache gave the later experiments the first one's pretraining: its record,
+        # seconds and all, is the same
+        pretrainings.add((study / name / "pretrain.json").read_text())
+    assert len(pretrainings) == 1
     assert len(set(d1.values())) > 1, d1  # the losses change the model
     assert json.loads((study / "pretrained" / "evaluate.json").read_text())["images"] == 2
-    assert run(["git", "status", "--porcelain", "params.yaml"], root, env) == ""
 
-    again = run(ablation, root, env)
-    assert "Running stage" not in again and again.count("done before") == 3
+    again = run(studies, root, env)
+    assert "study: queued" not in again and "0 run(s) exported" in again

@@ -6,7 +6,6 @@ import os
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +13,7 @@ import torch
 from engine_train_helper import TINY_MODEL
 from output_failure_helpers import full_disk_for, run_lrstereo
 from process_helpers import kill_once_exists
+from stage_scripts import load_stage
 
 from pipeline.cli import main
 from pipeline.datasets import make_reader
@@ -27,8 +27,7 @@ from pipeline.geometry import MIN_DISPARITY
 from pipeline.io import read_disparity_png, read_image, read_label_png, read_pfm, write_image
 from pipeline.viz import colorize_disparity, disparity_error_map, read_ply
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stages"))
-from evaluate import depth_bin_rows  # the evaluate stage's plot rows
+depth_bin_rows = load_stage("evaluate").depth_bin_rows  # the evaluate stage's plot rows
 
 SYNTH = SynthConfig(num_images=2, seed=5, height=48, width=128)
 

@@ -429,7 +429,7 @@ def test_every_3d_convolution_gets_a_channels_last_input_on_the_cpu():
 
 def test_2d_features_run_channels_last_only_on_avx512_cpus():
     """On AVX2-only CPUs oneDNN's channels-last 2D weight gradient is the slower kernel
-    (bench/README.md section 22); CUDA keeps the default layout."""
+    (docs/WHAT-WE-TRIED.md); CUDA keeps the default layout."""
     from pipeline.models.volume_layout import channels_last_2d_pays
 
     cpu = torch.device("cpu")

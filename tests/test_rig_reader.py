@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from stage_scripts import load_stage
 
 from pipeline.cli import main as lrstereo
 from pipeline.datasets import RigFolderReader, foreground_of, make_reader
@@ -311,8 +312,7 @@ def test_a_mask_cache_that_does_not_fit_the_images_is_refused(sets, tmp_path, ca
 
 def test_the_evaluate_stage_uses_the_mask_cache_only_without_an_annotation(sets, tmp_path,
                                                                            monkeypatch):
-    monkeypatch.syspath_prepend(str(PROJECT / "stages"))
-    import evaluate as evaluate_stage
+    evaluate_stage = load_stage("evaluate")
 
     monkeypatch.chdir(tmp_path)
     assert evaluate_stage.foreground_masks(make_reader("kitti2015", sets["original"])) is None
@@ -326,8 +326,7 @@ def test_the_evaluate_stage_uses_the_mask_cache_only_without_an_annotation(sets,
 
 def test_params_point_the_pipeline_at_a_rig_folder(sets, tmp_path, monkeypatch):
     # the data.finetune entry of the README's "Your own driving data", as the stages read it
-    monkeypatch.syspath_prepend(str(PROJECT / "stages"))
-    from params import dataset_reader
+    from stage_params import dataset_reader
 
     train, val = tmp_path / "train.txt", tmp_path / "val.txt"
     train.write_text("\n".join(sets["ids"][:2]) + "\n")

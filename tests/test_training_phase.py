@@ -5,21 +5,21 @@ phase run again with the same inputs trains no step; with another mask cache, an
 the same size, another dataset of the same size at the same path, or a checkpoint of other code,
 it starts over and says which input changed; a cache made with other mask settings is refused.
 
-The phase is the training stages' (stages/train.py: the restart policy is theirs); the stage
-scripts import their modules by name, so the tests put stages/ on sys.path as test_params does.
+The phase is the training stages' (stages/train.py: the restart policy is theirs), loaded by
+tests/stage_scripts.py as DVC runs it.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 from engine_train_helper import TINY_LOSS, TINY_MODEL, TINY_TRAIN
+from stage_scripts import load_stage
 
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
@@ -27,8 +27,7 @@ from pipeline.fingerprint import source_fingerprint
 from pipeline.masks.store import MaskCacheError, MaskEntry, cache_attrs, write_mask_store
 
 PROJECT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(PROJECT / "stages"))
-from train import run_training_phase  # stages/train.py
+run_training_phase = load_stage("train").run_training_phase  # stages/train.py
 
 RECIPE = replace(TINY_TRAIN, epochs=1, steps_per_epoch=1)
 MASK_SETTINGS = {"score_threshold": 0.2, "mask_threshold": 0.5, "classes": ["car"]}
@@ -87,6 +86,17 @@ def test_a_replaced_mask_cache_starts_over_naming_it(phase, capsys):
     assert "input.mask_cache" in out and "Starting this phase over" in out
     assert "Delete" not in out  # the library's advice; the stage starts over by itself
     assert result.resumed_from_epoch is None and result.steps == 1
+
+
+def test_a_start_over_that_fails_on_an_unreadable_image_keeps_the_finished_checkpoint(phase):
+    run, root = phase
+    run()
+    checkpoint = root / "work" / "checkpoint.pt"
+    before = checkpoint.read_bytes()
+    (root / "data" / "image_2" / "000000_10.png").write_bytes(b"not a png")  # a new input
+    with pytest.raises(Exception, match="000000_10.png"):
+        run()
+    assert checkpoint.read_bytes() == before  # nothing was thrown away before the failure
 
 
 def test_another_split_of_the_same_size_starts_over_naming_it(phase, capsys):

@@ -165,13 +165,20 @@ def _model_config(checkpoint, given: dict) -> tuple[ModelConfig, bool]:
                 f"(the original's: {_listed(ORIGINAL_PSMNET, missing)}); the others default to "
                 f"the original's ({_listed(ORIGINAL_PSMNET, defaulted)})"
             )
-        return replace(ORIGINAL_PSMNET, **given), False
+        try:
+            return replace(ORIGINAL_PSMNET, **given), False
+        except ValueError as error:  # e.g. a maxdisp of 100 given: ModelConfig refuses it
+            raise ModelSettingsError(f"the model settings given for {checkpoint} cannot be "
+                                     f"built: {error} ({_named(given)})") from None
     unknown = sorted(set(stored) - set(ModelConfig.__dataclass_fields__))
     if unknown:
         raise CheckpointError(checkpoint, f"model_config holds settings this version does not "
                                           f"know ({', '.join(unknown)}): it was written by "
                                           "another version of the project")
-    model_config = ModelConfig(**stored)
+    try:
+        model_config = ModelConfig(**stored)
+    except (TypeError, ValueError) as error:  # e.g. a width of 0 in an edited file
+        raise CheckpointError(checkpoint, f"model_config cannot be built: {error}") from None
     differing = [name for name in MODEL_SETTING_FLAGS
                  if name in given and given[name] != getattr(model_config, name)]
     if differing:
@@ -200,13 +207,7 @@ def load_model(checkpoint, device: torch.device | str = "cpu",
     """
     given = checked_model_settings(settings)
     model_config, recorded = _model_config(checkpoint, given)
-    try:
-        model = build_model(model_config)
-    except ValueError as error:  # e.g. a width of 0 in an edited file, a maxdisp of 100 given
-        if recorded:
-            raise CheckpointError(checkpoint, f"model_config cannot be built: {error}") from None
-        raise ModelSettingsError(f"the model settings given for {checkpoint} cannot be built: "
-                                 f"{error} ({_named(given)})") from None
+    model = build_model(model_config)
     try:
         load_psmnet_checkpoint(checkpoint, model, strict=True)
     except CheckpointError as error:

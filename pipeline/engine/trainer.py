@@ -46,6 +46,7 @@ from pipeline.engine import distributed
 from pipeline.engine.training_checkpoint import (
     CHECKPOINT_NAME,
     MODEL_NAME,
+    CheckpointMismatchError,
     check_settings,
     load_training_checkpoint,
     restore_rng_states,
@@ -194,7 +195,7 @@ def _check_dataset(dataset, train_config: TrainConfig) -> None:
 
 def train(model_config: ModelConfig, train_config: TrainConfig, loss_config: LossConfig,
           dataset, work_dir, init_weights=None, logger: TrainingLogger | None = None,
-          inputs=None) -> TrainingResult:
+          inputs=None, on_mismatch=None) -> TrainingResult:
     """Train (or resume training) a PSMNet; return model.pt's path and the run's summary.
 
     dataset: a torch Dataset of "Training batches" dicts (StereoTrainingDataset), with
@@ -202,8 +203,11 @@ def train(model_config: ModelConfig, train_config: TrainConfig, loss_config: Los
     from (pretrain -> finetune); ignored when resuming. logger: where progress goes (None: the
     progress bar only). inputs: content fingerprints of the data behind `dataset` (see
     pipeline.fingerprint), part of the checkpoint's fingerprint, so that a checkpoint of other
-    data is refused like one of other settings. Raises CheckpointMismatchError for a checkpoint
-    of other settings and TrainingDivergedError for a NaN/inf loss.
+    data is refused like one of other settings: with CheckpointMismatchError, or, when
+    `on_mismatch` is given, by calling it with that error and training afresh (the first
+    finished epoch then replaces the old checkpoint, so a run that fails before it, on an
+    unreadable input say, leaves it as it was). Raises TrainingDivergedError for a NaN/inf
+    loss.
     """
     device = resolve_device(train_config.device)  # under torchrun: this process's GPU
     precision = resolve_precision(train_config.precision, device)
@@ -217,7 +221,7 @@ def train(model_config: ModelConfig, train_config: TrainConfig, loss_config: Los
             cases=lambda: _kernel_cases(model_config, batch_size, train_config.crop))
         train_config = dataclasses.replace(train_config, precision=precision)
         return _train(model_config, train_config, loss_config, dataset, Path(work_dir),
-                      init_weights, logger, inputs, device, context)
+                      init_weights, logger, inputs, device, context, on_mismatch)
     finally:
         teardown(context)
 
@@ -233,13 +237,20 @@ def _kernel_cases(model_config: ModelConfig, batch_size: int, crop) -> list:
 
 
 def _train(model_config, train_config, loss_config, dataset, work_dir, init_weights, logger,
-           inputs, device, context) -> TrainingResult:
+           inputs, device, context, on_mismatch) -> TrainingResult:
     _check_dataset(dataset, train_config)
     checkpoint_path = work_dir / CHECKPOINT_NAME
     settings = run_settings(model_config, train_config, loss_config, len(dataset), init_weights,
                             inputs, loss_renames=LOSS_PARAMS_RENAMES)
-    state = restore_training_state(model_config, train_config, checkpoint_path, settings,
-                                   init_weights, device)
+    try:
+        state = restore_training_state(model_config, train_config, checkpoint_path, settings,
+                                       init_weights, device)
+    except CheckpointMismatchError as mismatch:
+        if on_mismatch is None:
+            raise
+        on_mismatch(mismatch)  # in the same process group: a new one could hang under torchrun
+        state = restore_training_state(model_config, train_config, checkpoint_path, settings,
+                                       init_weights, device, resume=False)
     start_epoch = state.epoch
     state.model = distributed.wrap_model(state.model, context, device)
     loader, sampler, generator = _make_loader(dataset, train_config, context, device)
@@ -294,17 +305,17 @@ def _train(model_config, train_config, loss_config, dataset, work_dir, init_weig
 
 def restore_training_state(model_config: ModelConfig, train_config: TrainConfig,
                            checkpoint_path: Path, settings: dict, init_weights,
-                           device) -> TrainingState:
+                           device, resume: bool = True) -> TrainingState:
     """The seeded model with its optimizer, scheduler and AMP scaler, on `device`; the weights,
-    their optimisation state, counters and RNG states from checkpoint_path when it exists
-    (refused, CheckpointMismatchError, when written with other settings), else the weights of
-    init_weights (when given)."""
+    their optimisation state, counters and RNG states from checkpoint_path when it exists and
+    `resume` (refused, CheckpointMismatchError, when written with other settings), else the
+    weights of init_weights (when given)."""
     seed_everything(train_config.seed)
     use_deterministic_algorithms()
     model = build_model(model_config)
     model.activation_checkpointing = train_config.activation_checkpointing
     checkpoint = None
-    if checkpoint_path.is_file():
+    if resume and checkpoint_path.is_file():
         checkpoint = load_training_checkpoint(checkpoint_path)
         check_settings(checkpoint_path, checkpoint["settings"], settings)
         model.load_state_dict(checkpoint["model"])

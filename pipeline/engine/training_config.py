@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 
 from pipeline.engine.mask_sources import MASK_SOURCES
-from pipeline.models.psmnet import STACKHOURGLASS_SIZE_MULTIPLE
+from pipeline.models.psmnet import STACKHOURGLASS_SIZE_MULTIPLE, check_settings
 from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES
 
 
@@ -22,6 +22,10 @@ class ModelConfig:
     variant: str = "stackhourglass"
     align_corners: bool = False
     negate_cost: bool = False
+
+    def __post_init__(self):
+        # refused here, before any work, not later from inside the network
+        check_settings(self.maxdisp, self.width, self.num_hourglasses, self.variant)
 
 
 def build_model(config: ModelConfig) -> torch.nn.Module:

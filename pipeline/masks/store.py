@@ -13,9 +13,8 @@ format version, entries in sorted id order, no timestamps or paths in the attrib
 atomic (pipeline.output_files: a temporary file in the same folder, flushed, then renamed), so
 a crash never leaves a half-written cache under the final name.
 
-Compression: gzip level 1, one chunk per mask. Measured by bench/bench_mask_store.py (200
-synthetic vehicle masks of 375 x 1242, 23 % foreground, ragged borders; medians in
-bench/results/mask_store.json, 2-core machine): none 93 MB, lzf 1.95 MB,
+Compression: gzip level 1, one chunk per mask. Measured once (docs/WHAT-WE-TRIED.md; 200
+synthetic vehicle masks of 375 x 1242, 23 % foreground, ragged borders): none 93 MB, lzf 1.95 MB,
 gzip-1 1.35 MB, gzip-4 0.91 MB; random read of one mask 0.2 / 0.9 / 0.4 / 1.1 ms. gzip-1 is
 smaller than lzf and faster to read, while gzip-4 saves a few hundred kB per dataset for reads
 and writes about twice as slow, and the training loader reads one mask per sample.

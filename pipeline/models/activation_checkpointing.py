@@ -5,7 +5,7 @@ volumes of C channels after every convolution, BatchNorm and ReLU, and the 2D fe
 extractor's 25 residual blocks per image. PSMNet checkpoints each image's feature extraction
 and each block of the aggregation (pipeline/models/psmnet.py). Checkpointed, a block keeps only
 its input and output and runs its forward a second time during backward: less memory for more
-time (bench/README.md, section 8). The gradients are those of the plain run.
+time (bench/README.md, section 1). The gradients are those of the plain run.
 
 One catch: BatchNorm in training mode updates its running statistics on every forward, so the
 recomputation would update them twice. During the recomputation every BatchNorm's momentum is

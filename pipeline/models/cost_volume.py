@@ -18,7 +18,7 @@ def build_concat_cost_volume(left: torch.Tensor, right: torch.Tensor,
     The right features, zero-padded by num_levels - 1 columns on the left, are cut into
     num_levels overlapping windows of width W with `unfold` (a strided view): window j is the
     right image shifted by num_levels - 1 - j columns. The original writes each level in place
-    in a Python loop, whose backward is far slower (bench/bench_cost_volume.py measures it).
+    in a Python loop, whose backward is far slower (docs/WHAT-WE-TRIED.md).
 
     With `channels_last` the volume is written in channels-last layout (memory order B, L, H,
     W, 2C), the layout the 3D convolutions take on the CPU (volume_layout), instead of being
@@ -54,7 +54,7 @@ def build_concat_cost_volume_loop(left: torch.Tensor, right: torch.Tensor,
                                   num_levels: int) -> torch.Tensor:
     """Reference: the original's construction, one in-place slice write per level.
 
-    Used only by the tests (equality with the vectorised build) and bench/bench_cost_volume.py.
+    Used only by the tests (equality with the vectorised build) and bench/bench_training_step.py.
     """
     batch, channels, height, width = left.shape
     cost = left.new_zeros(batch, 2 * channels, num_levels, height, width)

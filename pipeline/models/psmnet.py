@@ -44,6 +44,20 @@ STACKHOURGLASS_SIZE_MULTIPLE = 16
 FEATURE_STRIDE = 4  # the cost volume lives at 1/4 resolution: maxdisp / 4 disparity levels
 
 
+def check_settings(maxdisp: int, width: int, num_hourglasses: int, variant: str) -> None:
+    """ValueError naming the setting when the network cannot be built with these."""
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+    size_multiple = STACKHOURGLASS_SIZE_MULTIPLE if variant == "stackhourglass" else 4
+    if maxdisp <= 0 or maxdisp % size_multiple != 0:
+        raise ValueError(f"maxdisp must be a positive multiple of {size_multiple} for the "
+                         f"{variant} variant, got {maxdisp}")
+    if width < 1:
+        raise ValueError(f"width must be >= 1, got {width}")
+    if not 1 <= num_hourglasses <= MAX_HOURGLASSES:
+        raise ValueError(f"num_hourglasses must be 1..{MAX_HOURGLASSES}, got {num_hourglasses}")
+
+
 def disparity_regression(probability: torch.Tensor) -> torch.Tensor:
     """Expected disparity sum_d d * p_d of a distribution (B, D, H, W) over d = 0..D-1."""
     levels = probability.shape[1]
@@ -88,17 +102,7 @@ class PSMNet(nn.Module):
                  variant: str = "stackhourglass", align_corners: bool = False,
                  negate_cost: bool = False):
         super().__init__()
-        if variant not in VARIANTS:
-            raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
-        size_multiple = STACKHOURGLASS_SIZE_MULTIPLE if variant == "stackhourglass" else 4
-        if maxdisp <= 0 or maxdisp % size_multiple != 0:
-            raise ValueError(f"maxdisp must be a positive multiple of {size_multiple} for the "
-                             f"{variant} variant, got {maxdisp}")
-        if width < 1:
-            raise ValueError(f"width must be >= 1, got {width}")
-        if not 1 <= num_hourglasses <= MAX_HOURGLASSES:
-            raise ValueError(f"num_hourglasses must be 1..{MAX_HOURGLASSES}, "
-                             f"got {num_hourglasses}")
+        check_settings(maxdisp, width, num_hourglasses, variant)
         self.maxdisp = maxdisp
         self.variant = variant
         self.num_hourglasses = num_hourglasses if variant == "stackhourglass" else 0

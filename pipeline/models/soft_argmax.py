@@ -4,7 +4,7 @@ At the paper's size the full-resolution cost of one head is maxdisp x H x W = 19
 floats (100 MB), and autograd keeps several such volumes per head for the backward (the
 upsampled cost, its softmax, their product with the disparities). The softmax and the
 regression over them were the largest item of a training step after the convolutions
-(bench/README.md section 15). Here the upsampling along disparity, the softmax and the
+(docs/WHAT-WE-TRIED.md). Here the upsampling along disparity, the softmax and the
 expectation are done together on bands of rows small enough to stay in cache, and the backward
 recomputes each band instead of keeping it: what is kept is the cost at maxdisp / 4 levels
 (already at full height and width, a quarter of the full volume) and the disparity map.

@@ -2,7 +2,7 @@
 
 oneDNN's 3D convolutions, plain and transposed, run up to 2x faster forward + backward on
 channels-last volumes than on the default layout on the CPU (1.1-2.0x per layer of the paper
-network, bench/README.md section 17), and they keep that layout from input to output. PyTorch
+network, docs/WHAT-WE-TRIED.md), and they keep that layout from input to output. PyTorch
 does not always call them: at batch 1 it runs volumes with batch x channels x depth x height
 <= 20480 through its own kernel ("native is faster" there, ATen's use_mkldnn), which returns
 the default layout, and every convolution after it would then run on that slower layout (at
@@ -16,11 +16,11 @@ volume's Conv3d 64->64 at 18 % and ConvTranspose3d at 13 % of the machine's matm
 (section 17). Width is not in ATen's product, so where a volume falls under the rule only for
 its depth and height, the convolutions run it with its depth and width axes swapped (the
 kernel, stride, padding and dilation swapped alike): the same convolution, run by oneDNN
-(bench/README.md section 19).
+(docs/WHAT-WE-TRIED.md).
 
 The 2D feature extractor runs channels-last too where the CPU has AVX-512: there the paper
 network's training step under bf16 ran 1.14x faster so, in fp32 no difference was shown
-(bench/README.md section 20). On a CPU with AVX2 only, oneDNN's weight gradient of a
+(docs/WHAT-WE-TRIED.md). On a CPU with AVX2 only, oneDNN's weight gradient of a
 channels-last 2D convolution runs a slower kernel and the extractor's forward + backward took
 1.40x longer channels-last (section 22), so there it keeps the default layout. Its features are
 returned channels-last on the CPU either way, so that the concatenation volume is written in

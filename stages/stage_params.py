@@ -22,9 +22,12 @@ import yaml
 from pipeline.config_dicts import ConfigError, config_from_dict, reject_unknown_keys
 from pipeline.datasets import make_reader
 from pipeline.host_memory import keep_freed_memory
-from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES
+from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES, DeviceError, resolve_device
 
 PARAMS_FILE = Path("params.yaml")
+# where the synth stages render the embedded benchmark's sets (synth@pretrain, synth@finetune);
+# the pretraining set's instance annotations are what the detector trains on
+SYNTHETIC_SETS = {"pretrain": Path("data/synth/pretrain"), "finetune": Path("data/synth/kitti")}
 SECTIONS = ("data", "synth", "detector", "masks", "model", "loss", "pretrain", "finetune",
             "eval", "runtime")
 # Config fields that another section sets, so a phase or loss section may not: they would be
@@ -105,12 +108,16 @@ class EvalSettings:
 
 @dataclass(frozen=True)
 class RuntimeSettings:
-    """`runtime`: where stages run (joins each training phase's TrainConfig)."""
+    """`runtime`: where stages run (joins each training phase's TrainConfig), and how many
+    training processes (the training stages launch torchrun themselves for more than one)."""
 
     device: str
     precision: str
     activation_checkpointing: bool
     keep_freed_memory: bool
+    nproc_per_node: int
+    nnodes: int
+    rendezvous: str
 
     def __post_init__(self):
         if self.device not in DEVICE_CHOICES:
@@ -118,6 +125,18 @@ class RuntimeSettings:
         if self.precision not in PRECISION_CHOICES:
             raise ValueError(f"precision '{self.precision}' is unknown; use one of "
                              f"{PRECISION_CHOICES}")
+        for name in ("nproc_per_node", "nnodes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        host, _, port = self.rendezvous.rpartition(":")
+        if not host or not port.isdigit():
+            raise ValueError(f"rendezvous must be host:port (torchrun's --rdzv_endpoint, a "
+                             f"machine every node reaches), got {self.rendezvous!r}")
+
+    @property
+    def processes(self) -> int:
+        """Training processes in all: per node times nodes."""
+        return self.nproc_per_node * self.nnodes
 
 
 # --- what the stages build from the sections -------------------------------------------------
@@ -169,6 +188,10 @@ def apply_runtime_settings(params: dict) -> RuntimeSettings:
     freed memory in the process (pipeline.host_memory). A stage calls this once, before its
     work."""
     runtime = runtime_settings(params)
+    try:  # a device this machine lacks is said before any work, naming the key
+        resolve_device(runtime.device)
+    except DeviceError as error:
+        raise ConfigError(f"runtime.device: {error}") from None
     if runtime.keep_freed_memory and not keep_freed_memory():
         print("runtime.keep_freed_memory: this C library has no glibc mallopt; memory is "
               "handled as by default")

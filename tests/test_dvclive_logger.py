@@ -1,20 +1,16 @@
-"""The training stages' DVCLive logger (stages/live_logger.py), with real DVCLive in a tmp dir.
+"""The training stages' DVCLive logger (stages/dvclive_logger.py), with real DVCLive in a tmp dir.
 
 The stage scripts import their modules by name (their folder is first on sys.path when DVC runs
-`python stages/<stage>.py`); the tests put that folder on sys.path the same way.
+`python stages/<stage>.py`); tests/stage_scripts.py puts that folder on sys.path the same way.
 """
 
 import csv
 import json
-import sys
-from pathlib import Path
 
 import pytest
+from stage_scripts import stage_module
 
-PROJECT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(PROJECT / "stages"))
-
-from live_logger import DVCLiveLogger
+DVCLiveLogger = stage_module("dvclive_logger").DVCLiveLogger
 
 PARTS = {"disp": 2.0, "depth_fg": 1.5, "depth_bg": 0.5, "total": 3.0}
 

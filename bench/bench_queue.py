@@ -4,8 +4,8 @@
     python bench/bench_queue.py [--experiments 2] [--repeats 2] [--output bench/results/queue.json]
 
 Both sides run finetuning experiments (`-S loss.lambda=...`, each lambda new, so DVC's run cache
-never hands one side the other's result) on a tiny copy of the pipeline in a temporary git
-repository, after one `dvc repro` there: the comparison is of what DVC adds around the
+never hands one side the other's result) on a copy of the pipeline at the tiny recipe's sizes
+(recipes/tiny.yaml) in a temporary git repository, after one `dvc repro` there: the comparison is of what DVC adds around the
 training (the queue copies the repository into a temporary workspace per experiment and
 restores the unchanged stages there), which weighs most where the training is short. The two
 sides alternate, the order flipping every repeat.
@@ -25,31 +25,8 @@ from pathlib import Path
 import yaml
 from common import PROJECT, machine_description, write_report
 
-from study.recipes import set_flags
+from study.recipes import applied, recipe_overrides, set_flags
 from study.runner import DONE, experiments_state
-
-# the test suite's tiny pipeline (tests/test_pipeline_dvc.py): a minute of CPU for dvc repro
-TINY = {
-    "synth": {"height": 64, "width": 160, "focal": 160.0, "baseline": 0.5, "workers": 1,
-              "pretrain": {"images": 6, "seed": 1}, "finetune": {"images": 6, "seed": 2}},
-    "detector": {"steps": 2, "batch_size": 2},
-    "masks": {"batch_size": 2},
-    "model": {"maxdisp": 32, "width": 8, "num_hourglasses": 1},
-    "pretrain": {"epochs": 1, "batch_size": 2, "crop": [32, 96], "workers": 0,
-                 "steps_per_epoch": 2, "log_every": 1},
-    "finetune": {"epochs": 1, "batch_size": 2, "crop": [32, 96], "workers": 0,
-                 "steps_per_epoch": 2, "log_every": 1},
-    "eval": {"visualisations": 1},
-}
-
-
-def merge(base: dict, update: dict) -> dict:
-    for key, value in update.items():
-        if isinstance(value, dict) and isinstance(base.get(key), dict):
-            merge(base[key], value)
-        else:
-            base[key] = value
-    return base
 
 
 def run(args: list[str], cwd: Path, env: dict) -> None:
@@ -59,16 +36,11 @@ def run(args: list[str], cwd: Path, env: dict) -> None:
 
 
 def tiny_project(root: Path, env: dict) -> None:
-    for name in ("pipeline", "stages", "recipes"):
+    for name in ("pipeline", "stages", "recipes", "data/splits"):
         shutil.copytree(PROJECT / name, root / name, ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copytree(PROJECT / "data" / "splits", root / "data" / "splits")
     shutil.copy(PROJECT / "dvc.yaml", root / "dvc.yaml")
-    params = merge(yaml.safe_load((PROJECT / "params.yaml").read_text()), TINY)
-    ids = [f"{i:06d}_10" for i in range(6)]
-    (root / "data" / "splits" / "tiny_train.txt").write_text("\n".join(ids[:4]) + "\n")
-    (root / "data" / "splits" / "tiny_val.txt").write_text("\n".join(ids[4:]) + "\n")
-    params["data"]["finetune"]["train_split"] = "data/splits/tiny_train.txt"
-    params["data"]["finetune"]["val_split"] = "data/splits/tiny_val.txt"
+    params = applied(yaml.safe_load((PROJECT / "params.yaml").read_text()),
+                     recipe_overrides(PROJECT, "tiny"))
     (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     for command in (["git", "init", "-q"], ["dvc", "init", "-q"], ["git", "add", "-A"],
                     ["git", "commit", "-qm", "tiny"], ["dvc", "repro", "-q"], ["git", "add", "-A"],

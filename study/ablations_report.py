@@ -239,16 +239,21 @@ def section_expectations(study: dict) -> str:
     return "\n".join(lines)
 
 
-def section_table3(study: dict) -> str:
+def variant_rows(study: dict, cells) -> list[list[str]]:
+    """One row per variant (its seed mean) and one for SGBM: `cells(metrics)` -> the cells."""
     rows = []
     for variant, label in LABELS.items():
         runs = by_seed(study, variant)
         mean = mean_metrics(runs)
-        rows.append([f"{label} (ours, {len(runs)} seed(s))",
-                     *[fmt(mean["depth_epe"][b]) if mean else "-" for b in (*BINS, BEYOND)]])
+        rows.append([f"{label} (ours, {len(runs)} seed(s))", *(cells(mean) if mean else [])])
     if "sgbm" in study:
-        rows.append(["OpenCV StereoSGBM (ours)",
-                     *[fmt(study["sgbm"]["metrics"]["depth_epe"][b]) for b in (*BINS, BEYOND)]])
+        rows.append(["OpenCV StereoSGBM (ours)", *cells(study["sgbm"]["metrics"])])
+    width = max(len(row) for row in rows)
+    return [row + ["-"] * (width - len(row)) for row in rows]
+
+
+def section_table3(study: dict) -> str:
+    rows = variant_rows(study, lambda m: [fmt(m["depth_epe"][b]) for b in (*BINS, BEYOND)])
     for label, values in PAPER["table3_depth_epe"].items():
         rows.append([f"{label} (paper)", *[fmt(v) for v in values], "-"])
     return "\n".join(["## Table 3: depth EPE (m) per bin of true depth", "",
@@ -256,15 +261,7 @@ def section_table3(study: dict) -> str:
 
 
 def section_table4(study: dict) -> str:
-    rows = []
-    for variant, label in LABELS.items():
-        runs = by_seed(study, variant)
-        mean = mean_metrics(runs)
-        rows.append([f"{label} (ours, {len(runs)} seed(s))",
-                     *[fmt(mean["d1"][k]) if mean else "-" for k in ("fg", "bg", "all")]])
-    if "sgbm" in study:
-        rows.append(["OpenCV StereoSGBM (ours)",
-                     *[fmt(study["sgbm"]["metrics"]["d1"][k]) for k in ("fg", "bg", "all")]])
+    rows = variant_rows(study, lambda m: [fmt(m["d1"][k]) for k in ("fg", "bg", "all")])
     for label, values in PAPER["table4_d1_fg_bg_all"].items():
         rows.append([f"{label} (paper)", *[fmt(v) for v in values]])
     return "\n".join(["## Table 4: D1 (%) by loss", "",

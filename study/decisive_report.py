@@ -128,7 +128,12 @@ def section_answer(study: dict, context: Context) -> str:
             continue
         better = [label for label, c in semantic.items() if c.verdict == SHOWN_LOWER]
         worse = [label for label, c in semantic.items() if c.verdict == SHOWN_HIGHER]
-        n = next(iter(semantic.values())).by_seed.counted()
+        first = next(iter(semantic.values())).by_seed
+        n = first.counted()
+        if first.interval is None:
+            found.append(f"At lambda {lam:g}, {n} has finished: too few for an interval, no "
+                         "answer there yet.")
+            continue
         if better:
             words = (f"At lambda {lam:g} the detector's masks train better than background "
                      f"pixels at the same depths on {', '.join(better)} ({n}): there the split's "
@@ -242,6 +247,10 @@ def section_sources(study: dict, context: Context, lam: float | None, pairs, tit
               f"lambda {lam:g}:"), "",
              table(["comparison", *SEMANTIC_MEASURES], rows), ""]
     for (subject, other), found in comparisons.items():
+        if all(c is None for c in found.values()):
+            lines.append(f"- {SOURCE_LABELS[subject]} against {SOURCE_LABELS[other]}: no paired "
+                         "runs yet.")
+            continue
         crossed = machines_differ(study, variant_at(subject, lam, context.lam),
                                   variant_at(other, lam, context.lam))
         for label in ("D1 fg", "depth EPE 50-80 m, fg", "D1 all"):
@@ -447,7 +456,8 @@ def render(context: Context, study: dict) -> str:
                         "The mask sources at the lambda of lowest D1 fg")
         if context.fg_lam not in (None, lam, PAPER_LAMBDA) else "",
         section_sources(study, context, lam, CHOSEN_PAIRS,
-                        f"The mask sources at the first round's lambda ({fmt(lam, 1)})"),
+                        f"The mask sources at the first round's lambda ({lam:g})"
+                        if lam is not None else ""),
         section_lambda(study, context),
         section_verdicts(study, context),
         section_against_disp(study, context),

@@ -11,6 +11,7 @@ params.yaml, every other value (lists included) replaces. Its keys are sent as `
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import yaml
@@ -77,8 +78,6 @@ def with_recipe(planned, recipe: dict[str, object]) -> list[tuple[str, dict[str,
 
 def applied(params: dict, overrides: dict[str, object]) -> dict:
     """params.yaml's content with dotted `overrides` applied, as `dvc exp run -S ++` does."""
-    import copy
-
     result = copy.deepcopy(params)
     for key, value in overrides.items():
         *sections, last = key.split(".")

@@ -141,10 +141,12 @@ class Difference:
         return (100.0 * self.interval[0] / self.base, 100.0 * self.interval[1] / self.base)
 
     def counted(self) -> str:
-        """'3 pretraining seeds' or '9 pairs': how many samples the interval is over."""
+        """'3 pretraining seeds', '9 pairs' or '3 seeds': how many samples the interval is over."""
         if self.unit == UNIT_PRETRAINING:
             return f"{self.n} pretraining seed{'s' if self.n != 1 else ''}"
-        return f"{self.n} pair{'s' if self.n != 1 else ''}"
+        # keyed by one seed each, a sample is a seed; by (pretraining, finetuning), a pair
+        sample = "pair" if self.keys and isinstance(self.keys[0], tuple) else "seed"
+        return f"{self.n} {sample}{'s' if self.n != 1 else ''}"
 
 
 def paired_difference(variant_runs: Mapping, base_runs: Mapping, measure: Callable,

@@ -38,6 +38,22 @@ runpy.run_module("pipeline.cli", run_name="__main__", alter_sys=True)
 """
 
 
+# A write that stops half-way: `python -c STALLED_WRITE TARGET MARKER` fills the temporary of
+# TARGET with some bytes, creates MARKER, and waits to be killed (SIGKILL runs no cleanup).
+STALLED_WRITE = """
+import sys, time
+from pathlib import Path
+from pipeline.output_files import write_file
+
+def write(temporary):
+    temporary.write_bytes(b"half of a file")
+    Path(sys.argv[2]).touch()
+    time.sleep(600)
+
+write_file(sys.argv[1], write)
+"""
+
+
 @contextmanager
 def read_only_folder(path: Path):
     """`path` (a folder) made read-only for this process for the block, then writable again."""

@@ -11,7 +11,7 @@ import sys
 
 import pytest
 import torch
-from output_failure_helpers import full_disk_for, read_only_folder
+from output_failure_helpers import STALLED_WRITE, full_disk_for, read_only_folder
 from process_helpers import kill_once_exists
 
 from pipeline.checkpoint_files import atomic_torch_save
@@ -131,25 +131,12 @@ def test_the_error_survives_a_trip_to_a_worker_process_and_back():
     assert isinstance(error, UserError) and str(error) == "cannot write out/x.png: No space left on device"
 
 
-# A write that stops half-way: its temporary holds some bytes when the marker file appears.
-SLOW_WRITE = """
-import sys, time
-from pathlib import Path
-from pipeline.output_files import write_file
-
-def write(temporary):
-    temporary.write_bytes(b"half of a file")
-    Path(sys.argv[2]).touch()
-    time.sleep(600)
-
-write_file(sys.argv[1], write)
-"""
 
 
 def test_a_killed_write_leaves_only_a_hidden_temporary_which_the_next_write_removes(tmp_path):
     out = tmp_path / "out"
     target, marker = out / "000000_10.png", tmp_path / "started"
-    writer = subprocess.Popen([sys.executable, "-c", SLOW_WRITE, str(target), str(marker)],
+    writer = subprocess.Popen([sys.executable, "-c", STALLED_WRITE, str(target), str(marker)],
                               stderr=subprocess.PIPE)
     kill_once_exists(writer, marker)
     stale = out / f".000000_10.partial-{writer.pid}.png"

@@ -18,24 +18,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.datasets.splits import write_split
-from pipeline.datasets.synthetic import image_id
+from study.recipes import applied, recipe_overrides
 
 PROJECT = Path(__file__).resolve().parents[1]
-
-TINY = {
-    "synth": {"height": 64, "width": 160, "focal": 160.0, "baseline": 0.5, "workers": 1,
-              "pretrain": {"images": 6, "seed": 1}, "finetune": {"images": 6, "seed": 2}},
-    "detector": {"steps": 2, "batch_size": 2},
-    "masks": {"batch_size": 2},
-    "model": {"maxdisp": 32, "width": 8, "num_hourglasses": 1},
-    "pretrain": {"epochs": 1, "batch_size": 2, "crop": [32, 96], "workers": 0,
-                 "steps_per_epoch": 2, "log_every": 1},
-    "finetune": {"epochs": 1, "batch_size": 2, "crop": [32, 96], "workers": 0,
-                 "steps_per_epoch": 2, "log_every": 1},
-    "eval": {"visualisations": 1},
-}
-
 
 def run(args, cwd, env):
     result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, check=False)
@@ -50,27 +35,15 @@ def run_json(args, cwd, env):
     return json.loads(result.stdout)
 
 
-def merge(base: dict, update: dict) -> dict:
-    for key, value in update.items():
-        if isinstance(value, dict) and isinstance(base.get(key), dict):
-            merge(base[key], value)
-        else:
-            base[key] = value
-    return base
-
-
 @pytest.fixture(scope="module")
 def repo(tmp_path_factory):
     root = tmp_path_factory.mktemp("pipeline")
-    for name in ("pipeline", "stages", "scripts", "recipes"):
+    for name in ("pipeline", "stages", "scripts", "recipes", "data/splits"):
         shutil.copytree(PROJECT / name, root / name, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(PROJECT / "dvc.yaml", root / "dvc.yaml")
-    params = merge(yaml.safe_load((PROJECT / "params.yaml").read_text()), TINY)
-    splits = root / "data" / "splits"
-    write_split(splits / "train.txt", [image_id(i) for i in range(4)])
-    write_split(splits / "val.txt", [image_id(i) for i in range(4, 6)])
-    params["data"]["finetune"]["train_split"] = "data/splits/train.txt"
-    params["data"]["finetune"]["val_split"] = "data/splits/val.txt"
+    # the tiny recipe's sizes, written into params.yaml as `dvc exp run -S` would set them
+    params = applied(yaml.safe_load((PROJECT / "params.yaml").read_text()),
+                     recipe_overrides(PROJECT, "tiny"))
     (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
 
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
@@ -234,11 +207,11 @@ def test_a_run_on_other_data_with_a_given_detector_renders_no_synthetic_set(repo
 
 def test_the_study_runner_queues_its_runs_trains_a_shared_pretraining_once_and_exports(repo):
     root, env, _ = repo
-    (root / "recipes" / "tiny.yaml").write_text("pretrain:\n  loss: {variant: disp}\n")
+    (root / "recipes" / "shared.yaml").write_text("pretrain:\n  loss: {variant: disp}\n")
     run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
     run(["git", "add", "-A"], root, env)
-    run(["git", "commit", "-qm", "tiny recipe"], root, env)
-    studies = [sys.executable, "scripts/studies.py", "run", "--recipe", "tiny", "--parts",
+    run(["git", "commit", "-qm", "a recipe with one shared pretraining"], root, env)
+    studies = [sys.executable, "scripts/studies.py", "run", "--recipe", "shared", "--parts",
                "variants", "--seeds", "0"]
 
     with (root / "params.yaml").open("a") as params:
@@ -250,7 +223,7 @@ def test_the_study_runner_queues_its_runs_trains_a_shared_pretraining_once_and_e
 
     log = run(studies, root, env)
     assert log.count("study: queued") == 3 and "3 run(s) exported" in log
-    study = root / "results" / "ablation" / "tiny"
+    study = root / "results" / "ablation" / "shared"
     d1, pretrainings = {}, set()
     for name, variant in (("disp-seed0", "disp"), ("disp-depth-seed0", "disp+depth"),
                           ("fgbg-l06-seed0", "disp+fgbg")):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 from engine_train_helper import TINY_MODEL
-from output_failure_helpers import full_disk_for, run_lrstereo
+from output_failure_helpers import STALLED_WRITE, full_disk_for, run_lrstereo
 from process_helpers import kill_once_exists
 from stage_scripts import load_stage
 
@@ -444,26 +444,13 @@ def test_a_full_disk_is_one_line_and_writes_none_of_the_outputs(data_root, model
     assert f"cannot write {out / 'points.ply'}: No space left on device" in error
 
 
-# A write into predict's output folder that is killed half-way (SIGKILL runs no cleanup).
-KILLED_WRITE = """
-import sys, time
-from pathlib import Path
-from pipeline.output_files import write_file
-
-def write(temporary):
-    temporary.write_bytes(b"half a PNG")
-    Path(sys.argv[2]).touch()
-    time.sleep(600)
-
-write_file(sys.argv[1], write)
-"""
 
 
 def test_the_temporary_of_a_killed_run_is_removed_by_the_next_run(model_file, pair_folders,
                                                                   tmp_path):
     out = tmp_path / "out"
     marker = tmp_path / "writing"
-    writer = subprocess.Popen([sys.executable, "-c", KILLED_WRITE, str(out / "disp_0" / "a.png"),
+    writer = subprocess.Popen([sys.executable, "-c", STALLED_WRITE, str(out / "disp_0" / "a.png"),
                                str(marker)], stderr=subprocess.PIPE)
     kill_once_exists(writer, marker)
     assert [path.name for path in (out / "disp_0").iterdir()] == [f".a.partial-{writer.pid}.png"]

@@ -1,7 +1,7 @@
 # Every run of the pipeline is defined by this file. Defaults: the embedded synthetic benchmark,
-# sized so `dvc repro` on a fresh clone runs in minutes on a 2-core CPU: 536 s on an Intel Xeon
-# with AMX (bf16), 935-1084 s on an AMD EPYC with AVX2 only (fp32); bench/README.md section 5.
-# The paper's recipe on real data and GPUs: see README, "The paper's recipe".
+# sized so `dvc repro` on a fresh clone runs in minutes on a 2-core CPU (345 to 1084 s on the
+# CPUs seen here: docs/PERFORMANCE.md). Named sets of overrides are in recipes/.
+# The paper's recipe on real data and GPUs: recipes/paper.yaml (README).
 
 # Which data each training phase reads. Each entry is a dataset the masks stage caches
 # masks for (masks@pretrain, masks@finetune). kind: kitti2015 | kitti2012 | drivingstereo | sceneflow | rig.

@@ -86,6 +86,7 @@ def main() -> int:
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
                DVC_NO_ANALYTICS="1", GIT_AUTHOR_NAME="b", GIT_AUTHOR_EMAIL="b@b",
                GIT_COMMITTER_NAME="b", GIT_COMMITTER_EMAIL="b@b")
+    os.environ.update(env)  # study.runner's `dvc exp show` too: the venv's dvc, no analytics
     seconds = {"loop": [], "queue -j 1": []}
     with tempfile.TemporaryDirectory() as folder:
         root = Path(folder)

@@ -42,7 +42,7 @@ from stage_params import (
 from pipeline.config_dicts import ConfigError, checked_value, config_from_dict
 from pipeline.datasets.training import StereoTrainingDataset
 from pipeline.engine.mask_sources import DEPTH_MATCHED_SOURCES, DepthMatchedMasks, ShuffledMasks
-from pipeline.engine.trainer import TrainingLogger, TrainingResult, train
+from pipeline.engine.trainer import TrainingLogger, TrainingResult, process_batch_size, train
 from pipeline.engine.training_checkpoint import CheckpointMismatchError
 from pipeline.engine.training_config import ModelConfig, TrainConfig
 from pipeline.errors import exit_code_of
@@ -85,7 +85,13 @@ def phase_configs(params: dict, phase: str) -> tuple[ModelConfig, LossConfig, Tr
         loss = loss_config(params["pretrain"].get("loss", {}), "pretrain.loss", model.maxdisp)
     else:
         loss = loss_config(params["loss"], "loss", model.maxdisp)
-    return model, loss, train_config(recipe, phase, runtime_settings(params))
+    runtime = runtime_settings(params)
+    recipe = train_config(recipe, phase, runtime)
+    try:  # the batch each training process takes: checked here, before torchrun launches any
+        process_batch_size(recipe, runtime.processes)
+    except ValueError as error:
+        raise ConfigError(f"params section '{phase}': {error}") from None
+    return model, loss, recipe
 
 
 def init_weights(params: dict, phase: str, recipe: TrainConfig) -> Path | None:

@@ -22,7 +22,13 @@ from process_helpers import kill_once_exists
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
 from pipeline.datasets.training import StereoTrainingDataset
-from pipeline.engine.trainer import TrainingDivergedError, TrainingResult, seed_everything, train
+from pipeline.engine.trainer import (
+    TrainingDivergedError,
+    TrainingResult,
+    process_batch_size,
+    seed_everything,
+    train,
+)
 from pipeline.engine.training_checkpoint import CheckpointMismatchError, load_training_checkpoint
 from pipeline.engine.training_config import build_model
 from pipeline.models import load_psmnet_checkpoint, read_state_dict
@@ -150,6 +156,40 @@ def test_nan_loss_stops_with_a_clear_error_and_keeps_the_last_checkpoint(data_ro
     assert sha256(tmp_path / "checkpoint.pt") == checkpoint_hash
     assert not (tmp_path / "model.pt").exists()
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize("batch_size, crop", [(1, (32, 64)), (1, (256, 256)), (1, (32, 512)),
+                                              (2, (32, 64)), (1, (512, 32))])
+def test_the_batch_check_says_what_the_network_does_at_one_image(batch_size, crop):
+    # the check is asked first, then the real network trains a step at that batch and crop
+    config = replace(TINY_TRAIN, batch_size=batch_size, crop=crop)
+    try:
+        process_batch_size(config, world_size=1)
+        refused = None
+    except ValueError as error:
+        refused = str(error)
+    model = build_model(replace(TINY_MODEL, width=2)).train()
+    left, right = torch.rand(2, batch_size, 3, *crop)
+    try:
+        model(left, right)
+        network_fails = False
+    except ValueError as error:
+        assert "Expected more than 1 value per channel" in str(error)
+        network_fails = True
+    assert (refused is not None) == network_fails
+    if refused:
+        assert f"{crop[0]}x{crop[1]} crop" in refused and "2 or more per process" in refused
+
+
+def test_one_image_per_process_is_refused_before_any_work(data_root, tmp_path):
+    with pytest.raises(ValueError, match=r"batch_size 2 over 2 processes gives one image"):
+        process_batch_size(TINY_TRAIN, world_size=2)
+    with pytest.raises(ValueError, match=r"batch_size 2 does not split over 4 processes"):
+        process_batch_size(TINY_TRAIN, world_size=4)
+    with pytest.raises(ValueError, match=r"batch_size 1 gives one image per process"):
+        train(TINY_MODEL, replace(TINY_TRAIN, batch_size=1), TINY_LOSS, make_dataset(data_root),
+              tmp_path)
+    assert not list(tmp_path.iterdir())
 
 
 def test_an_error_in_training_ends_with_its_message_not_shutdown_noise(data_root, tmp_path):

@@ -151,6 +151,19 @@ def test_a_missing_gpu_is_one_line_naming_the_key_before_any_work(tmp_path):
     assert not (tmp_path / "models").exists()
 
 
+def test_a_batch_the_training_processes_cannot_take_is_refused_by_its_phase():
+    values = copy.deepcopy(COMMITTED)
+    values["runtime"]["nproc_per_node"] = 4  # the default finetuning batch, 4: one image each
+    with pytest.raises(ConfigError, match=r"'finetune': batch_size 4 over 4 processes gives one "
+                                          r"image per process, and the 64x256 crop"):
+        train_stage.phase_configs(values, "finetune")
+    values["runtime"]["nproc_per_node"] = 3
+    with pytest.raises(ConfigError, match=r"'pretrain': batch_size 4 does not split over 3"):
+        train_stage.phase_configs(values, "pretrain")
+    values["runtime"]["nproc_per_node"] = 2
+    build_all(values)  # two images per process train
+
+
 def test_the_runtime_precision_and_checkpointing_reach_both_training_phases():
     values = copy.deepcopy(COMMITTED)
     values["runtime"]["precision"] = "bf16"

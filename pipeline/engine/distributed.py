@@ -28,14 +28,14 @@ def unwrap_model(model: torch.nn.Module) -> torch.nn.Module:
     return model.module if isinstance(model, DistributedDataParallel) else model
 
 
-def per_process_batch_size(batch_size: int, context: DistributedContext) -> int:
-    """This process's share of the global batch; the global batch must split evenly."""
-    if batch_size % context.world_size:
+def per_process_batch_size(batch_size: int, world_size: int) -> int:
+    """Each process's share of the global batch; the global batch must split evenly."""
+    if batch_size % world_size:
         raise ValueError(
-            f"batch_size {batch_size} does not split over {context.world_size} processes: "
-            f"use a multiple of {context.world_size}"
+            f"batch_size {batch_size} does not split over {world_size} processes: "
+            f"use a multiple of {world_size}"
         )
-    return batch_size // context.world_size
+    return batch_size // world_size
 
 
 def mean_over_processes(values: torch.Tensor, context: DistributedContext) -> torch.Tensor:

@@ -58,6 +58,7 @@ from pipeline.engine.training_config import ModelConfig, TrainConfig, build_mode
 from pipeline.errors import UserError
 from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig, stereo_loss
 from pipeline.models import load_psmnet_checkpoint
+from pipeline.models.feature_extraction import smallest_pooled_map
 from pipeline.precision_check import checked_precision, kernel_cases
 from pipeline.runtime import (
     autocast,
@@ -159,7 +160,7 @@ def _mean_parts(parts: dict, context, device) -> dict:
 
 def _make_loader(dataset, train_config: TrainConfig, context, device):
     """DataLoader with a per-epoch seeded shuffle (RandomSampler or DistributedSampler)."""
-    batch_size = distributed.per_process_batch_size(train_config.batch_size, context)
+    batch_size = process_batch_size(train_config, context.world_size)
     generator = torch.Generator()
     if context.enabled:
         sampler = DistributedSampler(dataset, num_replicas=context.world_size, rank=context.rank,
@@ -215,7 +216,7 @@ def train(model_config: ModelConfig, train_config: TrainConfig, loss_config: Los
     try:
         # bf16 on the CPU only where this CPU's kernels get this run's layers right; the
         # checkpoint records the precision that ran
-        batch_size = distributed.per_process_batch_size(train_config.batch_size, context)
+        batch_size = process_batch_size(train_config, context.world_size)
         precision = checked_precision(
             train_config.precision, precision, device, what="training",
             cases=lambda: _kernel_cases(model_config, batch_size, train_config.crop))
@@ -224,6 +225,22 @@ def train(model_config: ModelConfig, train_config: TrainConfig, loss_config: Los
                       init_weights, logger, inputs, device, context, on_mismatch)
     finally:
         teardown(context)
+
+
+def process_batch_size(train_config: TrainConfig, world_size: int) -> int:
+    """Each of `world_size` processes' share of the batch. ValueError, before any work, when
+    the batch does not split evenly, or when one image per process meets a crop that PSMNet's
+    SPP pools to 1x1 (both sides under 512 px): BatchNorm refuses that in the first step."""
+    batch_size = distributed.per_process_batch_size(train_config.batch_size, world_size)
+    height, width = train_config.crop
+    if batch_size * smallest_pooled_map(height, width) < 2:
+        per = "" if world_size == 1 else f" over {world_size} processes"
+        raise ValueError(
+            f"batch_size {train_config.batch_size}{per} gives one image per process, and the "
+            f"{height}x{width} crop pools PSMNet's coarsest SPP branch to 1x1: BatchNorm needs "
+            "more than one value per channel in training. Use a batch of 2 or more per process, "
+            "or a crop with a side of 512 px or more")
+    return batch_size
 
 
 def _kernel_cases(model_config: ModelConfig, batch_size: int, crop) -> list:

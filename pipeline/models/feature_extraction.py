@@ -18,6 +18,15 @@ from pipeline.models.volume_layout import channels_last_2d_pays, channels_last_o
 SPP_POOL_SIZES = (64, 32, 16, 8)
 
 
+def smallest_pooled_map(height: int, width: int) -> int:
+    """Values per channel and image in the smallest SPP branch output for a height x width
+    input (features at ceil(1/4), windows clamped as ClampedAvgPool2d does). BatchNorm in
+    training needs more than one value per channel in the batch: a 1x1 map at batch 1 fails."""
+    feature_height, feature_width = -(-height // 4), -(-width // 4)
+    return min((feature_height // min(size, feature_height))
+               * (feature_width // min(size, feature_width)) for size in SPP_POOL_SIZES)
+
+
 def keep_layout(tensor: torch.Tensor) -> torch.Tensor:
     return tensor
 
@@ -91,7 +100,8 @@ class ClampedAvgPool2d(nn.Module):
     wherever it worked and turns an oversized window into a pool over that whole side, so small
     training crops (64x128 input -> 16x32 features) work too. A branch pooled down to 1x1
     feeds BatchNorm one value per channel and image, which training mode refuses at batch 1
-    (the original has the same limit at 256x256): train small crops at batch >= 2.
+    (the original has the same limit at 256x256): pipeline.engine.trainer.process_batch_size
+    refuses that batch before training.
     """
 
     def __init__(self, size: int):

@@ -146,6 +146,10 @@ def section_answer(study: dict, context: Context) -> str:
                      "shown to be more than a reweighting of pixels by depth.")
         if worse:
             words += f" The background-matched control does better on {', '.join(worse)}."
+        if first.n < len(DECISIVE_PRETRAIN_SEEDS):
+            words += (f" Of the {len(DECISIVE_PRETRAIN_SEEDS)} pretraining seeds planned, "
+                      f"{first.n} {'has' if first.n == 1 else 'have'} finished: this may change "
+                      "with the rest.")
         found.append(words)
     if not found:
         return "\n".join(lines + [("No comparison of the detector's masks with the "

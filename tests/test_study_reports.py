@@ -261,6 +261,15 @@ def test_the_answer_follows_the_controls_at_each_lambda():
     assert "At lambda 0.6 the detector's masks train better than background pixels" in answer
     assert "on D1 fg (3 pretraining seeds)" in answer
     assert "At lambda 0 the detector's masks are not shown to train better" in answer
+    assert "may change" not in answer  # every planned pretraining seed has finished
+    # the last pretraining seed's runs of the control at lambda 0.6 not yet there
+    last = decisive.THIRD_SEED
+    for name in [name for name in study if name.startswith("fgbg-background-matched-l06-")
+                 and f"-p{last}-" in name]:
+        del study[name]
+    answer = decisive_report.section_answer(study, context)
+    assert "(2 pretraining seeds)" in answer
+    assert "Of the 3 pretraining seeds planned, 2 have finished: this may change" in answer
 
 
 def write_tuning(study: dict, d1_fg) -> None:

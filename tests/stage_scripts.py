@@ -32,3 +32,18 @@ def load_stage(name: str):
 def stage_module(name: str):
     """A helper module of the stages (stage_params, dvclive_logger), as the stages import it."""
     return importlib.import_module(name)
+
+
+def build_stage_configs(params: dict) -> None:
+    """Build every record the stages build from `params` (what each stage checks first)."""
+    stage_params = stage_module("stage_params")
+    synth, detector, train = (load_stage(name) for name in ("synth", "detector", "train"))
+    for dataset in params["data"]:
+        stage_params.dataset_section(params["data"], dataset)
+    synth.synth_configs(params["synth"])
+    detector.detector_config(params["detector"])
+    stage_params.mask_settings(params)
+    stage_params.eval_settings(params)
+    stage_params.runtime_settings(params)
+    for phase in train.PHASES:
+        train.phase_configs(params, phase)

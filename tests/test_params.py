@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from stage_scripts import load_stage, stage_module
+from stage_scripts import build_stage_configs, load_stage, stage_module
 
 from pipeline.config_dicts import ConfigError
 
@@ -21,19 +21,6 @@ detector_stage, synth_stage, train_stage = (load_stage(name)
                                             for name in ("detector", "synth", "train"))
 
 COMMITTED = params.load_params(PROJECT / "params.yaml")
-
-
-def build_all(values: dict) -> None:
-    """Build every record the stages build from `values` (what each stage checks first)."""
-    for name in values["data"]:
-        params.dataset_section(values["data"], name)
-    synth_stage.synth_configs(values["synth"])
-    detector_stage.detector_config(values["detector"])
-    params.mask_settings(values)
-    params.eval_settings(values)
-    params.runtime_settings(values)
-    for phase in ("pretrain", "finetune"):
-        train_stage.phase_configs(values, phase)
 
 
 def test_a_set_may_have_its_own_sparse_ground_truth():
@@ -57,7 +44,7 @@ def test_the_mask_source_of_each_phase_is_read():
 
 
 def test_the_committed_params_build_every_stage_config():
-    build_all(COMMITTED)
+    build_stage_configs(COMMITTED)
     model, loss, recipe = train_stage.phase_configs(COMMITTED, "finetune")
     assert loss.lam == COMMITTED["loss"]["lambda"] and loss.maxdisp == model.maxdisp
     assert recipe.device == COMMITTED["runtime"]["device"]
@@ -93,7 +80,7 @@ def test_every_section_refuses_an_unknown_key_listing_the_known_ones(path, key):
         section = section[part]
     section[key] = 1
     with pytest.raises(ConfigError, match=rf"'{'.'.join(path)}': unknown key '{key}' \(known: \["):
-        build_all(values)
+        build_stage_configs(values)
 
 
 @pytest.mark.parametrize("section, key, setter", [
@@ -105,7 +92,7 @@ def test_a_key_another_section_sets_is_refused_not_overwritten(section, key, set
     values = copy.deepcopy(COMMITTED)
     values[section][key] = "cpu" if key == "device" else 64
     with pytest.raises(ConfigError, match=rf"'{key}' is set by {setter}"):
-        build_all(values)
+        build_stage_configs(values)
 
 
 @pytest.mark.parametrize("runtime, message", [
@@ -119,7 +106,7 @@ def test_bad_runtime_settings_name_the_fix(runtime, message):
     values = copy.deepcopy(COMMITTED)
     values["runtime"] = runtime if "amp" in runtime else {**values["runtime"], **runtime}
     with pytest.raises(ConfigError, match=message):
-        build_all(values)
+        build_stage_configs(values)
 
 
 @pytest.mark.parametrize("key, value, message", [
@@ -133,7 +120,7 @@ def test_a_model_the_network_cannot_build_is_refused_by_the_model_section(key, v
     values = copy.deepcopy(COMMITTED)
     values["model"][key] = value
     with pytest.raises(ConfigError, match=message):
-        build_all(values)
+        build_stage_configs(values)
 
 
 def test_a_missing_gpu_is_one_line_naming_the_key_before_any_work(tmp_path):
@@ -161,7 +148,7 @@ def test_a_batch_the_training_processes_cannot_take_is_refused_by_its_phase():
     with pytest.raises(ConfigError, match=r"'pretrain': batch_size 4 does not split over 3"):
         train_stage.phase_configs(values, "pretrain")
     values["runtime"]["nproc_per_node"] = 2
-    build_all(values)  # two images per process train
+    build_stage_configs(values)  # two images per process train
 
 
 def test_the_runtime_precision_and_checkpointing_reach_both_training_phases():

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from stage_scripts import load_stage, stage_module
+from stage_scripts import build_stage_configs, load_stage, stage_module
 
 from study.recipes import (
     RecipeError,
@@ -57,16 +57,7 @@ def test_the_papers_recipe_is_the_papers_settings():
 
 @pytest.mark.parametrize("name", known_recipes(PROJECT))
 def test_every_recipe_builds_every_stage_config(name):
-    params = with_recipe(name)
-    for dataset in params["data"]:
-        params_module.dataset_section(params["data"], dataset)
-    synth_stage.synth_configs(params["synth"])
-    detector_stage.detector_config(params["detector"])
-    params_module.mask_settings(params)
-    params_module.eval_settings(params)
-    params_module.runtime_settings(params)
-    for phase in ("pretrain", "finetune"):
-        train_stage.phase_configs(params, phase)
+    build_stage_configs(with_recipe(name))
 
 
 def test_a_recipe_is_set_key_by_key_and_added_where_params_lack_it():

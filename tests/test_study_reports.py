@@ -262,6 +262,18 @@ def test_the_answer_follows_the_controls_at_each_lambda():
     assert "on D1 fg (3 pretraining seeds)" in answer
     assert "At lambda 0 the detector's masks are not shown to train better" in answer
     assert "may change" not in answer  # every planned pretraining seed has finished
+    assert "The oracle's runs against the control have not all finished" in answer
+    assert "depends on which pixels the detector's masks mark" in answer
+    # the oracle's masks at lambda 0.6 no better than the control: the gain is not the vehicles'
+    add(study, "fgbg-oracle-l06", lambda j, p: far(9.0, d1=(5.0 - j, 10.0 - j, 4.0)))
+    answer = decisive_report.section_answer(study, context)
+    assert "The oracle's masks (exactly the vehicles) are not shown to train better" in answer
+    assert "that being vehicles is what matters is not shown" in answer
+    # ... and better than it: then it is which pixels are vehicles
+    add(study, "fgbg-oracle-l06", lambda j, p: far(9.0, d1=(5.0 + j, 9.0 + j, 4.0)))
+    answer = decisive_report.section_answer(study, context)
+    assert "The oracle's masks (exactly the vehicles) train better than the control on D1 fg" in answer
+    assert "depends on which pixels are vehicles, not only on how many" in answer
     # the last pretraining seed's runs of the control at lambda 0.6 not yet there
     last = decisive.THIRD_SEED
     for name in [name for name in study if name.startswith("fgbg-background-matched-l06-")

@@ -103,9 +103,19 @@ def decisive_page(out: Path | None = None) -> Path:
         planned=len(decisive.experiments(decisive.PARTS, lam, fg_lam=fg_lam)), lam=lam,
         fg_lam=fg_lam, figures=drawn,
         mask_stats=json.loads(stats.read_text()) if stats.is_file() else None,
-        estimate=decisive.estimate(PROJECT, recipe, decisive.SECOND_ROUND))
+        estimate=decisive.estimate(PROJECT, recipe, decisive.SECOND_ROUND),
+        paper_step_cost=paper_step_cost(PROJECT / "bench" / "results" / "study_model.json"))
     write(out, decisive_report.render(context, study))
     return out
+
+
+def paper_step_cost(path: Path) -> tuple[float, str] | None:
+    """The paper's network's training step over the study model's, measured by the former
+    bench_study_model.py (docs/WHAT-WE-TRIED.md), and the machine; None without the file."""
+    if not path.is_file():
+        return None
+    measured = json.loads(path.read_text())
+    return measured["ratio"], machine_label(measured["machine"])
 
 
 def precision(study_folder: Path = PRECISION_STUDY, out: Path | None = None) -> Path:

@@ -15,6 +15,6 @@ Bottom up:
 - experiments (the paper's ablations) and decisive: the plans, each run's name and overrides;
   recipes: named sets of params (recipes/<name>.yaml) as `dvc exp run -S` flags.
 - runner: the runs through DVC's queue, each exported to results/ablation/<recipe>/<run>/.
-- ablations_report, decisive_findings + decisive_report, precision_report, figures,
+- ablations_report, decisive_findings + decisive_answer + decisive_report, precision_report, figures,
   mask_statistics: the pages.
 """

@@ -21,6 +21,7 @@ from study.decisive import (
     TUNING_SEEDS,
     experiments,
 )
+from study.decisive_answer import answer_at
 from study.decisive_findings import (
     BASELINE,
     CHOSEN_PAIRS,
@@ -65,6 +66,8 @@ class Context:
     figures: dict[str, str]     # figure name -> path relative to the report
     mask_stats: dict | None     # the mask sources' statistics (study.mask_statistics)
     estimate: object | None     # the second round's cost estimate (study.decisive.Estimate)
+    # the paper's network's training step over the study model's, and where it was measured
+    paper_step_cost: tuple[float, str] | None = None
 
 
 # --- words from numbers ------------------------------------------------------------------------
@@ -113,91 +116,10 @@ def section_title(context: Context, study: dict) -> str:
             f"{state}.")
 
 
-ANSWER_MEASURES = ("D1 fg", "depth EPE 50-80 m, fg", "D1 all")
-CONTROL = "fgbg-background-matched"
-
-
-def _against_control(study: dict, context: Context, variant: str, lam: float) -> dict | None:
-    """{measure label: Comparison} of `variant` minus the background-matched control at `lam`,
-    None until every one of them has paired runs."""
-    found = {label: compare(study, variant_at(variant, lam, context.lam),
-                            variant_at(CONTROL, lam, context.lam), label)
-             for label in ANSWER_MEASURES}
-    return None if any(c is None for c in found.values()) else found
-
-
-def _shown(found: dict, verdict: str) -> list[str]:
-    return [label for label, c in found.items() if c.verdict == verdict]
-
-
-ANSWER_WORDS = {"depth EPE 50-80 m, fg": "the vehicles' 50-80 m depth error"}
-
-
-def _listed(labels) -> str:
-    """'D1 fg, the vehicles' 50-80 m depth error and D1 all'."""
-    words = [ANSWER_WORDS.get(label, label) for label in labels]
-    return words[0] if len(words) == 1 else f"{', '.join(words[:-1])} and {words[-1]}"
-
-
-def _answer_at(study: dict, context: Context, lam: float) -> str:
-    """One lambda's answer: the detector's masks, then the oracle's, against the control."""
-    detector = _against_control(study, context, "fgbg", lam)
-    if detector is None:
-        return (f"At lambda {lam:g} the background-matched control has not finished: no "
-                "answer there yet.")
-    first = detector[ANSWER_MEASURES[0]].by_seed
-    n = first.counted()
-    if first.interval is None:
-        return f"At lambda {lam:g}, {n} has finished: too few for an interval, no answer there yet."
-    every = _listed(ANSWER_MEASURES)
-    better, worse = _shown(detector, SHOWN_LOWER), _shown(detector, SHOWN_HIGHER)
-    if better:
-        rest = [label for label in ANSWER_MEASURES if label not in better]
-        words = (f"At lambda {lam:g} the detector's masks train better than background pixels "
-                 f"at the same depths on {_listed(better)} ({n})"
-                 + (f"; on {_listed(rest)} that is not shown." if rest else "."))
-    else:
-        words = (f"At lambda {lam:g} the detector's masks are not shown to train better than "
-                 f"background pixels at the same depths on any of {every} ({n}).")
-    if worse:
-        words += f" The control does better than the detector's masks on {_listed(worse)}."
-    oracle = _against_control(study, context, "fgbg-oracle", lam)
-    oracle_better = []
-    if oracle is None:
-        words += " The oracle's runs against the control have not all finished."
-    else:
-        oracle_better, oracle_worse = _shown(oracle, SHOWN_LOWER), _shown(oracle, SHOWN_HIGHER)
-        words += (f" The oracle's masks (exactly the vehicles) train better than the control on "
-                  f"{_listed(oracle_better)}." if oracle_better else
-                  " The oracle's masks (exactly the vehicles) are not shown to train better than "
-                  "the control on any of them.")
-        if oracle_worse:
-            words += f" The control does better than the oracle's on {_listed(oracle_worse)}."
-    if better and oracle_better:
-        words += (" So there the split's effect depends on which pixels are vehicles, not only "
-                  "on how many are weighted at which depths.")
-    elif better:
-        words += (" So there the split's effect depends on which pixels the detector's masks "
-                  "mark, not only on how many are weighted at which depths"
-                  + ("." if oracle is None else "; as the oracle's masks, exactly the vehicles, "
-                     "do not show it, that being vehicles is what matters is not shown."))
-    elif oracle_better:
-        words += (" So there the split's effect depends on which pixels are vehicles, not only "
-                  "on how many are weighted at which depths; the detector's masks do not show "
-                  "it.")
-    else:
-        words += (" What the split does here is not shown to be more than a reweighting of "
-                  "pixels by depth.")
-    if first.n < len(DECISIVE_PRETRAIN_SEEDS):
-        words += (f" Of the {len(DECISIVE_PRETRAIN_SEEDS)} pretraining seeds planned, {first.n} "
-                  f"{'has' if first.n == 1 else 'have'} finished: this may change with the rest.")
-    return words
-
-
 def section_answer(study: dict, context: Context) -> str:
-    """The study's answer in one paragraph a lambda, from the directions shown."""
+    """The study's answer, one paragraph a lambda (study.decisive_answer)."""
     lambdas = [lam for lam in (PAPER_LAMBDA, context.fg_lam, context.lam) if lam is not None]
-    found = [_answer_at(study, context, lam) for lam in dict.fromkeys(lambdas)]
+    found = [answer_at(study, lam, context.lam) for lam in dict.fromkeys(lambdas)]
     if not found:
         return ("## What the controls point to\n\nNo comparison of the detector's masks with "
                 "the background-matched control has finished yet.")
@@ -224,8 +146,11 @@ def section_design(context: Context) -> str:
          f"after {finetune['milestones']}), as the paper does, from up to "
          f"{len(DECISIVE_PRETRAIN_SEEDS)} pretraining seeds x {len(FINETUNE_SEEDS)} finetuning "
          f"seeds. Model: PSMNet of width {model['width']}, {model['num_hourglasses']} "
-         f"hourglass(es), maxdisp {model['maxdisp']} (the paper's network would cost about 4.5x "
-         "per step: docs/WHAT-WE-TRIED.md)."), "",
+         f"hourglass(es), maxdisp {model['maxdisp']}" + (
+             "" if context.paper_step_cost is None else
+             f" (the paper's network costs {context.paper_step_cost[0]:.1f}x its training step "
+             f"at these crops on {context.paper_step_cost[1]}: bench/results/study_model.json, "
+             "docs/WHAT-WE-TRIED.md)") + "."), "",
         (f"**First round** (pretraining seeds {', '.join(map(str, PRETRAIN_SEEDS))}). Lambda was "
          "chosen on a tuning split (the 160 training pairs split 128 / 32, "
          f"`data/splits/kitti2015_tune_train.txt`, `kitti2015_tune.txt`): each lambda of {grid} "

@@ -141,7 +141,7 @@ class CurvePoint:
     mean: float
     by_seed: tuple[float, float] | None
     by_run: tuple[float, float] | None
-    pretrain_seeds: int
+    seeds: tuple[int, ...]  # the pretraining seeds of its runs
     runs: int
 
 
@@ -155,7 +155,7 @@ def curve_point(runs: dict, label: str) -> CurvePoint | None:
         per_seed.setdefault(p, []).append(value)
     seed_means = [summarize(v).mean for v in per_seed.values()]
     return CurvePoint(summarize(seed_means).mean, summarize(seed_means).interval,
-                      summarize(values.values()).interval, len(per_seed), len(values))
+                      summarize(values.values()).interval, tuple(sorted(per_seed)), len(values))
 
 
 def lambda_curve(study: dict, label: str) -> dict[str, CurvePoint | None]:

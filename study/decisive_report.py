@@ -275,6 +275,13 @@ def section_against_disp(study: dict, context: Context) -> str:
                       image("controls", context.figures.get("controls", ""))])
 
 
+def seeds_named(seeds: list[int]) -> str:
+    """'seed 0', 'seeds 0, 2' ('' for none)."""
+    if not seeds:
+        return ""
+    return f"seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
+
+
 def section_lambda(study: dict, context: Context) -> str:
     curves = {label: lambda_curve(study, label) for label in ("D1 all", "D1 fg", "D1 bg")}
     keys = [f"{lam:g}" for lam in LAMBDA_GRID] + ["disp", "disp-depth"]
@@ -285,16 +292,22 @@ def section_lambda(study: dict, context: Context) -> str:
             return "-"
         seeds = "" if p.by_seed is None else f" [{p.by_seed[0]:.2f}, {p.by_seed[1]:.2f}]"
         runs = "" if p.by_run is None else f"; runs [{p.by_run[0]:.2f}, {p.by_run[1]:.2f}]"
-        return f"{p.mean:.2f}{seeds}{runs} ({p.pretrain_seeds} x {p.runs // p.pretrain_seeds})"
+        return f"{p.mean:.2f}{seeds}{runs} ({len(p.seeds)}, {p.runs})"
 
     rows = [[name] + [point(curves[label][key]) for label in curves]
             for name, key in zip(names, keys)]
+    # the seeds named are those of finished runs: the page is written while the study runs
+    finished = sorted({seed for point in curves["D1 all"].values() if point is not None
+                       for seed in point.seeds})
+    waiting = [seed for seed in TUNING_SEEDS if seed not in finished]
+    planned = f" ({seeds_named(waiting)} planned, not run yet)" if waiting else ""
     lines = ["## Lambda on the tuning split", "",
              (f"Mean over the tuning runs (finetuned on 128 pairs, scored on the 32 tuning pairs) "
-              f"from {LABELS[TUNING_PRETRAINED]} pretrainings of seeds "
-              f"{', '.join(map(str, TUNING_SEEDS))}; the first interval is over the pretraining "
-              "seeds (with two, Student's t has one degree of freedom: wide), the second over "
-              "the runs, labelled; (seeds x finetunings)."), "",
+              f"from {LABELS[TUNING_PRETRAINED]} pretrainings of "
+              f"{seeds_named(finished) or 'no seed yet'}{planned}"
+              "; each pretraining seed's mean is the mean of its finetunings. The first interval "
+              "is over the pretraining seeds (with two, Student's t has one degree of freedom: "
+              "wide), the second over the runs, labelled; (pretraining seeds, runs)."), "",
              table(["finetuned with", *(f"{label} (%)" for label in curves)], rows), "",
              image("lambda curve", context.figures.get("lambda", "")), ""]
     for label in ("D1 fg", "D1 all"):

@@ -299,11 +299,29 @@ def test_the_lambda_curve_rests_on_both_tuning_seeds():
     write_tuning(study, lambda lam, p: 20 + abs(lam - 0.8) * 5)
     curve = decisive_findings.lambda_curve(study, "D1 fg")
     point = curve["0.8"]
-    assert point.pretrain_seeds == 2 and point.runs == 6 and point.mean == pytest.approx(20.01)
+    assert point.seeds == (0, 2) and point.runs == 6 and point.mean == pytest.approx(20.01)
     assert decisive_findings.best_on_curve(curve) == pytest.approx(0.8)
     beaten = decisive_findings.against_best(study, "D1 fg", 0.8)
     assert beaten[0.0].verdict == "higher"  # +4 points on every seed
     assert curve["disp"] is None
+
+
+def test_the_lambda_section_names_the_pretraining_seeds_its_runs_came_from():
+    study = {}
+    write_tuning(study, lambda lam, p: 20 + abs(lam - 0.8) * 5)
+    context = decisive_report.Context(command="", recipe="decisive", params=None, planned=1,
+                                      lam=0.0, fg_lam=None, figures={}, mask_stats=None,
+                                      estimate=None)
+    both = decisive_report.section_lambda(study, context)
+    assert "pretrainings of seeds 0, 2;" in both and "(2, 6)" in both
+    for name in [name for name in study if "-p2-" in name and not name.endswith("seed0")]:
+        del study[name]  # the third seed's pretraining with one of its three finetunings
+    partial = decisive_report.section_lambda(study, context)
+    assert "pretrainings of seeds 0, 2;" in partial and "(2, 4)" in partial
+    for name in [name for name in study if "-p2-" in name]:
+        del study[name]
+    first = decisive_report.section_lambda(study, context)
+    assert "pretrainings of seed 0 (seed 2 planned, not run yet);" in first and "(1, 3)" in first
 
 
 def test_bin_rows_give_disparity_beyond_80_m_and_depth_inside():

@@ -16,40 +16,46 @@ import torch
 SPEED_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
 
 
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo (the platform's processor string elsewhere)."""
+def cpuinfo_field(name: str) -> str | None:
+    """The first value of a field of /proc/cpuinfo (None where there is no such file or field)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+            key, _, value = line.partition(":")
+            if key.strip() == name:
+                return value.strip()
     except OSError:
         pass
-    return platform.processor() or "unknown"
+    return None
+
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo (the platform's processor string elsewhere)."""
+    return cpuinfo_field("model name") or platform.processor() or "unknown"
+
+
+def cpu_generation() -> str | None:
+    """The CPU's family and model numbers, e.g. 'family 25 model 17': virtual machines may name
+    every AMD EPYC just "AMD EPYC", and its generations differ threefold in speed."""
+    family, model = cpuinfo_field("cpu family"), cpuinfo_field("model")
+    return f"family {family} model {model}" if family and model else None
 
 
 def cpu_flags(wanted=SPEED_FLAGS) -> list[str]:
     """Which of the `wanted` instruction-set flags /proc/cpuinfo lists, in `wanted`'s order."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return []
-    flags = set()
-    for line in text.splitlines():
-        if line.startswith("flags"):
-            flags.update(line.split(":", 1)[1].split())
-            break
+    flags = set((cpuinfo_field("flags") or "").split())
     return [flag for flag in wanted if flag in flags]
 
 
 def machine_description(device: torch.device | str = "cpu") -> dict:
-    """The machine as a JSON-ready dict: platform, Python, torch, CPU model, core count, speed
-    flags, torch's threads, the device computed on and, on CUDA, the GPU's name."""
+    """The machine as a JSON-ready dict: platform, Python, torch, CPU model and generation, core
+    count, speed flags, torch's threads, the device computed on and, on CUDA, the GPU's name."""
     device = torch.device(device)
     info = {
         "platform": platform.platform(),
         "python": platform.python_version(),
         "torch": torch.__version__,
         "cpu_model": cpu_model(),
+        "cpu_generation": cpu_generation(),
         "cpu_count": os.cpu_count(),
         "cpu_flags": cpu_flags(),
         "torch_threads": torch.get_num_threads(),
@@ -62,5 +68,8 @@ def machine_description(device: torch.device | str = "cpu") -> dict:
 
 def machine_label(info: dict) -> str:
     """One line naming a machine_description(): the GPU, or the CPU and its cores; torch."""
-    where = info.get("gpu") or f"{info['cpu_model']}, {info['cpu_count']} cores"
+    cpu = info["cpu_model"]
+    if info.get("cpu_generation"):  # records older than the field lack it
+        cpu += f" ({info['cpu_generation']})"
+    where = info.get("gpu") or f"{cpu}, {info['cpu_count']} cores"
     return f"{where}, torch {info['torch']}, {info['torch_threads']} threads"

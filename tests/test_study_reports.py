@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from pipeline.datasets import make_reader
+from pipeline.machine import machine_description, machine_label
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
 from pipeline.masks.store import MaskEntry, cache_attrs, write_mask_store
 from study import (
@@ -67,6 +68,31 @@ def test_read_study_reads_each_finished_runs_records(tmp_path):
     assert study["disp-seed0"]["finetune_disp_per_epoch.tsv"] == [(1, 2.5), (2, 1.5)]
     assert machines_of(study) == (["Some CPU, 2 cores, torch 2.14.1, 2 threads"], 0)
     assert read_study(tmp_path / "nothing") == {}
+
+
+def test_two_generations_of_one_cpu_name_are_two_machines(tmp_path):
+    # virtual machines name AMD EPYCs of different generations (and speeds) alike
+    for name, generation in (("disp-seed0", "family 25 model 17"), ("disp-seed1", "family 26 model 2"),
+                             ("disp-seed2", None)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "evaluate.json").write_text(json.dumps(metrics(epe=1.0)))
+        machine = {**MACHINE, "cpu_generation": generation} if generation else MACHINE
+        (tmp_path / name / "run.json").write_text(json.dumps({"seconds": 7, "machine": machine}))
+    assert machines_of(read_study(tmp_path)) == (
+        ["Some CPU (family 25 model 17), 2 cores, torch 2.14.1, 2 threads",
+         "Some CPU (family 26 model 2), 2 cores, torch 2.14.1, 2 threads",
+         "Some CPU, 2 cores, torch 2.14.1, 2 threads"], 0)
+
+
+def test_this_machine_is_recorded_with_the_cpu_generation_of_its_cpuinfo():
+    cpuinfo = Path("/proc/cpuinfo")
+    if not cpuinfo.exists() or "cpu family" not in cpuinfo.read_text():
+        pytest.skip("no x86 /proc/cpuinfo here")
+    fields = dict(line.split(":", 1) for line in cpuinfo.read_text().splitlines() if ":" in line)
+    fields = {key.strip(): value.strip() for key, value in fields.items()}
+    recorded = machine_description()
+    assert recorded["cpu_generation"] == f"family {fields['cpu family']} model {fields['model']}"
+    assert f"({recorded['cpu_generation']})" in machine_label(recorded)
 
 
 def test_runs_are_found_by_their_own_variant_and_seeds():

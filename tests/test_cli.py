@@ -23,7 +23,9 @@ LRSTEREO = Path(sys.executable).parent / "lrstereo"
 
 def test_every_command_module_is_listed_and_shown_in_help(capsys):
     # the command modules on disk, not a copy of the list: a new module must be registered
-    modules = sorted(info.name for info in pkgutil.iter_modules(pipeline.commands.__path__))
+    # (a module named _x holds flags that commands share, not a command)
+    modules = sorted(info.name for info in pkgutil.iter_modules(pipeline.commands.__path__)
+                     if not info.name.startswith("_"))
     assert sorted(COMMANDS) == modules
     result = subprocess.run([str(LRSTEREO), "--help"], capture_output=True, text=True, check=True)
     parser = build_parser()

@@ -136,6 +136,32 @@ def test_a_smaller_pair_padded_as_documented_gives_the_prediction_of_lrstereo_pr
     assert np.abs(actual - expected).max() <= TOLERANCE_PX
 
 
+def test_the_original_tar_exports_with_its_model_settings_given(model_file, pair, tmp_path,
+                                                                 capsys):
+    # the model's weights saved as the original's main.py saves them: no model_config
+    left, right, sample = pair
+    weights = torch.load(model_file, weights_only=True)["state_dict"]
+    original_tar = tmp_path / "pretrained_tiny.tar"
+    torch.save({"epoch": 10, "state_dict": {f"module.{key}": value
+                                            for key, value in weights.items()}}, original_tar)
+    onnx_path = tmp_path / "out" / "original.onnx"
+    export = ["export", "--checkpoint", str(original_tar), "--onnx", str(onnx_path),
+              "--left", str(left), "--right", str(right)]
+
+    assert main(export) == 1
+    error = capsys.readouterr().err
+    assert "holds no 'model_config'" in error and "--maxdisp" in error and error.count("\n") == 1
+    assert not onnx_path.exists()
+
+    assert main(export + ["--maxdisp", "16", "--model-width", "4", "--num-hourglasses", "1",
+                          "--no-align-corners"]) == 0
+    model, _ = load_model(model_file)
+    expected = predict_disparity(model, sample.left, sample.right, torch.device("cpu"))
+    graph_left, graph_right, _ = prepare_pair(sample.left, sample.right, SYNTH.height, SYNTH.width)
+    actual = onnx_disparity(onnx_session(onnx_path), graph_left, graph_right)[0]
+    assert np.abs(actual - expected).max() <= TOLERANCE_PX
+
+
 def test_a_dynamic_graph_is_refused_naming_why_and_nothing_is_written(model_file, pair,
                                                                       tmp_path, capsys):
     left, right, _ = pair

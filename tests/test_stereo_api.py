@@ -41,7 +41,7 @@ PROJECT = Path(__file__).resolve().parents[1]
 SYNTH = SynthConfig(num_images=1, seed=3, height=48, width=128)
 FOCAL, BASELINE = SYNTH.focal, SYNTH.baseline
 # TINY_MODEL (maxdisp 32, width 8, one hourglass, align_corners False) as lrstereo predict's flags
-TINY_FLAGS = ["--maxdisp", "32", "--width", "8", "--num-hourglasses", "1", "--no-align-corners"]
+TINY_FLAGS = ["--maxdisp", "32", "--model-width", "8", "--num-hourglasses", "1", "--no-align-corners"]
 TINY_SETTINGS = {"maxdisp": 32, "width": 8, "num_hourglasses": 1, "align_corners": False}
 CPU_FP32 = ["--device", "cpu", "--precision", "fp32"]
 
@@ -198,7 +198,7 @@ def test_the_original_tar_without_its_settings_is_refused_naming_the_flags(origi
     assert str(refused.value) == (
         f"{original_tar}: its tensors are of width 8 and num_hourglasses 1, but the model was "
         "built with width 32, num_hourglasses 3 (width and num_hourglasses: the original's, by "
-        "default): give --width 8 --num-hourglasses 1")
+        "default): give --model-width 8 --num-hourglasses 1")
     with pytest.raises(CheckpointError, match="give --variant stackhourglass$"):
         StereoModel.load(original_tar, device="cpu", maxdisp=32, align_corners=False, width=8,
                          num_hourglasses=1, variant="basic")

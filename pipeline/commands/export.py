@@ -3,6 +3,11 @@
     lrstereo export --checkpoint models/finetune/model.pt --onnx model.onnx
                     [--height H --width W] [--left L.png --right R.png] [--dynamic]
                     [--tolerance 0.01]
+    lrstereo export --checkpoint pretrained_sceneflow.tar --maxdisp 192 --align-corners ...
+
+The checkpoint is a model.pt written by training (its settings inside) or, as in `lrstereo
+predict`, one without them such as the original PSMNet's .tar, given its model settings as
+flags (--maxdisp, --align-corners/--no-align-corners, --model-width, ...).
 
 The graph (pipeline.onnx_export: torch.onnx.export with dynamo=True, as the TorchScript exporter
 fails on the cost volume's `unfold`; opset 20; the weights inside the one file):
@@ -36,6 +41,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pipeline.commands._model_settings import add_model_setting_arguments, given_model_settings
 from pipeline.engine.stereo_prediction import load_model
 from pipeline.errors import UserError
 from pipeline.io import read_image
@@ -70,7 +76,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = GRAPH_HELP
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.add_argument("--checkpoint", required=True, type=Path,
-                        help="model.pt written by training (holds the model settings)")
+                        help="model.pt written by training (holds the model settings), or a "
+                             "checkpoint without them such as the original PSMNet's .tar, "
+                             "with the model settings below")
     parser.add_argument("--onnx", required=True, type=Path, help="the ONNX file to write")
     parser.add_argument("--height", type=int, default=None,
                         help="input height of the graph, a multiple of 16 (default: the --left "
@@ -88,6 +96,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE_PX,
                         help="largest |ONNX - PyTorch| disparity (px) on the check pair that "
                              f"still writes the file (default {DEFAULT_TOLERANCE_PX:g})")
+    add_model_setting_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -111,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         height, width = DEFAULT_EXPORT_SIZE
     check_export_size(height, width)
 
-    model, _ = load_model(args.checkpoint, "cpu")
+    model, _ = load_model(args.checkpoint, "cpu", given_model_settings(args))
     report = export_onnx(model, args.onnx, height, width, check_pair=check_pair,
                          dynamic=args.dynamic, tolerance=args.tolerance)
     sample = f"{args.left} / {args.right}" if check_pair is not None else "a random pair"

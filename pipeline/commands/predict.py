@@ -32,7 +32,7 @@ settings flag given with it must agree), or one without them, such as the origin
 release's .tar, with the settings as flags:
 
     lrstereo predict --checkpoint pretrained_sceneflow.tar --maxdisp 192 --align-corners ...
-                     [--width 32] [--num-hourglasses 3] [--variant stackhourglass]
+                     [--model-width 32] [--num-hourglasses 3] [--variant stackhourglass]
                      [--no-negate-cost]
 
 --maxdisp and --align-corners/--no-align-corners are needed there; the others default to the
@@ -47,6 +47,7 @@ import statistics
 import sys
 from pathlib import Path
 
+from pipeline.commands._model_settings import add_model_setting_arguments, given_model_settings
 from pipeline.engine.prediction_inputs import (
     PairCalibration,
     is_single_pair,
@@ -61,14 +62,11 @@ from pipeline.engine.prediction_outputs import (
     OUTPUT_FORMATS,
 )
 from pipeline.engine.stereo_prediction import (
-    MODEL_SETTING_FLAGS,
-    ORIGINAL_PSMNET,
     BatchResult,
     predict_files,
     predict_pairs,
 )
 from pipeline.errors import UserError
-from pipeline.models.psmnet import VARIANTS
 from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES
 
 PROG = "lrstereo predict"
@@ -120,26 +118,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", choices=PRECISION_CHOICES, default="auto",
                         help="auto (default: fp16 on CUDA, bf16 on a CPU with bf16 in "
                              "hardware, else fp32), fp32, bf16 or fp16 (CUDA only)")
-    original = ORIGINAL_PSMNET
-    settings = parser.add_argument_group(
-        "model settings", "for a checkpoint that does not record them (the original PSMNet's "
-                          ".tar): --maxdisp and --align-corners/--no-align-corners are needed, "
-                          "the others default to the original's; a model.pt records its own, "
-                          "and a flag given with it must agree")
-    settings.add_argument("--maxdisp", type=int, default=None, metavar="N",
-                          help=f"disparity levels (the original's: {original.maxdisp})")
-    settings.add_argument("--width", type=int, default=None, metavar="N",
-                          help=f"base channel count (default {original.width})")
-    settings.add_argument("--num-hourglasses", type=int, default=None, metavar="N",
-                          help=f"hourglasses, 1..3 (default {original.num_hourglasses})")
-    settings.add_argument("--variant", choices=VARIANTS, default=None,
-                          help=f"network variant (default {original.variant})")
-    settings.add_argument("--align-corners", action=argparse.BooleanOptionalAction,
-                          default=None,
-                          help="align_corners of the upsampling: the original's checkpoints "
-                               "were trained with it (README 'Start from published weights')")
-    settings.add_argument("--negate-cost", action=argparse.BooleanOptionalAction, default=None,
-                          help="regress over softmax(-cost) (default: no, as the original)")
+    add_model_setting_arguments(parser)
 
 
 def _usage_error(message: str) -> int:
@@ -177,19 +156,13 @@ def _print_summary(result: BatchResult, out_dir: Path) -> None:
           f"mean {statistics.fmean(result.model_seconds):.3f}; skipped pairs not counted)")
 
 
-def _model_settings(args: argparse.Namespace) -> dict:
-    """The model settings flags given, {ModelConfig field: value}."""
-    return {name: getattr(args, name) for name in MODEL_SETTING_FLAGS
-            if getattr(args, name) is not None}
-
-
 def run(args: argparse.Namespace) -> int:
     if (args.focal is None) != (args.baseline is None):
         return _usage_error("give --focal and --baseline together (depth needs both)")
     problem = _input_problem(args)
     if problem is not None:
         return _usage_error(problem)
-    settings = _model_settings(args)
+    settings = given_model_settings(args)
     try:
         if args.left is not None and args.format is None and is_single_pair(args.left, args.right):
             paths = predict_files(args.checkpoint, args.left[0], args.right[0], args.out,

@@ -89,10 +89,11 @@ from pipeline.models.weights import read_checkpoint_file, read_state_dict, state
 from pipeline.runtime import resolve_device, resolve_precision
 from pipeline.viz import colorize_depth, colorize_disparity, points_from_depth
 
-# lrstereo predict's flag of each model setting (ModelConfig's fields), as errors name them.
+# lrstereo predict's and export's flag of each model setting (ModelConfig's fields), as errors
+# name them (pipeline/commands/_model_settings.py).
 MODEL_SETTING_FLAGS = {
     "maxdisp": "--maxdisp",
-    "width": "--width",
+    "width": "--model-width",
     "num_hourglasses": "--num-hourglasses",
     "variant": "--variant",
     "align_corners": "--align-corners/--no-align-corners",

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from pipeline.machine import machine_label
 from study.decisive import (
     FINETUNE_SEEDS,
     FIRST_ROUND,
@@ -44,7 +45,7 @@ from study.decisive_findings import (
 )
 from study.experiments import LAMBDA_GRID, PAPER_LAMBDA
 from study.measures import MEASURES, group_key
-from study.runs import DECISIVE_PRETRAIN_SEEDS, by_seed_pair, machines_of, records_of
+from study.runs import DECISIVE_PRETRAIN_SEEDS, by_seed_pair, records_of
 from study.statistics import NOT_SHOWN, SHOWN_HIGHER, SHOWN_LOWER, summarize
 from study.tables import change_cell, fmt, interval_words, spread, table
 
@@ -400,30 +401,38 @@ def section_pretrained(study: dict, context: Context) -> str:
 
 
 def section_cost(study: dict, context: Context) -> str:
+    """Per round and per machine (a round may span CPUs): what its runs trained, and how long."""
     lines = ["## Cost", ""]
     finished = {name for name in study if "run" in study[name]}
     first = {name for name, _ in experiments(FIRST_ROUND, context.lam)} & finished
-    rounds = {"first": first, "second": finished - first}
-    for round_name, names in rounds.items():
-        if not names:
-            continue
-        labels, _ = machines_of(study, names)
-        entries = [study[n] for n in names]
-        pretrainings = {(e["pretrain.json"]["seconds"], e["pretrain.json"]["steps"])
-                        for e in entries if e.get("pretrain.json", {}).get("steps")}
-        finetunes = [e["finetune.json"]["seconds"] for e in entries if "finetune.json" in e]
-        wall = sum(e["run"]["seconds"] for e in entries) / 3600
-        training = (sum(s for s, _ in pretrainings) + sum(finetunes)) / 3600
-        step = summarize(s / n for s, n in pretrainings)
-        finetune = summarize(s / 60 for s in finetunes)
-        lines.append(
-            f"- The {round_name} round, on {'; '.join(labels) or 'an unrecorded machine'}: "
-            f"{len(pretrainings)} pretraining(s) and {len(finetunes)} finetuning(s) trained for "
-            f"{training:.1f} h (their metrics' seconds, each pretraining once), a mean "
-            f"{fmt(step and step.mean, 3)} s per pretraining step and "
-            f"{fmt(finetune and finetune.mean, 1)} min per finetuning; its {len(names)} "
-            f"exported runs took {wall:.1f} h of wall time (run.json: evaluation and DVC "
-            "included).")
+    undated = False  # a record from before machine_description named the CPU's generation
+    for round_name, names in {"first": first, "second": finished - first}.items():
+        by_machine: dict[str, list[dict]] = {}
+        for name in sorted(names):
+            record = study[name]["run"]
+            label = machine_label(record["machine"]) if "machine" in record else \
+                "an unrecorded machine"
+            undated |= "machine" in record and "cpu_generation" not in record["machine"]
+            by_machine.setdefault(label, []).append(study[name])
+        for label, entries in by_machine.items():
+            pretrainings = {(e["pretrain.json"]["seconds"], e["pretrain.json"]["steps"])
+                            for e in entries if e.get("pretrain.json", {}).get("steps")}
+            finetunes = [e["finetune.json"]["seconds"] for e in entries if "finetune.json" in e]
+            wall = sum(e["run"]["seconds"] for e in entries) / 3600
+            training = (sum(s for s, _ in pretrainings) + sum(finetunes)) / 3600
+            step = summarize(s / n for s, n in pretrainings)
+            finetune = summarize(s / 60 for s in finetunes)
+            lines.append(
+                f"- The {round_name} round, on {label}: {len(pretrainings)} pretraining(s) and "
+                f"{len(finetunes)} finetuning(s) trained for {training:.1f} h (their metrics' "
+                f"seconds, each pretraining once), a mean {fmt(step and step.mean, 3)} s per "
+                f"pretraining step and {fmt(finetune and finetune.mean, 1)} min per finetuning; "
+                f"its {len(entries)} exported runs took {wall:.1f} h of wall time (run.json: "
+                "evaluation and DVC included).")
+    if undated:
+        lines += ["", ("Runs recorded before machine records held the CPU's generation (family "
+                       "and model) name the CPU by its model name only: one such label may cover "
+                       "CPUs of different generations and speeds.")]
     if context.estimate is not None:
         lines += ["", (f"The second round's estimate before running (`python scripts/studies.py "
                        f"estimate --recipe {context.recipe} --parts weighted seed2 fg-lambda`): "

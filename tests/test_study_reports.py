@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from pipeline.datasets import make_reader
-from pipeline.machine import machine_description, machine_label
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
+from pipeline.machine import machine_description, machine_label
 from pipeline.masks.store import MaskEntry, cache_attrs, write_mask_store
 from study import (
     ablations_report,
@@ -348,6 +348,29 @@ def test_the_lambda_section_names_the_pretraining_seeds_its_runs_came_from():
         del study[name]
     first = decisive_report.section_lambda(study, context)
     assert "pretrainings of seed 0 (seed 2 planned, not run yet);" in first and "(1, 3)" in first
+
+
+def test_the_cost_section_times_each_machine_of_a_round_apart():
+    # one round on two CPUs of one name: a step time averaged over both would describe neither
+    def entry(generation, step_seconds):
+        machine = {**MACHINE, "cpu_generation": generation} if generation else MACHINE
+        return {"run": {"seconds": 3600, "machine": machine},
+                "pretrain.json": {"seconds": 1000 * step_seconds, "steps": 1000},
+                "finetune.json": {"seconds": 120}}
+    study = {"tune-p2-disp-seed0": entry("family 25 model 1", 0.6),
+             "tune-p2-disp-seed1": entry("family 25 model 1", 0.6),
+             "fgbg-p2-seed0": entry(None, 0.2)}
+    context = decisive_report.Context(command="", recipe="decisive", params=None, planned=1,
+                                      lam=0.0, fg_lam=None, figures={}, mask_stats=None,
+                                      estimate=None)
+    lines = decisive_report.section_cost(study, context).splitlines()
+    newer = next(line for line in lines if "(family 25 model 1)" in line)
+    older = next(line for line in lines if "on Some CPU, 2 cores" in line)
+    assert "a mean 0.600 s per pretraining step" in newer and "2 exported runs" in newer
+    assert "a mean 0.200 s per pretraining step" in older and "1 exported runs" in older
+    assert any("name the CPU by its model name only" in line for line in lines)
+    del study["fgbg-p2-seed0"]
+    assert "model name only" not in decisive_report.section_cost(study, context)
 
 
 def test_bin_rows_give_disparity_beyond_80_m_and_depth_inside():

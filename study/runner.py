@@ -9,6 +9,15 @@ results/ablation/<recipe>/<NAME>/ (its metrics and logs, EXPORTS) with run.json 
 ran with, its wall time, the commit and the machine): commit that folder, as DVC's experiments
 live only in this clone.
 
+The stages before training (UPSTREAM_STAGES) are reproduced once in the workspace before the
+first run is queued, where some run leaves their params as params.yaml has them: every queued
+experiment starts from the workspace's dvc.lock, and DVC restores a stage whose deps and params
+match it from the outputs it records, rerunning the stage, without asking the run cache, when
+those are not in the cache. A lock written on another CPU records a detector this CPU's training
+does not give bit for bit (an AVX2-only EPYC against the AVX-512 one), so without this step
+every experiment retrained the detector (about 5 min each there). Where the lock's outputs are
+in the cache the step is a checkout.
+
 Resumable: a run whose folder holds run.json is not queued again, and one that finished in an
 earlier call but was not exported is exported without running. Runs that share a pretraining
 pretrain once: the training stages have no persistent outputs, so DVC's run cache gives the
@@ -37,6 +46,8 @@ from pipeline.machine import machine_description
 from study.experiments import ERROR_MAP, EXPORTS, PRETRAINED_EXPORTS, results_folder
 from study.recipes import set_flags
 
+# the stages before training, the same in every run of a study whose overrides leave their params
+UPSTREAM_STAGES = ("synth", "detector", "masks")
 POLL_SECONDS = 20
 SHOW_ATTEMPTS = 5
 QUEUED, RUNNING, FAILED, SUCCESS, DONE = "queued", "running", "failed", "success", "done"
@@ -135,6 +146,61 @@ def queue(project: Path, name: str, overrides: dict) -> None:
     print(f"study: queued {name}", flush=True)
 
 
+def reads(stage_params: dict, params: dict, key: str) -> bool:
+    """Whether a stage whose params are `stage_params` (dvc.api.params_show's nesting) reads the
+    dotted `key` of params.yaml (`params`). A key params.yaml lacks (set with ++) counts as read
+    where the stage reads its section."""
+    def has(tree: dict, parts: list[str]) -> bool:
+        for part in parts:
+            if not isinstance(tree, dict) or part not in tree:
+                return False
+            tree = tree[part]
+        return True
+
+    parts = key.split(".")
+    if has(params, parts):
+        return has(stage_params, parts)
+    return has(stage_params, parts[:-1])
+
+
+def upstream_stages(project: Path, planned: list[dict]) -> list[str]:
+    """The UPSTREAM_STAGES (foreach items by name) that at least one planned run's overrides
+    leave as params.yaml has them: those runs restore them from the workspace's dvc.lock."""
+    from dvc.api import params_show
+
+    params = yaml.safe_load((project / "params.yaml").read_text()) or {}
+    listed = dvc(project, "stage", "list", "--name-only")
+    if listed.returncode != 0:
+        raise StudyError(f"dvc stage list failed: {listed.stderr.strip()}")
+    stages = []
+    for name in listed.stdout.split():
+        if name.split("@")[0] not in UPSTREAM_STAGES:
+            continue
+        stage_params = params_show(stages=[name], repo=str(project))
+        if any(not any(reads(stage_params, params, key) for key in overrides)
+               for overrides in planned):
+            stages.append(name)
+    return stages
+
+
+def reproduce_upstream(project: Path, planned: list[dict]) -> None:
+    """`dvc repro` the upstream stages the planned runs share, in the workspace (see the
+    module's doc: why)."""
+    stages = upstream_stages(project, planned)
+    if not stages:
+        return
+    print(f"study: {', '.join(stages)} once in the workspace, so that every queued experiment "
+          "restores them", flush=True)
+    done = dvc(project, "repro", *stages, capture=False)
+    if done.returncode != 0:
+        raise StudyError(f"dvc repro {' '.join(stages)} failed (its output above)")
+    changed = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "dvc.lock"], cwd=project,
+                             check=False).returncode
+    if changed:
+        print("study: dvc.lock now records this machine's outputs of them (uncommitted; the "
+              "queued experiments start from it)", flush=True)
+
+
 def commit_time(project: Path, rev: str) -> int:
     """When DVC committed the experiment `rev` (it does so when the experiment has finished)."""
     return int(subprocess.run(["git", "log", "-1", "--format=%ct", rev], cwd=project, check=True,
@@ -154,7 +220,7 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
         raise StudyError("params.yaml or dvc.yaml has uncommitted changes, which every queued "
                          "experiment would carry: commit or stash them first")
     folder = results_folder(project, recipe)
-    exported, queued_here, worker = 0, set(), False
+    exported, queued_here, worker, upstream_ready = 0, set(), False, False
     # wall time of a run: from the previous run's end (or the call's start) to its own, which
     # is the run's own with one worker
     last_end = time.time()
@@ -184,6 +250,9 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                 queued_here.add(name)  # queued by an earlier call, or starting: wait for it
                 waiting = True
             else:
+                if not upstream_ready:
+                    reproduce_upstream(project, list(planned.values()))
+                    upstream_ready = True
                 queue(project, name, overrides)
                 queued_here.add(name)
                 waiting = True

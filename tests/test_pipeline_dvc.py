@@ -4,7 +4,8 @@
 (pretraining has a loss of its own); `dvc metrics diff` lists the d1 and depth keys; two
 training processes from params give the weights of torchrun launched by hand; a run on other
 data with a given detector renders no synthetic set; scripts/studies.py queues a part of the
-study with DVC's queue, trains the shared pretraining once, and exports the metrics.
+study with DVC's queue, trains the shared pretraining once and a detector missing from the cache
+once, and exports the metrics.
 """
 
 import io
@@ -205,7 +206,7 @@ def test_a_run_on_other_data_with_a_given_detector_renders_no_synthetic_set(repo
     run(["dvc", "checkout", "-q"], root, env)
 
 
-def test_the_study_runner_queues_its_runs_trains_a_shared_pretraining_once_and_exports(repo):
+def test_the_study_runner_queues_its_runs_trains_shared_stages_once_and_exports(repo):
     root, env, _ = repo
     (root / "recipes" / "shared.yaml").write_text("pretrain:\n  loss: {variant: disp}\n")
     run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
@@ -221,8 +222,15 @@ def test_the_study_runner_queues_its_runs_trains_a_shared_pretraining_once_and_e
     assert refused.returncode != 0 and "uncommitted" in refused.stderr
     run(["git", "checkout", "--", "params.yaml"], root, env)
 
+    # as where dvc.lock was written on another CPU: the detector it records is not in the cache
+    # (one this CPU's training would give), which each experiment would retrain
+    recorded = yaml.safe_load((root / "dvc.lock").read_text())["stages"]["detector"]["outs"][0]
+    (root / ".dvc" / "cache" / "files" / "md5" / recorded["md5"][:2] / recorded["md5"][2:]).unlink()
+    (root / recorded["path"]).unlink()
+
     log = run(studies, root, env)
     assert log.count("study: queued") == 3 and "3 run(s) exported" in log
+    assert "detector" in log.split("once in the workspace")[0].splitlines()[-1]
     study = root / "results" / "ablation" / "shared"
     d1, pretrainings = {}, set()
     for name, variant in (("disp-seed0", "disp"), ("disp-depth-seed0", "disp+depth"),
@@ -236,6 +244,9 @@ def test_the_study_runner_queues_its_runs_trains_a_shared_pretraining_once_and_e
         # DVC's run cache gave the later experiments the first one's pretraining: its record,
         # seconds and all, is the same
         pretrainings.add((study / name / "pretrain.json").read_text())
+        # the workspace's detector, trained once before the runs were queued, restored in each
+        queue_log = run(["dvc", "queue", "logs", name], root, env)
+        assert "Stage 'detector' didn't change" in queue_log, queue_log
     assert len(pretrainings) == 1
     assert len(set(d1.values())) > 1, d1  # the losses change the model
     assert json.loads((study / "pretrained" / "evaluate.json").read_text())["images"] == 2

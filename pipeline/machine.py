@@ -6,6 +6,7 @@ Recorded next to every benchmark result (bench/) and every experiment of the abl
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 from pathlib import Path
@@ -16,16 +17,24 @@ import torch
 SPEED_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
 
 
+@functools.cache
+def _cpuinfo() -> dict[str, str]:
+    """The fields of /proc/cpuinfo's first CPU, read once ({} where there is no such file)."""
+    fields: dict[str, str] = {}
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return fields
+    for line in text.splitlines():
+        key, separator, value = line.partition(":")
+        if separator:
+            fields.setdefault(key.strip(), value.strip())
+    return fields
+
+
 def cpuinfo_field(name: str) -> str | None:
     """The first value of a field of /proc/cpuinfo (None where there is no such file or field)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() == name:
-                return value.strip()
-    except OSError:
-        pass
-    return None
+    return _cpuinfo().get(name)
 
 
 def cpu_model() -> str:

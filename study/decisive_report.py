@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pipeline.machine import machine_label
 from study.decisive import (
     FINETUNE_SEEDS,
     FIRST_ROUND,
@@ -45,7 +44,7 @@ from study.decisive_findings import (
 )
 from study.experiments import LAMBDA_GRID, PAPER_LAMBDA
 from study.measures import MEASURES, group_key
-from study.runs import DECISIVE_PRETRAIN_SEEDS, by_seed_pair, records_of
+from study.runs import DECISIVE_PRETRAIN_SEEDS, by_seed_pair, machine_of, records_of
 from study.statistics import NOT_SHOWN, SHOWN_HIGHER, SHOWN_LOWER, summarize
 from study.tables import change_cell, fmt, interval_words, spread, table
 
@@ -410,8 +409,7 @@ def section_cost(study: dict, context: Context) -> str:
         by_machine: dict[str, list[dict]] = {}
         for name in sorted(names):
             record = study[name]["run"]
-            label = machine_label(record["machine"]) if "machine" in record else \
-                "an unrecorded machine"
+            label = machine_of(record) or "an unrecorded machine"
             undated |= "machine" in record and "cpu_generation" not in record["machine"]
             by_machine.setdefault(label, []).append(study[name])
         for label, entries in by_machine.items():

@@ -69,12 +69,16 @@ def params_of(study: dict) -> dict | None:
     return records[0]["params"] if records else None
 
 
+def machine_of(record: dict) -> str | None:
+    """The machine a run record names, as one line (None where it names none)."""
+    return machine_label(record["machine"]) if "machine" in record else None
+
+
 def machines_of(study: dict, names=None) -> tuple[list[str], int]:
     """The machines the runs recorded (one line each, in run order) and how many runs
     recorded none."""
-    records = records_of(study, names)
-    labels = list(dict.fromkeys(machine_label(r["machine"]) for r in records if "machine" in r))
-    return labels, sum("machine" not in r for r in records)
+    machines = [machine_of(record) for record in records_of(study, names)]
+    return list(dict.fromkeys(m for m in machines if m)), machines.count(None)
 
 
 def by_seed(study: dict, variant: str) -> dict[int, dict]:

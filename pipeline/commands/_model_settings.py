@@ -12,9 +12,16 @@ import argparse
 from pipeline.engine.stereo_prediction import MODEL_SETTING_FLAGS, ORIGINAL_PSMNET
 from pipeline.models.psmnet import VARIANTS
 
-# the argparse name of a setting whose flag is not the setting's own name (export's --width is
-# the graph's)
-ARGUMENT_OF_SETTING = {"width": "model_width"}
+
+def flag_of(name: str) -> str:
+    """The flag of a model setting, as MODEL_SETTING_FLAGS names it: '--model-width',
+    '--align-corners' (whose --no- form argparse adds)."""
+    return MODEL_SETTING_FLAGS[name].split("/")[0]
+
+
+def argument_of(name: str) -> str:
+    """Where argparse puts a model setting's flag: --model-width in args.model_width."""
+    return flag_of(name).removeprefix("--").replace("-", "_")
 
 
 def add_model_setting_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,24 +31,24 @@ def add_model_setting_arguments(parser: argparse.ArgumentParser) -> None:
                           ".tar): --maxdisp and --align-corners/--no-align-corners are needed, "
                           "the others default to the original's; a model.pt records its own, "
                           "and a flag given with it must agree")
-    settings.add_argument("--maxdisp", type=int, default=None, metavar="N",
+    settings.add_argument(flag_of("maxdisp"), type=int, default=None, metavar="N",
                           help=f"disparity levels (the original's: {original.maxdisp})")
-    settings.add_argument("--model-width", dest="model_width", type=int, default=None, metavar="N",
+    settings.add_argument(flag_of("width"), type=int, default=None, metavar="N",
                           help=f"base channel count (default {original.width})")
-    settings.add_argument("--num-hourglasses", type=int, default=None, metavar="N",
+    settings.add_argument(flag_of("num_hourglasses"), type=int, default=None, metavar="N",
                           help=f"hourglasses, 1..3 (default {original.num_hourglasses})")
-    settings.add_argument("--variant", choices=VARIANTS, default=None,
+    settings.add_argument(flag_of("variant"), choices=VARIANTS, default=None,
                           help=f"network variant (default {original.variant})")
-    settings.add_argument("--align-corners", action=argparse.BooleanOptionalAction,
+    settings.add_argument(flag_of("align_corners"), action=argparse.BooleanOptionalAction,
                           default=None,
                           help="align_corners of the upsampling: the original's checkpoints "
                                "were trained with it (README 'Start from published weights')")
-    settings.add_argument("--negate-cost", action=argparse.BooleanOptionalAction, default=None,
+    settings.add_argument(flag_of("negate_cost"), action=argparse.BooleanOptionalAction,
+                          default=None,
                           help="regress over softmax(-cost) (default: no, as the original)")
 
 
 def given_model_settings(args: argparse.Namespace) -> dict:
     """The model-settings flags given, {ModelConfig field: value}."""
-    given = {name: getattr(args, ARGUMENT_OF_SETTING.get(name, name))
-             for name in MODEL_SETTING_FLAGS}
+    given = {name: getattr(args, argument_of(name)) for name in MODEL_SETTING_FLAGS}
     return {name: value for name, value in given.items() if value is not None}

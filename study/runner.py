@@ -13,10 +13,9 @@ The stages before training (UPSTREAM_STAGES) are reproduced once in the workspac
 first run is queued, where some run leaves their params as params.yaml has them: every queued
 experiment starts from the workspace's dvc.lock, and DVC restores a stage whose deps and params
 match it from the outputs it records, rerunning the stage, without asking the run cache, when
-those are not in the cache. A lock written on another CPU records a detector this CPU's training
-does not give bit for bit (an AVX2-only EPYC against the AVX-512 one), so without this step
-every experiment retrained the detector (about 5 min each there). Where the lock's outputs are
-in the cache the step is a checkout.
+those are not in the cache. A lock written on another CPU may record a detector this CPU's
+training does not give bit for bit, and without this step every experiment retrained it. Where
+the lock's outputs are in the cache the step is a checkout.
 
 Resumable: a run whose folder holds run.json is not queued again, and one that finished in an
 earlier call but was not exported is exported without running. Runs that share a pretraining

@@ -80,8 +80,8 @@ def answer_at(study: dict, lam: float, chosen: float | None) -> str:
     elif better:
         words += (" So there the split's effect depends on which pixels the detector's masks "
                   "mark, not only on how many are weighted at which depths"
-                  + ("." if oracle is None else "; as the oracle's masks, exactly the vehicles, "
-                     "do not show it, that being vehicles is what matters is not shown."))
+                  + ("." if oracle is None else "; that it is their being vehicles is not "
+                     "shown, as the oracle's masks do not show it."))
     elif oracle_better:
         words += (" So there the split's effect depends on which pixels are vehicles, not only "
                   "on how many are weighted at which depths; the detector's masks do not show "

@@ -294,7 +294,7 @@ def test_the_answer_follows_the_controls_at_each_lambda():
     add(study, "fgbg-oracle-l06", lambda j, p: far(9.0, d1=(5.0 - j, 10.0 - j, 4.0)))
     answer = decisive_report.section_answer(study, context)
     assert "The oracle's masks (exactly the vehicles) are not shown to train better" in answer
-    assert "that being vehicles is what matters is not shown" in answer
+    assert "that it is their being vehicles is not shown" in answer
     # ... and better than it: then it is which pixels are vehicles
     add(study, "fgbg-oracle-l06", lambda j, p: far(9.0, d1=(5.0 + j, 9.0 + j, 4.0)))
     answer = decisive_report.section_answer(study, context)

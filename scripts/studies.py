@@ -16,7 +16,8 @@ part), or tuning main controls sparse (its first round), weighted seed2 fg-lambd
 
 `run` queues the runs not yet exported with DVC's queue and exports each finished one into
 results/ablation/<recipe>/<NAME>/ (study.runner): commit that folder. Finished runs are skipped,
-so a study can run in parts; `dvc queue stop` stops it after the running experiment.
+so a study can run in parts. To stop: stop the call (Ctrl-C), then `dvc queue stop` (after the
+running experiment); while the call runs, it starts DVC's worker again if it stops early.
 """
 
 from __future__ import annotations

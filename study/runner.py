@@ -27,13 +27,17 @@ after each export.
 The queue costs about 12 s per experiment more than a loop of `dvc exp run` in the workspace
 (bench/README.md section 11): nothing beside a study's minutes of training per run. On two
 cores, -j 2 is not faster than -j 1 (two torch processes slow each other more than 2x).
-To stop: `dvc queue stop` (after the running experiment) or `dvc queue kill NAME`; calling the
-same command again goes on with what is left.
+DVC's worker can stop while runs are still queued (treeverse/dvc#10562; here also kombu's file
+broker failing it with a JSONDecodeError): while runs wait with no worker, the call starts one
+again, and gives up with an error when that one stops too before starting a run.
+To stop: stop this call (Ctrl-C), then `dvc queue stop` (after the running experiment) or
+`dvc queue kill NAME`; calling the same command again goes on with what is left.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import time
 from collections.abc import Callable
@@ -49,6 +53,9 @@ from study.recipes import set_flags
 UPSTREAM_STAGES = ("synth", "detector", "masks")
 POLL_SECONDS = 20
 SHOW_ATTEMPTS = 5
+# polls with runs queued and no worker before the call starts one again: a worker just started
+# takes a few seconds to answer
+WORKERLESS_POLLS = 3
 QUEUED, RUNNING, FAILED, SUCCESS, DONE = "queued", "running", "failed", "success", "done"
 
 
@@ -84,6 +91,14 @@ def experiments_state(project: Path) -> dict[str, dict]:
             states[name] = {"state": DONE if state == SUCCESS else state, "rev": rev,
                             "log": (executor.get("local") or {}).get("log")}
     return states
+
+
+def queue_has_worker(project: Path) -> bool | None:
+    """Whether DVC's queue has a live worker, busy or idle (`dvc queue status`); None when its
+    answer cannot be read."""
+    status = dvc(project, "queue", "status")
+    found = re.search(r"Worker status: (\d+) active, (\d+) idle", status.stdout)
+    return None if found is None else int(found[1]) + int(found[2]) > 0
 
 
 def is_done(folder: Path, name: str) -> bool:
@@ -220,6 +235,9 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                          "experiment would carry: commit or stash them first")
     folder = results_folder(project, recipe)
     exported, queued_here, worker, upstream_ready = 0, set(), False, False
+    # polls in a row that found runs queued and no worker; whether a worker was started again
+    # and has not started a run since
+    workerless_polls, restarted = 0, False
     # wall time of a run: from the previous run's end (or the call's start) to its own, which
     # is the run's own with one worker
     last_end = time.time()
@@ -259,4 +277,19 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
             if not worker:
                 dvc(project, "queue", "start", "-j", str(jobs), capture=False)
                 worker = True
+            elif any(states.get(name, {}).get("state") == RUNNING for name in planned):
+                workerless_polls, restarted = 0, False
+            elif queue_has_worker(project) is False:
+                workerless_polls += 1
+            else:
+                workerless_polls = 0
+            if workerless_polls >= WORKERLESS_POLLS:
+                if restarted:
+                    raise StudyError("DVC's queue worker stopped again before starting a run: "
+                                     "see .dvc/tmp/exps/celery/*.out and `dvc queue status`; "
+                                     "run the same command again to go on")
+                print("study: runs wait in DVC's queue and it has no worker; starting one again",
+                      flush=True)
+                dvc(project, "queue", "start", "-j", str(jobs), capture=False)
+                workerless_polls, restarted = 0, True
             time.sleep(POLL_SECONDS)

@@ -5,7 +5,7 @@
 training processes from params give the weights of torchrun launched by hand; a run on other
 data with a given detector renders no synthetic set; scripts/studies.py queues a part of the
 study with DVC's queue, trains the shared pretraining once and a detector missing from the cache
-once, and exports the metrics.
+once, and exports the metrics, starting DVC's queue worker again when it stops early.
 """
 
 import io
@@ -14,6 +14,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -253,3 +254,31 @@ def test_the_study_runner_queues_its_runs_trains_shared_stages_once_and_exports(
 
     again = run(studies, root, env)
     assert "study: queued" not in again and "0 run(s) exported" in again
+
+
+def test_a_study_whose_queue_loses_its_worker_starts_one_again(repo, tmp_path):
+    root, env, _ = repo
+    (root / "recipes" / "stopped.yaml").write_text("pretrain:\n  loss: {variant: disp}\n")
+    run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
+    run(["git", "add", "-A"], root, env)
+    run(["git", "commit", "-qm", "a recipe for a study whose worker stops"], root, env)
+    studies = [sys.executable, "scripts/studies.py", "run", "--recipe", "stopped", "--parts",
+               "variants", "--seeds", "0", "--only", "disp-seed0", "disp-depth-seed0"]
+    log = tmp_path / "study.log"
+    with log.open("w") as output:
+        study = subprocess.Popen(studies, cwd=root, env=env, stdout=output,
+                                 stderr=subprocess.STDOUT)
+        # `dvc queue stop` once the first run is running: the worker finishes that run and
+        # exits, as one that stops early does (treeverse/dvc#10562), the second run still queued
+        deadline = time.time() + 600
+        while "Running" not in run(["dvc", "queue", "status"], root, env):
+            assert study.poll() is None and time.time() < deadline, log.read_text()
+            time.sleep(2)
+        run(["dvc", "queue", "stop"], root, env)
+        study.wait(timeout=900)
+    text = log.read_text()
+    assert study.returncode == 0, text
+    assert "has no worker; starting one again" in text and "2 run(s) exported" in text, text
+    folder = root / "results" / "ablation" / "stopped"
+    assert {path.parent.name for path in folder.glob("*/run.json")} == {"disp-seed0",
+                                                                       "disp-depth-seed0"}

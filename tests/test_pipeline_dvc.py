@@ -207,14 +207,20 @@ def test_a_run_on_other_data_with_a_given_detector_renders_no_synthetic_set(repo
     run(["dvc", "checkout", "-q"], root, env)
 
 
-def test_the_study_runner_queues_its_runs_trains_shared_stages_once_and_exports(repo):
-    root, env, _ = repo
-    (root / "recipes" / "shared.yaml").write_text("pretrain:\n  loss: {variant: disp}\n")
+def commit_study_recipe(root, env, name):
+    """Commit recipes/<name>.yaml, whose variants share one pretraining (L_disp), on a clean
+    workspace; return the studies.py command that runs its variants at finetuning seed 0."""
+    (root / "recipes" / f"{name}.yaml").write_text("pretrain:\n  loss: {variant: disp}\n")
     run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
     run(["git", "add", "-A"], root, env)
-    run(["git", "commit", "-qm", "a recipe with one shared pretraining"], root, env)
-    studies = [sys.executable, "scripts/studies.py", "run", "--recipe", "shared", "--parts",
-               "variants", "--seeds", "0"]
+    run(["git", "commit", "-qm", f"the {name} recipe"], root, env)
+    return [sys.executable, "scripts/studies.py", "run", "--recipe", name, "--parts",
+            "variants", "--seeds", "0"]
+
+
+def test_the_study_runner_queues_its_runs_trains_shared_stages_once_and_exports(repo):
+    root, env, _ = repo
+    studies = commit_study_recipe(root, env, "shared")
 
     with (root / "params.yaml").open("a") as params:
         params.write("# an uncommitted edit\n")
@@ -258,12 +264,8 @@ def test_the_study_runner_queues_its_runs_trains_shared_stages_once_and_exports(
 
 def test_a_study_whose_queue_loses_its_worker_starts_one_again(repo, tmp_path):
     root, env, _ = repo
-    (root / "recipes" / "stopped.yaml").write_text("pretrain:\n  loss: {variant: disp}\n")
-    run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
-    run(["git", "add", "-A"], root, env)
-    run(["git", "commit", "-qm", "a recipe for a study whose worker stops"], root, env)
-    studies = [sys.executable, "scripts/studies.py", "run", "--recipe", "stopped", "--parts",
-               "variants", "--seeds", "0", "--only", "disp-seed0", "disp-depth-seed0"]
+    studies = commit_study_recipe(root, env, "stopped") + ["--only", "disp-seed0",
+                                                           "disp-depth-seed0"]
     log = tmp_path / "study.log"
     with log.open("w") as output:
         study = subprocess.Popen(studies, cwd=root, env=env, stdout=output,

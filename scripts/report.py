@@ -97,14 +97,17 @@ def decisive_page(out: Path | None = None) -> Path:
             drawn[name] = path.relative_to(out.parent).as_posix()
     stats = folder / MASK_STATS
     recipe = recipe_overrides(PROJECT, DECISIVE_RECIPE)
+    planned = [name for name, _ in decisive.experiments(decisive.PARTS, lam, fg_lam=fg_lam)]
     context = decisive_report.Context(
         command="python scripts/report.py decisive", recipe=DECISIVE_RECIPE,
         params=params_of(study),
-        planned=len(decisive.experiments(decisive.PARTS, lam, fg_lam=fg_lam)), lam=lam,
+        planned=len(planned), lam=lam,
         fg_lam=fg_lam, figures=drawn,
         mask_stats=json.loads(stats.read_text()) if stats.is_file() else None,
         estimate=decisive.estimate(PROJECT, recipe, decisive.SECOND_ROUND),
-        paper_step_cost=paper_step_cost(PROJECT / "bench" / "results" / "study_model.json"))
+        paper_step_cost=paper_step_cost(PROJECT / "bench" / "results" / "study_model.json"),
+        stopped=decisive.STOPPED,
+        not_run=tuple(name for name in planned if "run" not in study.get(name, {})))
     write(out, decisive_report.render(context, study))
     return out
 

@@ -71,6 +71,11 @@ CONTROL_VARIANTS = tuple(f"fgbg-{source}" for source in MASK_CONTROLS)
 # the second round's comparison: the method's masks, perfect masks, masks without semantics
 SEMANTIC_VARIANTS = ("fgbg", "fgbg-oracle", "fgbg-background-matched")
 SPARSE = {"synth.finetune.sparse": True}
+# Why the study stopped before the end of its plan (None while it goes on): the report says so and
+# lists the planned runs not made; `studies.py run` still makes them for whoever goes on.
+STOPPED = ("its CPU budget, about 12 h of a 2-core CPU (\"Cost\" gives what was spent), ran "
+           "out; it went first to the controls at lambda 0.6, then to the third pretraining "
+           "seed, as the parts are ordered")
 
 
 def loss_of(variant: str, lam: float | None) -> dict[str, object]:

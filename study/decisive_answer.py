@@ -39,17 +39,23 @@ def _listed(labels) -> str:
     return words[0] if len(words) == 1 else f"{', '.join(words[:-1])} and {words[-1]}"
 
 
-def answer_at(study: dict, lam: float, chosen: float | None) -> str:
+def answer_at(study: dict, lam: float, chosen: float | None, stopped: bool = False) -> str:
     """The answer at `lam` (`chosen`: the first round's lambda, whose runs carry no lambda in
-    their names): the detector's masks, then the oracle's, against the control."""
+    their names): the detector's masks, then the oracle's, against the control. `stopped`: the
+    study will make no more runs, so what is missing stays missing."""
     detector = _against_control(study, "fgbg", lam, chosen)
     if detector is None:
-        return (f"At lambda {lam:g} the background-matched control has not finished: no "
+        return (f"At lambda {lam:g} the detector's masks and the background-matched control "
+                "were not both run before the study stopped: no answer there." if stopped else
+                f"At lambda {lam:g} the background-matched control has not finished: no "
                 "answer there yet.")
     first = detector[ANSWER_MEASURES[0]].by_seed
     n = first.counted()
     if first.interval is None:
-        return f"At lambda {lam:g}, {n} has finished: too few for an interval, no answer there yet."
+        return (f"At lambda {lam:g}, {n} finished before the study stopped: too few for an "
+                "interval, no answer there." if stopped else
+                f"At lambda {lam:g}, {n} has finished: too few for an interval, no answer "
+                "there yet.")
     every = _listed(ANSWER_MEASURES)
     better, worse = _shown(detector, SHOWN_LOWER), _shown(detector, SHOWN_HIGHER)
     if better:
@@ -91,5 +97,7 @@ def answer_at(study: dict, lam: float, chosen: float | None) -> str:
                   "pixels by depth.")
     if first.n < len(DECISIVE_PRETRAIN_SEEDS):
         words += (f" Of the {len(DECISIVE_PRETRAIN_SEEDS)} pretraining seeds planned, {first.n} "
-                  f"{'has' if first.n == 1 else 'have'} finished: this may change with the rest.")
+                  + ("finished before the study stopped." if stopped else
+                     f"{'has' if first.n == 1 else 'have'} finished: this may change with the "
+                     "rest."))
     return words

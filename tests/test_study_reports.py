@@ -404,6 +404,36 @@ def test_the_decisive_page_draws_its_figures_and_counts_the_runs(tmp_path):
     assert "*(lambda curve: no figure yet, its runs have not finished)*" in page
 
 
+def test_a_stopped_study_says_why_and_which_runs_it_did_not_make():
+    study = {}
+    add(study, "fgbg", lambda j, p: far(9.0 + j, d1=(5.0 + j, 9.0 + j, 4.0)))
+    # the control at lambda 0 from one pretraining seed only, nothing at lambda 0.8
+    add(study, "fgbg-background-matched", lambda j, p: far(9.0 - j, d1=(5.0 - j, 9.0 - j, 4.0)))
+    for name in [name for name in study if name.startswith("fgbg-background-matched-")
+                 and "-p0-" not in name]:
+        del study[name]
+    for entry in study.values():
+        entry["run"] = {"seconds": 100, "machine": MACHINE}
+    not_run = ("fgbg-background-matched-p1-seed0", "fgbg-l08-p0-seed0", "fgbg-l08-p0-seed1",
+               "fgbg-oracle-l08-p2-seed2")
+    context = decisive_report.Context(command="cmd", recipe="decisive", params=None,
+                                      planned=len(study) + len(not_run), lam=0.0, fg_lam=0.8,
+                                      figures={}, mask_stats=None, estimate=None,
+                                      stopped="its budget ran out", not_run=not_run)
+    page = decisive_report.render(context, study)
+    assert (f"The study stopped before the end of its plan: its budget ran out. {len(study)} of "
+            f"the {len(study) + len(not_run)} runs planned have finished") in page
+    assert ("not run: L_disp + fg/bg (detector masks), lambda 0.8: 2 runs; L_disp + fg/bg "
+            "(oracle masks), lambda 0.8: 1 run; L_disp + fg/bg (background-matched pixels), "
+            "lambda 0: 1 run.") in page
+    assert "in progress" not in page and " yet" not in page.split("## Design")[0]
+    assert "At lambda 0.8 the detector's masks and the background-matched control were not " \
+           "both run before the study stopped" in page
+    assert "At lambda 0, 1 pretraining seed finished before the study stopped" in page
+    assert "## The mask sources at the lambda of lowest D1 fg (0.8)\n\nNo paired runs: the " \
+           "study stopped before they were made." in page
+
+
 # --- what each mask source marks ----------------------------------------------------------------
 
 def test_the_mask_statistics_tell_vehicles_from_background(tmp_path):

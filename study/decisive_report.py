@@ -108,24 +108,31 @@ def _mean(values) -> str:
 
 # --- sections ----------------------------------------------------------------------------------
 
+def variants_at(context: Context, lambdas) -> list[tuple[str, str]]:
+    """(run-name variant, label) of every variant at each of `lambdas` it ran at: L_disp and
+    L_disp + L_depth at the first round's lambda only, the fg/bg variants at each."""
+    found = []
+    for variant in VARIANTS:
+        for lam in dict.fromkeys(lambdas):
+            unsplit = variant in ("disp", "disp-depth")
+            if lam is None or (unsplit and lam != context.lam):
+                continue
+            found.append((variant if unsplit else variant_at(variant, lam, context.lam),
+                          label_at(variant, None if unsplit else lam)))
+    return found
+
+
 def not_run_words(context: Context) -> str:
     """'L_disp + fg/bg (oracle masks), lambda 0.8: 9 runs; ...': the planned runs not made, by
     variant and lambda."""
     missing = set(context.not_run)
     groups = []
-    for variant in VARIANTS:
-        for lam in dict.fromkeys((context.lam, PAPER_LAMBDA, context.fg_lam)):
-            if lam is None or (variant in ("disp", "disp-depth") and lam != context.lam):
-                continue
-            name = variant if variant in ("disp", "disp-depth") else \
-                variant_at(variant, lam, context.lam)
-            runs = {main_name(name, p, f, sparse) for p in DECISIVE_PRETRAIN_SEEDS
-                    for f in FINETUNE_SEEDS for sparse in (False, True)} & missing
-            missing -= runs
-            if runs:
-                label = LABELS[variant] if variant in ("disp", "disp-depth") else \
-                    label_at(variant, lam)
-                groups.append(f"{label}: {len(runs)} run{'s' if len(runs) > 1 else ''}")
+    for name, label in variants_at(context, (context.lam, PAPER_LAMBDA, context.fg_lam)):
+        runs = {main_name(name, p, f, sparse) for p in DECISIVE_PRETRAIN_SEEDS
+                for f in FINETUNE_SEEDS for sparse in (False, True)} & missing
+        missing -= runs
+        if runs:
+            groups.append(f"{label}: {len(runs)} run{'s' if len(runs) > 1 else ''}")
     if missing:
         groups.append(f"others: {', '.join(sorted(missing))}")
     return "; ".join(groups)
@@ -366,18 +373,11 @@ def section_lambda(study: dict, context: Context) -> str:
 
 def section_summary(study: dict, context: Context, sparse: bool = False) -> str:
     rows = []
-    for variant in VARIANTS:
-        for lam in (context.lam, PAPER_LAMBDA, context.fg_lam):
-            if lam is None or (variant in ("disp", "disp-depth") and lam != context.lam):
-                continue
-            name = variant if variant in ("disp", "disp-depth") else \
-                variant_at(variant, lam, context.lam)
-            runs = by_seed_pair(study, name, sparse)
-            if runs:
-                label = LABELS[variant] if variant in ("disp", "disp-depth") else \
-                    label_at(variant, lam)
-                rows.append([label, str(len({p for p, _ in runs})), str(len(runs))] + [
-                    spread(MEASURES[m].of(r) for r in runs.values()) for m in SUMMARY_MEASURES])
+    for name, label in variants_at(context, (context.lam, PAPER_LAMBDA, context.fg_lam)):
+        runs = by_seed_pair(study, name, sparse)
+        if runs:
+            rows.append([label, str(len({p for p, _ in runs})), str(len(runs))] + [
+                spread(MEASURES[m].of(r) for r in runs.values()) for m in SUMMARY_MEASURES])
     header = ["variant", "pretrainings", "runs",
               *(f"{m} ({MEASURES[m].unit})" for m in SUMMARY_MEASURES)]
     what = "sparse" if sparse else "dense"
@@ -417,19 +417,13 @@ def section_bins(study: dict, variant: str, baseline: str = BASELINE, sparse: bo
 
 def section_pretrained(study: dict, context: Context) -> str:
     rows = []
-    for variant in VARIANTS:
-        for lam in dict.fromkeys((context.lam, PAPER_LAMBDA)):
-            if lam is None or (variant in ("disp", "disp-depth") and lam != context.lam):
-                continue
-            name = variant if variant in ("disp", "disp-depth") else \
-                variant_at(variant, lam, context.lam)
-            models = {p: m for (p, _), m in
-                      by_seed_pair(study, name, record="pretrained_evaluate.json").items()}
-            if models:
-                rows.append([label_at(variant, None if variant in ("disp", "disp-depth") else lam),
-                             str(len(models))]
-                            + [spread(MEASURES[m].of(r) for r in models.values())
-                               for m in SUMMARY_MEASURES])
+    for name, label in variants_at(context, (context.lam, PAPER_LAMBDA)):
+        models = {p: m for (p, _), m in
+                  by_seed_pair(study, name, record="pretrained_evaluate.json").items()}
+        if models:
+            rows.append([label, str(len(models))]
+                        + [spread(MEASURES[m].of(r) for r in models.values())
+                           for m in SUMMARY_MEASURES])
     return "\n".join(["### Before finetuning: each variant's pretrained models", "",
                       ("Mean +- sd over the pretraining seeds (validation images, dense ground "
                       "truth); too few models for an interval."), "",

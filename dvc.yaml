@@ -20,6 +20,7 @@ stages:
         - pipeline/io.py
         - pipeline/machine.py
         - pipeline/output_files.py
+        - pipeline/portable.py
         - pipeline/runtime.py
         - pipeline/datasets
       params:
@@ -27,6 +28,7 @@ stages:
         - data.${key}.root
         # the detector trains on the pretraining set's annotations (stages/synth.py: used)
         - detector.weights
+        - runtime.portable
       outs:
         - ${item}
 
@@ -46,6 +48,7 @@ stages:
       - pipeline/io.py
       - pipeline/machine.py
       - pipeline/output_files.py
+      - pipeline/portable.py
       - pipeline/precision_check.py
       - pipeline/runtime.py
       - pipeline/datasets
@@ -57,6 +60,7 @@ stages:
       - detector
       - runtime.device
       - runtime.precision
+      - runtime.portable
       - runtime.keep_freed_memory
     outs:
       - models/detector/model.pt
@@ -82,6 +86,7 @@ stages:
         - pipeline/io.py
         - pipeline/machine.py
         - pipeline/output_files.py
+        - pipeline/portable.py
         - pipeline/runtime.py
         - pipeline/datasets
         - pipeline/masks
@@ -95,6 +100,7 @@ stages:
         - masks
         - runtime.device
         - runtime.precision
+        - runtime.portable
         - runtime.keep_freed_memory
       outs:
         - data/masks/${key}.h5
@@ -115,6 +121,7 @@ stages:
       - pipeline/io.py
       - pipeline/machine.py
       - pipeline/output_files.py
+      - pipeline/portable.py
       - pipeline/runtime.py
       - pipeline/pixel_statistics.py
       - pipeline/datasets
@@ -122,6 +129,7 @@ stages:
       - ${data.finetune.root}
     params:
       - data
+      - runtime.portable
     metrics:
       - results/stats/metrics.json:
           cache: false
@@ -143,6 +151,7 @@ stages:
       - pipeline/losses.py
       - pipeline/machine.py
       - pipeline/output_files.py
+      - pipeline/portable.py
       - pipeline/precision_check.py
       - pipeline/runtime.py
       - pipeline/datasets
@@ -189,6 +198,7 @@ stages:
       - pipeline/losses.py
       - pipeline/machine.py
       - pipeline/output_files.py
+      - pipeline/portable.py
       - pipeline/precision_check.py
       - pipeline/runtime.py
       - pipeline/datasets
@@ -234,6 +244,7 @@ stages:
       - pipeline/metrics.py
       - pipeline/machine.py
       - pipeline/output_files.py
+      - pipeline/portable.py
       - pipeline/runtime.py
       - pipeline/viz.py
       - pipeline/datasets
@@ -252,6 +263,7 @@ stages:
       - eval
       - runtime.device
       - runtime.precision
+      - runtime.portable
       - runtime.keep_freed_memory
     outs:
       - results/evaluate/disp_0

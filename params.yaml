@@ -114,6 +114,11 @@ runtime:
   # pass a check of its convolutions (docs/REPRODUCIBILITY.md); the training metrics record
   # which ran (docs/PRECISION.md: why bf16)
   precision: auto
+  # true: every kernel library that picks its code by CPU (oneDNN, MKL, ATen, numpy, OpenCV)
+  # pinned to one path all x86 kinds run, and fp32: the same params give the same bits on every
+  # kind checked (docs/REPRODUCIBILITY.md), at 2 threads unless OMP_NUM_THREADS says otherwise.
+  # false: the fastest kernels of this CPU and `precision` as set (auto: bf16 where it pays)
+  portable: true
   # true: training recomputes the feature extraction's and the 3D aggregation's activations in
   # backward instead of keeping them: the same weights, about 0.55x the memory for about 1.3x
   # the time (bench/README.md, section 1)

@@ -15,36 +15,21 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import yaml
 from common import PROJECT, machine_description, write_report
 
-from study.recipes import applied, recipe_overrides, set_flags
+from study.recipes import set_flags
 from study.runner import DONE, experiments_state
-
-
-def run(args: list[str], cwd: Path, env: dict) -> None:
-    done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, check=False)
-    if done.returncode != 0:
-        raise SystemExit(f"bench_queue: {' '.join(args)} failed:\n{done.stderr[-2000:]}")
+from study.tiny_project import make_tiny_project, project_environment, run
 
 
 def tiny_project(root: Path, env: dict) -> None:
-    for name in ("pipeline", "stages", "recipes", "data/splits"):
-        shutil.copytree(PROJECT / name, root / name, ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copy(PROJECT / "dvc.yaml", root / "dvc.yaml")
-    params = applied(yaml.safe_load((PROJECT / "params.yaml").read_text()),
-                     recipe_overrides(PROJECT, "tiny"))
-    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    for command in (["git", "init", "-q"], ["dvc", "init", "-q"], ["git", "add", "-A"],
-                    ["git", "commit", "-qm", "tiny"], ["dvc", "repro", "-q"], ["git", "add", "-A"],
-                    ["git", "commit", "-qm", "repro"]):
+    make_tiny_project(root, env)
+    for command in (["dvc", "repro", "-q"], ["git", "add", "-A"], ["git", "commit", "-qm", "repro"]):
         run(command, root, env)
 
 
@@ -83,9 +68,7 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--output", type=Path, default=PROJECT / "bench/results/queue.json")
     args = parser.parse_args()
-    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
-               DVC_NO_ANALYTICS="1", GIT_AUTHOR_NAME="b", GIT_AUTHOR_EMAIL="b@b",
-               GIT_COMMITTER_NAME="b", GIT_COMMITTER_EMAIL="b@b")
+    env = project_environment()
     os.environ.update(env)  # study.runner's `dvc exp show` too: the venv's dvc, no analytics
     seconds = {"loop": [], "queue -j 1": []}
     with tempfile.TemporaryDirectory() as folder:

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import torch
 
+from pipeline.portable import pins_in_force, portable_pins_held
+
 # the instruction sets fp32 and bf16 speed hinge on (AVX-512 BF16 and AMX: bf16 in hardware)
 SPEED_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
 
@@ -57,7 +59,8 @@ def cpu_flags(wanted=SPEED_FLAGS) -> list[str]:
 
 def machine_description(device: torch.device | str = "cpu") -> dict:
     """The machine as a JSON-ready dict: platform, Python, torch, CPU model and generation, core
-    count, speed flags, torch's threads, the device computed on and, on CUDA, the GPU's name."""
+    count, speed flags, torch's threads, the kernel pins in force, the device computed on and,
+    on CUDA, the GPU's name."""
     device = torch.device(device)
     info = {
         "platform": platform.platform(),
@@ -68,6 +71,8 @@ def machine_description(device: torch.device | str = "cpu") -> dict:
         "cpu_count": os.cpu_count(),
         "cpu_flags": cpu_flags(),
         "torch_threads": torch.get_num_threads(),
+        # the portable mode's pins this process runs with (pipeline.portable), {} for none
+        "kernel_pins": pins_in_force(),
         "device": str(device),
     }
     if device.type == "cuda":
@@ -81,4 +86,5 @@ def machine_label(info: dict) -> str:
     if info.get("cpu_generation"):  # records older than the field lack it
         cpu += f" ({info['cpu_generation']})"
     where = info.get("gpu") or f"{cpu}, {info['cpu_count']} cores"
-    return f"{where}, torch {info['torch']}, {info['torch_threads']} threads"
+    portable = ", portable kernels" if portable_pins_held(info.get("kernel_pins", {})) else ""
+    return f"{where}, torch {info['torch']}, {info['torch_threads']} threads{portable}"

@@ -47,3 +47,5 @@ finetune:
   crop: [256, 512]
 runtime:
   nproc_per_node: 2
+  # GPUs: CUDA's fp16 autocast; the portable mode pins only CPU kernel libraries, to fp32
+  portable: false

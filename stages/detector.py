@@ -80,7 +80,8 @@ def main() -> int:
         save_detector(OUT, model, {"arch": config.arch, "num_classes": COCO_NUM_CLASSES},
                       metadata={"weights": str(weights)})
         summary = {"weights": str(weights), "arch": config.arch}
-    summary["seconds"] = round(time.perf_counter() - started, 1)
+    # the wall time is not a result: it stays out of the metrics, whose bytes must repeat
+    print(f"detector: done in {time.perf_counter() - started:.1f} s")
     write_json(METRICS, summary)
     return 0
 

@@ -14,7 +14,7 @@ number (YAML 1.2). The loader here follows YAML 1.2, so both agree.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import yaml
@@ -22,6 +22,7 @@ import yaml
 from pipeline.config_dicts import ConfigError, config_from_dict, reject_unknown_keys
 from pipeline.datasets import make_reader
 from pipeline.host_memory import keep_freed_memory
+from pipeline.portable import portable_in_force, restart_with_pins
 from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES, DeviceError, resolve_device
 
 PARAMS_FILE = Path("params.yaml")
@@ -113,6 +114,7 @@ class RuntimeSettings:
 
     device: str
     precision: str
+    portable: bool
     activation_checkpointing: bool
     keep_freed_memory: bool
     nproc_per_node: int
@@ -125,6 +127,10 @@ class RuntimeSettings:
         if self.precision not in PRECISION_CHOICES:
             raise ValueError(f"precision '{self.precision}' is unknown; use one of "
                              f"{PRECISION_CHOICES}")
+        if self.portable and self.precision not in ("auto", "fp32"):
+            raise ValueError(f"precision '{self.precision}' with portable: true: the portable "
+                             "mode computes in fp32 (bits that repeat on every CPU kind); set "
+                             "portable: false for a machine-specific precision")
         for name in ("nproc_per_node", "nnodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -176,18 +182,31 @@ def eval_settings(params: dict) -> EvalSettings:
 
 
 def runtime_settings(params: dict) -> RuntimeSettings:
+    """`runtime` as RuntimeSettings; with `portable` on, precision auto means fp32."""
     section = params["runtime"]
     if isinstance(section, dict) and "amp" in section:
         raise ConfigError("runtime.amp was replaced by runtime.precision: fp16 for amp: true "
                           "on a GPU, fp32 for amp: false (or bf16; see params.yaml)")
-    return config_from_dict(RuntimeSettings, section, "runtime")
+    runtime = config_from_dict(RuntimeSettings, section, "runtime")
+    if runtime.portable:
+        runtime = replace(runtime, precision="fp32")
+    return runtime
+
+
+def pin_kernels(params: dict) -> None:
+    """With `runtime.portable` on and its pins not yet in this process's environment, start the
+    stage again with them (pipeline.portable); the libraries read them only when they load."""
+    if runtime_settings(params).portable and not portable_in_force():
+        restart_with_pins("runtime.portable")
 
 
 def apply_runtime_settings(params: dict) -> RuntimeSettings:
-    """`runtime`, with its process-wide setting applied: with `keep_freed_memory` glibc keeps
-    freed memory in the process (pipeline.host_memory). A stage calls this once, before its
-    work."""
+    """`runtime`, with its process-wide settings applied: with `portable` the kernel libraries
+    pinned (pipeline.portable: the stage starts again with them where they are not yet in its
+    environment); with `keep_freed_memory` glibc keeps freed memory in the process
+    (pipeline.host_memory). A stage calls this once, before its work."""
     runtime = runtime_settings(params)
+    pin_kernels(params)
     try:  # a device this machine lacks is said before any work, naming the key
         resolve_device(runtime.device)
     except DeviceError as error:

@@ -3,7 +3,7 @@
 import sys
 from pathlib import Path
 
-from stage_params import dataset_reader, load_params
+from stage_params import dataset_reader, load_params, pin_kernels
 
 from pipeline.errors import exit_code_of
 from pipeline.output_files import write_json
@@ -13,7 +13,9 @@ OUT = Path("results/stats/metrics.json")
 
 
 def main() -> int:
-    data = load_params()["data"]
+    params = load_params()
+    pin_kernels(params)
+    data = params["data"]
     stats = {}
     for name in data:
         reader = dataset_reader(data, name)

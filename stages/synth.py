@@ -17,7 +17,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from stage_params import SYNTHETIC_SETS, dataset_section, load_params
+from stage_params import SYNTHETIC_SETS, dataset_section, load_params, pin_kernels
 
 from pipeline.config_dicts import (
     ConfigError,
@@ -80,6 +80,7 @@ def write_unused(out_dir: Path, name: str) -> None:
 
 def main(name: str) -> int:
     params = load_params()
+    pin_kernels(params)  # numpy's SIMD loops render the images
     synth = params["synth"]
     config = synth_configs(synth)[name]
     workers = checked_value(synth.get("workers", 1), int, "synth.workers")

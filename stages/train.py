@@ -172,7 +172,12 @@ def main(phase: str) -> int:
                                 init_weights=start_from, mask_settings=expected_masks)
     if result.world_size == 1 or launched_rank() == 0:
         publish_log(work_dir / "live", results / "live")
-        write_json(results / "metrics.json", result.summary())
+        # the wall time is not a result: it goes beside the checkpoint, outside DVC, so that
+        # the metrics' bytes (and dvc.lock) repeat from run to run
+        metrics = result.summary()
+        write_json(work_dir / "timing.json", {"seconds": metrics.pop("seconds"),
+                                              "steps": metrics["steps"]})
+        write_json(results / "metrics.json", metrics)
     return 0
 
 

@@ -196,7 +196,8 @@ def section_setup(context: Context, study: dict) -> str:
         (f" ({unrecorded} run(s) without a machine record)" if labels and unrecorded else "")
     pretrain = study.get("pretrained", {}).get("pretrain.json", {}).get("seconds")
     experiments = [r["seconds"] for r in records_of(study)]
-    finetunes = [e["finetune.json"]["seconds"] for e in study.values() if "finetune.json" in e]
+    finetunes = [e["finetune.json"]["seconds"] for e in study.values()
+                 if "seconds" in e.get("finetune.json", {})]
     median = (lambda values: f"{stats.median(values) / 60:.1f}" if values else "-")
     return "\n".join([
         "## Setup", "",

@@ -306,6 +306,19 @@ class Estimate:
                 f"{self.finetune_rate:.3f} s (the default run's): {self.hours:.1f} h of training")
 
 
+def seconds_per_step(project: Path, phase: str) -> float:
+    """A phase's wall seconds per step on this machine: from the last run's timing beside its
+    checkpoint (models/<phase>/timing.json: wall times are kept out of the metrics), else from
+    a metrics file of before that change; ValueError naming the fix where neither has one."""
+    for path in (project / "models" / phase / "timing.json",
+                 project / "results" / phase / "metrics.json"):
+        record = json.loads(path.read_text()) if path.is_file() else {}
+        if record.get("seconds") and record.get("steps"):
+            return record["seconds"] / record["steps"]
+    raise ValueError(f"no timing of the {phase} stage on this machine: run `dvc repro {phase}` "
+                     "once to measure its step")
+
+
 def estimate(project: Path, recipe: dict[str, object], parts=PARTS, names=None) -> Estimate:
     """The training cost of the study's runs (`parts`, or the runs called `names`) on
     project's params.yaml with a recipe's (flattened) overrides, at the seconds per step of
@@ -323,7 +336,6 @@ def estimate(project: Path, recipe: dict[str, object], parts=PARTS, names=None) 
         planned, params, lambda split: images if split is None else len(read_split(project / split)))
     rates = {}
     for phase in ("pretrain", "finetune"):
-        record = json.loads((project / "results" / phase / "metrics.json").read_text())
-        rates[phase] = record["seconds"] / record["steps"]
+        rates[phase] = seconds_per_step(project, phase)
     return Estimate(len(planned), pretrain_steps, finetune_steps, rates["pretrain"],
                     rates["finetune"])

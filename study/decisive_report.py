@@ -446,9 +446,13 @@ def section_cost(study: dict, context: Context) -> str:
             undated |= "machine" in record and "cpu_generation" not in record["machine"]
             by_machine.setdefault(label, []).append(study[name])
         for label, entries in by_machine.items():
+            # runs made since wall times left the metrics (they must repeat bit for bit) have
+            # none per phase: their cost is in run.json's wall time only
             pretrainings = {(e["pretrain.json"]["seconds"], e["pretrain.json"]["steps"])
-                            for e in entries if e.get("pretrain.json", {}).get("steps")}
-            finetunes = [e["finetune.json"]["seconds"] for e in entries if "finetune.json" in e]
+                            for e in entries if e.get("pretrain.json", {}).get("steps")
+                            and "seconds" in e["pretrain.json"]}
+            finetunes = [e["finetune.json"]["seconds"] for e in entries
+                         if "seconds" in e.get("finetune.json", {})]
             wall = sum(e["run"]["seconds"] for e in entries) / 3600
             training = (sum(s for s, _ in pretrainings) + sum(finetunes)) / 3600
             step = summarize(s / n for s, n in pretrainings)

@@ -129,7 +129,8 @@ def experiments(parts, seeds) -> list[tuple[str, dict[str, object]]]:
         for seed in seeds:
             for precision in PRECISIONS:
                 planned.append((run_name(precision, seed),
-                                {"runtime.precision": precision, "pretrain.seed": seed,
+                                {"runtime.precision": precision, "runtime.portable": False,
+                                 "pretrain.seed": seed,
                                  "finetune.seed": seed}))
     return planned
 

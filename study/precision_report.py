@@ -38,7 +38,8 @@ def seconds_of(study: dict, precision: str, record: str) -> dict[int, float]:
     found = {}
     for name, entry in study.items():
         seed = name.removeprefix(f"{precision}-seed")
-        if name.startswith(f"{precision}-seed") and seed.isdigit() and record in entry:
+        if (name.startswith(f"{precision}-seed") and seed.isdigit()
+                and "seconds" in entry.get(record, {})):
             found[int(seed)] = entry[record]["seconds"]
     return found
 

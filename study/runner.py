@@ -46,6 +46,7 @@ from pathlib import Path
 import yaml
 
 from pipeline.machine import machine_description
+from pipeline.portable import kernel_pins
 from study.experiments import ERROR_MAP, EXPORTS, PRETRAINED_EXPORTS, results_folder
 from study.recipes import set_flags
 
@@ -143,10 +144,14 @@ def run_record(project: Path, name: str, recipe: str, overrides: dict, rev: str,
                             capture_output=True).stdout.strip()
     files = read_at(project, rev)
     device = json.loads(files.read_bytes(EXPORTS["finetune.json"]))["device"]
+    params = yaml.safe_load(files.read_bytes("params.yaml"))
+    # the pins the stages ran with (they pin themselves from the run's params; this process
+    # has none of them)
+    pins = kernel_pins(params.get("runtime", {}).get("portable", False))
     return {"name": name, "recipe": recipe, "overrides": overrides,
             "seconds": None if seconds is None else round(seconds), "commit": commit,
-            "experiment": rev, "params": yaml.safe_load(files.read_bytes("params.yaml")),
-            "machine": machine_description(device)}
+            "experiment": rev, "params": params,
+            "machine": {**machine_description(device), "kernel_pins": pins}}
 
 
 def queue(project: Path, name: str, overrides: dict) -> None:

@@ -98,6 +98,8 @@ def test_a_key_another_section_sets_is_refused_not_overwritten(section, key, set
 @pytest.mark.parametrize("runtime, message", [
     ({"device": "auto", "amp": True}, r"runtime.amp was replaced by runtime.precision: fp16"),
     ({"precision": "fp8"}, r"precision 'fp8' is unknown; use one of"),
+    ({"precision": "bf16", "portable": True}, (r"precision 'bf16' with portable: true: the "
+                                              r"portable mode computes in fp32")),
     ({"device": "tpu"}, r"device 'tpu' is unknown"),
     ({"nproc_per_node": 0}, r"'runtime': nproc_per_node must be >= 1, got 0"),
     ({"rendezvous": "nohost"}, r"rendezvous must be host:port"),
@@ -153,7 +155,8 @@ def test_a_batch_the_training_processes_cannot_take_is_refused_by_its_phase():
 
 def test_the_runtime_precision_and_checkpointing_reach_both_training_phases():
     values = copy.deepcopy(COMMITTED)
-    values["runtime"]["precision"] = "bf16"
+    values["runtime"]["precision"] = "bf16"  # a machine-specific precision: not portable
+    values["runtime"]["portable"] = False
     values["runtime"]["activation_checkpointing"] = True
     for phase in train_stage.PHASES:
         _, _, recipe = train_stage.phase_configs(values, phase)

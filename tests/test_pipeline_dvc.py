@@ -10,7 +10,6 @@ once, and exports the metrics, starting DVC's queue worker again when it stops e
 
 import io
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -20,7 +19,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from study.recipes import applied, recipe_overrides
+from study.tiny_project import make_tiny_project, project_environment
 
 PROJECT = Path(__file__).resolve().parents[1]
 
@@ -39,22 +38,8 @@ def run_json(args, cwd, env):
 
 @pytest.fixture(scope="module")
 def repo(tmp_path_factory):
-    root = tmp_path_factory.mktemp("pipeline")
-    for name in ("pipeline", "stages", "scripts", "recipes", "data/splits"):
-        shutil.copytree(PROJECT / name, root / name, ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copy(PROJECT / "dvc.yaml", root / "dvc.yaml")
-    # the tiny recipe's sizes, written into params.yaml as `dvc exp run -S` would set them
-    params = applied(yaml.safe_load((PROJECT / "params.yaml").read_text()),
-                     recipe_overrides(PROJECT, "tiny"))
-    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-
-    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
-               OMP_NUM_THREADS="1", GIT_AUTHOR_NAME="t", GIT_AUTHOR_EMAIL="t@t",
-               GIT_COMMITTER_NAME="t", GIT_COMMITTER_EMAIL="t@t")
-    run(["git", "init", "-q"], root, env)
-    run(["dvc", "init", "-q"], root, env)
-    run(["git", "add", "-A"], root, env)
-    run(["git", "commit", "-qm", "tiny pipeline"], root, env)
+    env = project_environment(OMP_NUM_THREADS="1")
+    root = make_tiny_project(tmp_path_factory.mktemp("pipeline"), env)
     log = run(["dvc", "repro"], root, env)
     run(["git", "add", "-A"], root, env)
     run(["git", "commit", "-qm", "repro"], root, env)

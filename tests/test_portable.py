@@ -27,6 +27,7 @@ import sys
 sys.path.insert(0, {stages!r})
 from stage_params import load_params, pin_kernels
 pin_kernels(load_params({params!r}))
+import torch  # after the pins, as a stage imports it
 print("capability", torch.backends.cpu.get_cpu_capability())
 torch.nn.functional.conv2d(torch.randn(2, 8, 16, 16), torch.randn(8, 8, 3, 3))
 torch.randn(64, 64) @ torch.randn(64, 64)

@@ -17,6 +17,11 @@ from pipeline.portable import pins_in_force, portable_pins_held
 
 # the instruction sets fp32 and bf16 speed hinge on (AVX-512 BF16 and AMX: bf16 in hardware)
 SPEED_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
+# the widest of them names a CPU's class (with its model name): the kinds of machine seen here
+# are AVX2-only AMD EPYCs, AVX-512 AMD EPYCs with bf16 and Intel Xeons with AMX
+VECTOR_LEVELS = ("amx_tile", "avx512_bf16", "avx512f", "avx2")
+# the class of every run in the portable mode, whichever CPU ran it (pipeline.portable)
+PORTABLE_CLASS = "portable mode, fp32"
 
 
 @functools.cache
@@ -88,3 +93,19 @@ def machine_label(info: dict) -> str:
     where = info.get("gpu") or f"{cpu}, {info['cpu_count']} cores"
     portable = ", portable kernels" if portable_pins_held(info.get("kernel_pins", {})) else ""
     return f"{where}, torch {info['torch']}, {info['torch_threads']} threads{portable}"
+
+
+def vector_level(info: dict) -> str:
+    """The widest vector extension a machine_description() lists ('baseline' for none)."""
+    return next((flag for flag in VECTOR_LEVELS if flag in info.get("cpu_flags", [])), "baseline")
+
+
+def compute_class(info: dict | None, precision: str | None) -> str | None:
+    """What a run's numbers are comparable across: the portable mode in fp32 on any CPU, else
+    one CPU class (model name and widest vector extension) in one precision. None where the
+    record names no machine or precision: such a run is comparable with nothing."""
+    if info is None or precision is None:
+        return None
+    if precision == "fp32" and portable_pins_held(info.get("kernel_pins", {})):
+        return PORTABLE_CLASS
+    return f"{info['cpu_model']} ({vector_level(info)}), {precision}"

@@ -38,8 +38,6 @@ FOLDER = PROJECT / "results" / "fingerprints"
 # the stages' outputs dvc.lock records, in pipeline order (the first that differs is named)
 STAGE_ORDER = ("synth@pretrain", "synth@finetune", "detector", "masks@pretrain", "masks@finetune",
                "stats", "pretrain", "finetune", "evaluate")
-# the widest vector extension names a kind (with its model and family/model)
-VECTOR_LEVELS = ("amx_tile", "avx512_bf16", "avx512f", "avx2")
 
 
 def sha(data: bytes) -> str:
@@ -119,7 +117,9 @@ def pipeline_fingerprint() -> tuple[dict, str]:
 
 def kind_name(machine: dict) -> str:
     """A file name for a CPU kind: model, family/model, widest vector extension."""
-    level = next((flag for flag in VECTOR_LEVELS if flag in machine["cpu_flags"]), "baseline")
+    from pipeline.machine import vector_level
+
+    level = vector_level(machine)
     words = f"{machine['cpu_model']} {machine.get('cpu_generation') or ''} {level}".lower()
     return "-".join("".join(c if c.isalnum() else " " for c in words).split())
 

@@ -27,7 +27,15 @@ from study.experiments import (
     sweep_name,
 )
 from study.measures import BEYOND, BINS, FAR, MEASURES, NEAR, pooled
-from study.runs import by_seed, machines_of, mean_metrics, metrics_of, records_of
+from study.runs import (
+    by_seed,
+    machines_of,
+    mean_metrics,
+    metrics_of,
+    paired_records,
+    records_of,
+    seed_names,
+)
 from study.statistics import (
     UNIT_RUN,
     Difference,
@@ -83,8 +91,9 @@ class Context:
 
 def paired(study: dict, variant: str, label: str, baseline: str = BASELINE) -> Difference | None:
     """`variant` minus `baseline` (L_disp) seed by seed on MEASURES[label]."""
-    return paired_difference(by_seed(study, variant), by_seed(study, baseline),
-                             MEASURES[label].of, UNIT_RUN)
+    runs, base, _ = paired_records(study, seed_names(study, variant),
+                                   seed_names(study, baseline))
+    return paired_difference(runs, base, MEASURES[label].of, UNIT_RUN)
 
 
 # --- the expected directions ---------------------------------------------------------------------

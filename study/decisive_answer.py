@@ -9,7 +9,7 @@ matters, not that their being vehicles does.
 
 from __future__ import annotations
 
-from study.decisive_findings import compare, variant_at
+from study.decisive_findings import compare, left_out, variant_at
 from study.runs import DECISIVE_PRETRAIN_SEEDS
 from study.statistics import SHOWN_HIGHER, SHOWN_LOWER
 
@@ -44,6 +44,11 @@ def answer_at(study: dict, lam: float, chosen: float | None, stopped: bool = Fal
     their names): the detector's masks, then the oracle's, against the control. `stopped`: the
     study will make no more runs, so what is missing stays missing."""
     detector = _against_control(study, "fgbg", lam, chosen)
+    crossed = left_out(study, variant_at("fgbg", lam, chosen), variant_at(CONTROL, lam, chosen))
+    if detector is None and crossed:
+        return (f"At lambda {lam:g} the detector's masks and the background-matched control "
+                f"have no pairs in one compute class ({len(crossed)} left out, named below): "
+                "no answer there.")
     if detector is None:
         return (f"At lambda {lam:g} the detector's masks and the background-matched control "
                 "were not both run before the study stopped: no answer there." if stopped else
@@ -70,7 +75,11 @@ def answer_at(study: dict, lam: float, chosen: float | None, stopped: bool = Fal
         words += f" The control does better than the detector's masks on {_listed(worse)}."
     oracle = _against_control(study, "fgbg-oracle", lam, chosen)
     oracle_better = []
-    if oracle is None:
+    if oracle is None and left_out(study, variant_at("fgbg-oracle", lam, chosen),
+                                   variant_at(CONTROL, lam, chosen)):
+        words += (" The oracle's runs and the control's have no pairs in one compute class: "
+                  "no answer for the oracle's masks.")
+    elif oracle is None:
         words += " The oracle's runs against the control have not all finished."
     else:
         oracle_better, oracle_worse = _shown(oracle, SHOWN_LOWER), _shown(oracle, SHOWN_HIGHER)

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from study.decisive import FINETUNE_SEEDS, MAIN_VARIANTS, lambda_variant, main_name
+from study.decisive import MAIN_VARIANTS, lambda_variant
 from study.experiments import LAMBDA_GRID
 from study.measures import ALL_BINS, BEYOND, MEASURES, depth_bin_measure
-from study.runs import DECISIVE_PRETRAIN_SEEDS, by_seed_pair, tuning_by_seed_pair
+from study.runs import paired_records, seed_pair_names, tuning_by_seed_pair, tuning_names
 from study.statistics import (
     UNIT_PRETRAINING,
     UNIT_RUN,
@@ -53,11 +53,12 @@ def label_at(variant: str, lam: float | None) -> str:
 @dataclass(frozen=True)
 class Comparison:
     """`variant` minus `baseline` on one measure: the verdict's interval (pretraining seeds)
-    and the pairs' interval beside it."""
+    and the pairs' interval beside it, and the pairs left out (their runs in two classes)."""
 
     measure: str
     by_seed: Difference          # UNIT_PRETRAINING: the verdict's
     by_pair: Difference          # UNIT_RUN: labelled, narrower
+    left_out: tuple[str, ...] = ()  # study.runs.crossing_pairs' lines
 
     @property
     def verdict(self) -> str:
@@ -67,27 +68,20 @@ class Comparison:
 def compare(study: dict, variant: str, baseline: str, label: str, sparse: bool = False,
             record: str = "metrics") -> Comparison | None:
     """`variant` minus `baseline` on MEASURES[label] over their paired finished runs."""
-    a = by_seed_pair(study, variant, sparse, record)
-    b = by_seed_pair(study, baseline, sparse, record)
+    a, b, crossed = paired_records(study, seed_pair_names(variant, sparse),
+                                   seed_pair_names(baseline, sparse), record)
     measure = MEASURES[label].of
     by_seed = paired_difference(a, b, measure, UNIT_PRETRAINING)
     if by_seed is None:
         return None
-    return Comparison(label, by_seed, paired_difference(a, b, measure, UNIT_RUN))
+    return Comparison(label, by_seed, paired_difference(a, b, measure, UNIT_RUN), tuple(crossed))
 
 
-def machines_differ(study: dict, variant: str, baseline: str) -> bool:
-    """Whether some pair of the comparison ran on two different CPUs (run.json's machine)."""
-    for p in DECISIVE_PRETRAIN_SEEDS:
-        for f in FINETUNE_SEEDS:
-            one, two = study.get(main_name(variant, p, f)), study.get(main_name(baseline, p, f))
-            if one and two and _cpu(one) != _cpu(two):
-                return True
-    return False
-
-
-def _cpu(entry: dict) -> str | None:
-    return entry.get("run", {}).get("machine", {}).get("cpu_model")
+def left_out(study: dict, variant: str, baseline: str, sparse: bool = False) -> list[str]:
+    """The pairs of `variant` against `baseline` left out of its comparison because their two
+    runs lie in different compute classes (study.runs.comparable), one line each."""
+    return paired_records(study, seed_pair_names(variant, sparse),
+                          seed_pair_names(baseline, sparse))[2]
 
 
 # --- per-bin changes ---------------------------------------------------------------------------
@@ -109,8 +103,9 @@ class BinRow:
 def bin_rows(study: dict, variant: str, baseline: str = BASELINE,
              sparse: bool = False) -> list[BinRow]:
     """The per-bin table of `variant` against `baseline` (empty until both have runs)."""
-    runs, base = by_seed_pair(study, variant, sparse), by_seed_pair(study, baseline, sparse)
-    if not set(runs) & set(base):
+    runs, base, _ = paired_records(study, seed_pair_names(variant, sparse),
+                                   seed_pair_names(baseline, sparse))
+    if not runs:
         return []
 
     def change(b, figure, group):
@@ -178,12 +173,11 @@ def best_on_curve(curve: dict[str, CurvePoint | None]) -> float | None:
 def against_best(study: dict, label: str, best: float) -> dict[float, Difference]:
     """Each other lambda of the grid minus the best one on the tuning split (pretraining seeds
     as the unit): does the best lambda beat it?"""
-    base = tuning_by_seed_pair(study, best)
     out = {}
     for lam in LAMBDA_GRID:
         if lam != best:
-            d = paired_difference(tuning_by_seed_pair(study, lam), base, MEASURES[label].of,
-                                  UNIT_PRETRAINING)
+            runs, base, _ = paired_records(study, tuning_names(lam), tuning_names(best))
+            d = paired_difference(runs, base, MEASURES[label].of, UNIT_PRETRAINING)
             if d is not None:
                 out[lam] = d
     return out

@@ -39,13 +39,21 @@ from study.decisive_findings import (
     expected_directions,
     label_at,
     lambda_curve,
-    machines_differ,
+    left_out,
     source_comparisons,
     variant_at,
 )
 from study.experiments import LAMBDA_GRID, PAPER_LAMBDA
 from study.measures import MEASURES, group_key
-from study.runs import DECISIVE_PRETRAIN_SEEDS, by_seed_pair, machine_of, records_of
+from study.runs import (
+    DECISIVE_PRETRAIN_SEEDS,
+    by_seed_pair,
+    machine_of,
+    paired_records,
+    records_of,
+    run_class,
+    seed_pair_names,
+)
 from study.statistics import NOT_SHOWN, SHOWN_HIGHER, SHOWN_LOWER, summarize
 from study.tables import change_cell, fmt, interval_words, spread, table
 
@@ -75,11 +83,28 @@ class Context:
 
 # --- words from numbers ------------------------------------------------------------------------
 
-def comparison(subject: str, other: str, c: Comparison | None, crossed: bool = False) -> str:
+def left_out_words(crossed: list[str]) -> str:
+    """' Left out, their runs in different compute classes: a (class) with b (class).'"""
+    if not crossed:
+        return ""
+    return (f" Left out, {'its' if len(crossed) == 1 else 'their'} runs in different compute "
+            f"classes: {'; '.join(crossed)}.")
+
+
+def pairs_left_out(c: Comparison) -> str:
+    """'; 2 pairs left out (two compute classes)' ('' for none), after a table's figure."""
+    n = len(c.left_out)
+    return f"; {n} pair{'s' if n != 1 else ''} left out (two compute classes)" if n else ""
+
+
+def comparison(subject: str, other: str, c: Comparison | None,
+               crossed: list[str] | None = None) -> str:
     """'<subject> against <other>: <measure> <diff> [interval] (3 pretraining seeds; per seed
-    ...; 9 pairs: [interval]): <verdict>.'"""
+    ...; 9 pairs: [interval]): <verdict>.' and the pairs left out (`crossed`), named."""
+    crossing = left_out_words(list(c.left_out) if c is not None else crossed or [])
     if c is None:
-        return f"{subject} against {other}: no paired runs yet."
+        return (f"{subject} against {other}: "
+                + ("no comparable pairs." if crossed else "no paired runs yet.") + crossing)
     unit = MEASURES[c.measure].difference_unit
     d = c.by_seed
     per_seed = ", ".join(f"{value:+.2f}" for _, value in sorted(d.by_pretraining.items()))
@@ -89,8 +114,6 @@ def comparison(subject: str, other: str, c: Comparison | None, crossed: bool = F
     words = {SHOWN_LOWER: f"lower with {subject}", SHOWN_HIGHER: f"higher with {subject}",
              NOT_SHOWN: "not shown to differ"}.get(d.verdict, d.verdict)
     rel = "" if d.relative is None or MEASURES[c.measure].signed else f", {d.relative:+.1f} %"
-    crossing = " The pairs span two CPUs (runs of the first round on another machine)." \
-        if crossed else ""
     return (f"{subject} against {other}: {c.measure} "
             f"{interval_words(d, count=False, unit=unit)}{rel} ({d.counted()}, per pretraining "
             f"seed {per_seed}{beside}): **{words}**.{crossing}")
@@ -257,7 +280,11 @@ def section_sources(study: dict, context: Context, lam: float | None, pairs, tit
     if lam is None:
         return ""
     comparisons = source_comparisons(study, lam, context.lam, pairs)
-    if all(c is None for found in comparisons.values() for c in found.values()):
+    crossed = {(subject, other): left_out(study, variant_at(subject, lam, context.lam),
+                                          variant_at(other, lam, context.lam))
+               for subject, other in pairs}
+    if all(c is None for found in comparisons.values() for c in found.values()) \
+            and not any(crossed.values()):
         return f"## {title}\n\n{no_runs(context, 'No paired runs')}"
     rows = []
     for (subject, other), found in comparisons.items():
@@ -268,15 +295,17 @@ def section_sources(study: dict, context: Context, lam: float | None, pairs, tit
               f"lambda {lam:g}:"), "",
              table(["comparison", *SEMANTIC_MEASURES], rows), ""]
     for (subject, other), found in comparisons.items():
+        if all(c is None for c in found.values()) and crossed[(subject, other)]:
+            lines.append("- " + comparison(SOURCE_LABELS[subject], SOURCE_LABELS[other], None,
+                                           crossed[(subject, other)]))
+            continue
         if all(c is None for c in found.values()):
             lines.append(f"- {SOURCE_LABELS[subject]} against {SOURCE_LABELS[other]}: "
                          + no_runs(context, "no paired runs"))
             continue
-        crossed = machines_differ(study, variant_at(subject, lam, context.lam),
-                                  variant_at(other, lam, context.lam))
         for label in ("D1 fg", "depth EPE 50-80 m, fg", "D1 all"):
             lines.append("- " + comparison(SOURCE_LABELS[subject], SOURCE_LABELS[other],
-                                           found[label], crossed))
+                                           found[label], crossed[(subject, other)]))
     return "\n".join(lines)
 
 
@@ -291,7 +320,8 @@ def section_verdicts(study: dict, context: Context) -> str:
             continue
         rows = [[v.expectation,
                  interval_words(v.comparison.by_seed, relative=v.relative,
-                                unit=MEASURES[v.comparison.measure].difference_unit),
+                                unit=MEASURES[v.comparison.measure].difference_unit)
+                 + pairs_left_out(v.comparison),
                  v.verdict, "" if v.by_pair == v.verdict else
                  f"{v.by_pair} ({v.comparison.by_pair.counted()})"] for v in checks]
         lines += [f"**{'Sparse' if sparse else 'Dense'} ground truth**", "",
@@ -307,17 +337,23 @@ def section_against_disp(study: dict, context: Context) -> str:
                                           "fgbg-depth-matched-any")]
     variants += [(v, PAPER_LAMBDA) for v in ("fgbg", "fgbg-oracle", "fgbg-background-matched")]
     variants.append(("disp-depth", None))
-    rows = []
+    rows, apart = [], []
     for variant, lam in variants:
         name = variant if lam is None else variant_at(variant, lam, context.lam)
-        cells = [change_cell(c.by_seed if (c := compare(study, name, BASELINE, label)) else None)
-                 for label in SEMANTIC_MEASURES]
+        found = [compare(study, name, BASELINE, label) for label in SEMANTIC_MEASURES]
+        cells = [change_cell(c.by_seed if c else None) for c in found]
         if any(cell != "-" for cell in cells):
-            rows.append([label_at(variant, lam), *cells])
+            left = next((pairs_left_out(c) for c in found if c), "")
+            rows.append([label_at(variant, lam) + left.replace(";", ","), *cells])
+        elif left_out(study, name, BASELINE):
+            apart.append(label_at(variant, lam))
+    apart_words = ("Not in the table, as none of their pairs with L_disp lies in one compute "
+                   f"class: {'; '.join(apart)}.") if apart else ""
     return "\n".join(["## Every variant against L_disp", "",
                       ("Change against L_disp (%, [95 % interval over pretraining seeds], * shown), "
                       "dense ground truth:"), "",
                       table(["variant", *SEMANTIC_MEASURES], rows) if rows else "No run yet.", "",
+                      *([apart_words, ""] if apart else []),
                       image("controls", context.figures.get("controls", ""))])
 
 
@@ -394,7 +430,8 @@ def section_bins(study: dict, variant: str, baseline: str = BASELINE, sparse: bo
                       f"{LABELS.get(baseline, baseline)}{', sparse' if sparse else ''}")
     if not rows:
         return f"{title}\n\nNo paired runs yet."
-    base = by_seed_pair(study, baseline, sparse)
+    _, base, _ = paired_records(study, seed_pair_names(variant, sparse),
+                                seed_pair_names(baseline, sparse))
 
     def base_mean(figure, group, b):
         return _mean(m[group_key(figure, group)][b] for m in base.values()
@@ -430,6 +467,25 @@ def section_pretrained(study: dict, context: Context) -> str:
                       table(["pretrained with", "models",
                              *(f"{m} ({MEASURES[m].unit})" for m in SUMMARY_MEASURES)], rows)
                       if rows else "No run has finished yet."])
+
+
+def section_classes(study: dict) -> str:
+    """How many runs each compute class holds, and the rule that pairs only within one."""
+    classes: dict[str, int] = {}
+    for entry in study.values():
+        if "run" in entry:
+            label = run_class(entry) or "not recorded"
+            classes[label] = classes.get(label, 0) + 1
+    rows = [[label, str(count)] for label, count in sorted(classes.items())]
+    return "\n".join([
+        "## Compute classes", "",
+        ("A pair is compared only when both its runs lie in one compute class "
+         "(study.runs.comparable): one CPU class (model name and widest vector extension) in one "
+         "precision, or both in the portable mode (fp32, the kernels pinned to AVX2). Runs of "
+         "different classes train like different seeds, so a pair across classes would mix the "
+         "machine into the loss's effect. Pairs left out are named with their comparison; the "
+         "intervals and verdicts rest on the rest."), "",
+        table(["compute class", "runs"], rows) if rows else "No run has finished yet."])
 
 
 def section_cost(study: dict, context: Context) -> str:
@@ -508,6 +564,7 @@ def render(context: Context, study: dict) -> str:
         ("## Error maps\n\nThe first validation image, pretraining seed 0, finetuning seed 0, "
          "each variant (error of the final model):\n\n"
          + image("error maps", context.figures.get("error_maps", ""))),
+        section_classes(study),
         section_cost(study, context),
     ]
     return "\n\n".join(part for part in parts if part) + "\n"

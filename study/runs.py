@@ -14,7 +14,7 @@ import json
 import statistics
 from pathlib import Path
 
-from pipeline.machine import machine_label
+from pipeline.machine import compute_class, machine_label
 from study.decisive import (
     FINETUNE_SEEDS,
     PRETRAIN_SEEDS,
@@ -81,40 +81,101 @@ def machines_of(study: dict, names=None) -> tuple[list[str], int]:
     return list(dict.fromkeys(m for m in machines if m)), machines.count(None)
 
 
+def precision_of(entry: dict) -> str | None:
+    """The precision a run computed in: its phases' records ("fp32", "bf16"; "bf16, then fp32"
+    where they differ), else its params' runtime.precision where that names one."""
+    phases = [entry[name]["precision"] for name in ("pretrain.json", "finetune.json")
+              if entry.get(name, {}).get("precision")]
+    if phases:
+        return ", then ".join(dict.fromkeys(phases))
+    asked = entry.get("run", {}).get("params", {}).get("runtime", {}).get("precision")
+    return asked if asked in ("fp32", "bf16", "fp16") else None
+
+
+def run_class(entry: dict) -> str | None:
+    """The compute class of a run (pipeline.machine.compute_class): its machine and precision."""
+    return compute_class(entry.get("run", {}).get("machine"), precision_of(entry))
+
+
+def recorded_nowhere(entry: dict) -> bool:
+    """Whether a run's record names no machine at all (runs from before machine records)."""
+    return "machine" not in entry.get("run", {})
+
+
+def comparable(one: dict, two: dict) -> bool:
+    """Whether two runs may be paired: one compute class, or neither recording its machine
+    (such runs came from one session's queue, on one machine; their page says it)."""
+    if recorded_nowhere(one) and recorded_nowhere(two):
+        return True
+    return run_class(one) is not None and run_class(one) == run_class(two)
+
+
+def crossing_pairs(study: dict, names: list[tuple[str, str]]) -> list[str]:
+    """'<run> (<class>) with <run> (<class>)' for each (run, run) of `names` that both finished
+    and may not be paired (comparable)."""
+    lines = []
+    for one, two in names:
+        if one in study and two in study and not comparable(study[one], study[two]):
+            lines.append(f"{one} ({run_class(study[one]) or 'class not recorded'}) with {two} "
+                         f"({run_class(study[two]) or 'class not recorded'})")
+    return lines
+
+
+def seed_names(study: dict, variant: str) -> dict[int, str]:
+    """seed -> the name of `variant`'s runs named <variant>-seed<N> (the paper's ablations)."""
+    return {seed_of(name, variant): name for name in study if seed_of(name, variant) is not None}
+
+
 def by_seed(study: dict, variant: str) -> dict[int, dict]:
     """seed -> metrics of `variant`'s runs named <variant>-seed<N> (the paper's ablations)."""
-    runs = {}
-    for name, entry in study.items():
-        seed = seed_of(name, variant)
-        if seed is not None:
-            runs[seed] = entry["metrics"]
-    return runs
+    return records_by_key(study, seed_names(study, variant))
+
+
+def seed_pair_names(variant: str, sparse: bool = False) -> dict[tuple[int, int], str]:
+    """(pretraining seed, finetuning seed) -> the run name of `variant` in the decisive study."""
+    return {(p, f): main_name(variant, p, f, sparse)
+            for p in DECISIVE_PRETRAIN_SEEDS for f in FINETUNE_SEEDS}
+
+
+def tuning_names(lam: float | None, reference: str | None = None) -> dict[tuple[int, int], str]:
+    """(pretraining seed, finetuning seed) -> the run name of the tuning split's runs of one
+    lambda (or the reference variant `reference`)."""
+    return {(p, f): run_name(tuning_variant(lam, reference, p), f)
+            for p in TUNING_SEEDS for f in FINETUNE_SEEDS}
+
+
+def records_by_key(study: dict, names: dict, record: str = "metrics") -> dict:
+    """key -> `record` (evaluate.json's metrics, or e.g. "pretrained_evaluate.json") of the
+    finished runs among `names` (key -> run name)."""
+    return {key: study[name][record] for key, name in names.items()
+            if name in study and record in study[name]}
+
+
+def paired_records(study: dict, names: dict, base_names: dict,
+                   record: str = "metrics") -> tuple[dict, dict, list[str]]:
+    """The records of two sets of runs (key -> run name each) at the keys where both finished
+    and may be paired (comparable), and one line (crossing_pairs') per pair left out."""
+    keys = [key for key in names if key in base_names
+            and record in study.get(names[key], {}) and record in study.get(base_names[key], {})]
+    kept = [key for key in keys if comparable(study[names[key]], study[base_names[key]])]
+    crossed = crossing_pairs(study, [(names[key], base_names[key]) for key in keys
+                                     if key not in kept])
+    return ({key: study[names[key]][record] for key in kept},
+            {key: study[base_names[key]][record] for key in kept}, crossed)
 
 
 def by_seed_pair(study: dict, variant: str, sparse: bool = False,
                  record: str = "metrics") -> dict[tuple[int, int], dict]:
-    """(pretraining seed, finetuning seed) -> `record` (evaluate.json's metrics, or e.g.
-    "pretrained_evaluate.json") of `variant`'s finished runs of the decisive study."""
-    runs = {}
-    for p in DECISIVE_PRETRAIN_SEEDS:
-        for f in FINETUNE_SEEDS:
-            entry = study.get(main_name(variant, p, f, sparse))
-            if entry is not None and record in entry:
-                runs[(p, f)] = entry[record]
-    return runs
+    """(pretraining seed, finetuning seed) -> `record` of `variant`'s finished runs of the
+    decisive study (one variant's runs: for pairs, paired_records)."""
+    return records_by_key(study, seed_pair_names(variant, sparse), record)
 
 
 def tuning_by_seed_pair(study: dict, lam: float | None,
                         reference: str | None = None) -> dict[tuple[int, int], dict]:
     """(pretraining seed, finetuning seed) -> metrics of the tuning runs of one lambda (or the
     reference variant `reference`), over the pretraining seeds the tuning ran from."""
-    runs = {}
-    for p in TUNING_SEEDS:
-        for f in FINETUNE_SEEDS:
-            entry = study.get(run_name(tuning_variant(lam, reference, p), f))
-            if entry is not None:
-                runs[(p, f)] = entry["metrics"]
-    return runs
+    return records_by_key(study, tuning_names(lam, reference))
 
 
 def metrics_of(study: dict, name: str) -> dict | None:

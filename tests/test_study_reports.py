@@ -255,6 +255,44 @@ def test_a_consistent_gain_is_shown_and_disagreeing_pretrainings_are_not():
     assert "9 pairs: [" in words
 
 
+def test_pairs_are_made_only_within_one_compute_class_and_the_rest_are_named():
+    from pipeline.portable import PORTABLE_PINS
+
+    xeon = {**MACHINE, "cpu_model": "Xeon", "cpu_flags": ["avx2", "avx512f", "amx_tile"]}
+    epyc = {**MACHINE, "cpu_model": "EPYC", "cpu_flags": ["avx2"]}
+    study = {}
+    add(study, "disp", lambda j, p: far(10.0 + j))
+    add(study, "disp-depth", lambda j, p: far(8.0 - j))
+    for name, entry in study.items():  # L_disp on the Xeon in bf16; the depth loss: pretraining
+        # seed 0 on the Xeon in bf16, the others on the EPYC in fp32
+        on_xeon = name.startswith("disp-p") or "-p0-" in name
+        entry["run"] = {"machine": xeon if on_xeon else epyc}
+        entry["finetune.json"] = {"precision": "bf16" if on_xeon else "fp32"}
+    gain = decisive_findings.compare(study, "disp-depth", "disp", "depth EPE 60-80 m")
+    assert gain.by_seed.n == 1 and gain.by_pair.n == 3  # pretraining seed 0's pairs only
+    assert len(gain.left_out) == 6
+    assert "disp-depth-p1-seed0 (EPYC (avx2), fp32) with disp-p1-seed0 (Xeon (amx_tile), bf16)" \
+        in gain.left_out
+    words = decisive_report.comparison("L_disp + L_depth", "L_disp", gain)
+    assert "Left out, their runs in different compute classes: disp-depth-p1-seed0" in words
+    # one precision on one class is not enough: bf16 and fp32 on the Xeon are two classes
+    for entry in study.values():
+        entry["run"]["machine"] = xeon
+    assert len(decisive_findings.compare(study, "disp-depth", "disp", "depth EPE 60-80 m")
+               .left_out) == 6
+    # the portable mode (fp32, the pins held) is one class on every CPU
+    for name, entry in study.items():
+        pins = dict(PORTABLE_PINS)
+        entry["run"]["machine"] = {**(xeon if "-p0-" in name else epyc), "kernel_pins": pins}
+        entry["finetune.json"] = {"precision": "fp32"}
+    every = decisive_findings.compare(study, "disp-depth", "disp", "depth EPE 60-80 m")
+    assert every.by_pair.n == 9 and every.left_out == ()
+    # a run without its machine is paired with nothing that names one
+    del study["disp-p1-seed1"]["run"]
+    assert decisive_findings.left_out(study, "disp-depth", "disp") == [
+        "disp-depth-p1-seed1 (portable mode, fp32) with disp-p1-seed1 (class not recorded)"]
+
+
 def test_the_expected_directions_use_the_pretraining_seeds():
     study = {}
     near = dict.fromkeys(NEAR, 1.0)
@@ -391,6 +429,7 @@ def test_the_decisive_page_draws_its_figures_and_counts_the_runs(tmp_path):
     add(study, "fgbg-background-matched-l06", lambda j, p: far(9.5 - j))
     for entry in study.values():
         entry["run"] = {"seconds": 100, "machine": MACHINE}
+        entry["finetune.json"] = {"precision": "fp32"}  # one compute class: all paired
     assert figures.draw_bins(study, 0.0, tmp_path / "bins.png")
     assert figures.draw_controls(study, 0.0, tmp_path / "controls.png")
     assert not figures.draw_lambda(study, tmp_path / "lambda.png")  # no tuning run yet
@@ -414,6 +453,7 @@ def test_a_stopped_study_says_why_and_which_runs_it_did_not_make():
         del study[name]
     for entry in study.values():
         entry["run"] = {"seconds": 100, "machine": MACHINE}
+        entry["finetune.json"] = {"precision": "fp32"}  # one compute class: all paired
     not_run = ("fgbg-background-matched-p1-seed0", "fgbg-l08-p0-seed0", "fgbg-l08-p0-seed1",
                "fgbg-oracle-l08-p2-seed2")
     context = decisive_report.Context(command="cmd", recipe="decisive", params=None,

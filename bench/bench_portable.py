@@ -1,6 +1,6 @@
 """Benchmark: what the portable mode's pins cost, and which kernels run under them.
 
-    .venv/bin/python bench/bench_portable.py [--rounds 5] [--steps 3] [--output bench/results/portable.json]
+    .venv/bin/python bench/bench_portable.py [--rounds 5] [--steps 3] [--output FILE.json]
     .venv/bin/python bench/bench_portable.py --kernels   # the libraries' verbose logs, summarised
 
 Cost: the default training step (params.yaml's network, crop and batch, its loss) and a step of
@@ -42,9 +42,10 @@ from common import (
     write_report,
 )
 
+from pipeline.machine import kind_name
 from pipeline.portable import PORTABLE_PINS, pinned_environment
 
-DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "portable.json"
+RESULTS = PROJECT / "bench" / "results"  # portable_<kind>.json: one file per CPU kind
 CASES = ("step", "detector")
 
 
@@ -167,21 +168,23 @@ def main() -> int:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--kernels", action="store_true", help="summarise the verbose logs only")
-    parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT)
+    parser.add_argument("--output", type=Path,
+                        help="default: bench/results/portable_<this CPU kind>.json")
     parser.add_argument("--child", choices=CASES, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         child(args.child, args.steps)
         return 0
     machine = machine_description()  # this process: unpinned; "pins" says what the other side had
+    output = args.output or RESULTS / f"portable_{kind_name(machine)}.json"
     print(f"machine: {machine_label(machine)}")
     if args.kernels:
         report = {"machine": machine, "kernels": kernels()}
-        write_report(args.output.with_name(args.output.stem + "_kernels.json"), report)
+        write_report(output.with_name(output.stem + "_kernels.json"), report)
         return 0
     report = {"machine": machine, "rounds": args.rounds, "steps_per_process": args.steps,
               "pins": PORTABLE_PINS, "cost": cost(args.rounds, args.steps)}
-    write_report(args.output, report)
+    write_report(output, report)
     return 0
 
 

@@ -100,6 +100,13 @@ def vector_level(info: dict) -> str:
     return next((flag for flag in VECTOR_LEVELS if flag in info.get("cpu_flags", [])), "baseline")
 
 
+def kind_name(info: dict) -> str:
+    """A file name for a machine_description()'s CPU kind: model name, family/model, widest
+    vector extension ('amd-epyc-family-25-model-1-avx2'), for records kept per kind."""
+    words = f"{info['cpu_model']} {info.get('cpu_generation') or ''} {vector_level(info)}".lower()
+    return "-".join("".join(c if c.isalnum() else " " for c in words).split())
+
+
 def compute_class(info: dict | None, precision: str | None) -> str | None:
     """What a run's numbers are comparable across: the portable mode in fp32 on any CPU, else
     one CPU class (model name and widest vector extension) in one precision. None where the

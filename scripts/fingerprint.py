@@ -115,15 +115,6 @@ def pipeline_fingerprint() -> tuple[dict, str]:
 
 # --- kinds and comparison --------------------------------------------------------------------
 
-def kind_name(machine: dict) -> str:
-    """A file name for a CPU kind: model, family/model, widest vector extension."""
-    from pipeline.machine import vector_level
-
-    level = vector_level(machine)
-    words = f"{machine['cpu_model']} {machine.get('cpu_generation') or ''} {level}".lower()
-    return "-".join("".join(c if c.isalnum() else " " for c in words).split())
-
-
 def first_difference(mine: list, theirs: list) -> str | None:
     """The first [name, hash] entry where two ordered lists differ, as text; None if equal."""
     for index, (a, b) in enumerate(zip(mine, theirs)):
@@ -154,7 +145,7 @@ def this_machine() -> dict:
     """This machine's fingerprint, computed in the portable mode."""
     from stage_params import load_params
 
-    from pipeline.machine import machine_description
+    from pipeline.machine import kind_name, machine_description
 
     params = load_params(PROJECT / "params.yaml")
     outputs, code = pipeline_fingerprint()

@@ -13,7 +13,7 @@ from pathlib import Path
 import yaml
 from stage_scripts import stage_module
 
-from pipeline.machine import machine_description, machine_label
+from pipeline.machine import kind_name, machine_description, machine_label
 from pipeline.portable import PORTABLE_PINS
 
 PROJECT = Path(__file__).resolve().parents[1]
@@ -31,7 +31,7 @@ import torch  # after the pins, as a stage imports it
 print("capability", torch.backends.cpu.get_cpu_capability())
 torch.nn.functional.conv2d(torch.randn(2, 8, 16, 16), torch.randn(8, 8, 3, 3))
 torch.randn(64, 64) @ torch.randn(64, 64)
-from pipeline.machine import machine_description, machine_label
+from pipeline.machine import kind_name, machine_description, machine_label
 print("label", machine_label(machine_description()))
 """
 
@@ -113,7 +113,7 @@ def test_this_machine_gives_the_committed_fingerprint_of_its_kind():
                           capture_output=True, text=True, check=False, env=unpinned_environment() | {
                               "ONEDNN_VERBOSE": "0", "MKL_VERBOSE": "0"}, timeout=1200)
     assert done.returncode == 0, done.stdout + done.stderr
-    kind = fingerprint.kind_name(machine_description())
+    kind = kind_name(machine_description())
     mine = PROJECT / "results" / "fingerprints" / f"{kind}.json"
     if not mine.is_file():
         assert "no fingerprint committed for this kind" in done.stdout

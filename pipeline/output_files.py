@@ -26,6 +26,13 @@ id that no longer runs on this machine is deleted (`remove_stale_temporaries`). 
 of this machine are seen: a temporary that a process of another machine or container is still
 writing into a shared folder would look stale.
 
+What the caller points at is respected. A symbolic link is followed (through every link of a
+chain) and its target written as above, so the link stays a link. A character device, a FIFO, a
+socket or a process's open file (`/dev/null`, a named pipe, `/dev/stdout` whatever it is) is
+written directly, with no temporary and no rename, which would replace the node with a file:
+such a write is not atomic. A block device
+or a folder where a file is expected is refused by name.
+
 One kind of file is written in place by design: the masks stage's resumable partial cache,
 which grows a batch at a time (pipeline.masks.mask_cache_writer); `failures_named` gives its
 failed writes the same one-line error.
@@ -34,13 +41,16 @@ failed writes the same one-line error.
 from __future__ import annotations
 
 import errno
+import io
 import json
 import os
 import re
 import stat
+import sys
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TextIO
 
 from pipeline.errors import UserError
 
@@ -88,27 +98,68 @@ def check_output_file(path) -> None:
         raise OutputFileError(path, problem)
 
 
+def destination(target) -> tuple[Path, bool]:
+    """Where a write to `target` goes, and whether directly: a character device, FIFO or socket
+    (through links too) or a process's open file (/dev/stdout, /dev/fd/N) as it is (direct); a
+    link's final target (written atomically); else `target` itself."""
+    target = Path(target)
+    try:
+        mode = os.stat(target).st_mode
+    except OSError as error:  # not there yet (or not to be looked at: the write says why)
+        if error.errno == errno.ELOOP:
+            raise OutputFileError(target, "its symbolic links form a loop; point it at a "
+                                  "file") from error
+        mode = None
+    if mode is not None and (stat.S_ISCHR(mode) or stat.S_ISFIFO(mode) or stat.S_ISSOCK(mode)):
+        return target, True
+    if target.is_symlink():
+        # /proc/<pid>/fd/N links name an open file, not a path: what they resolve to may be
+        # "pipe:[...]", and renaming over the file they show would cut off its writer
+        return (target, True) if _names_an_open_file(target) else \
+            (Path(os.path.realpath(target)), False)
+    return target, False
+
+
+def _names_an_open_file(link: Path) -> bool:
+    """Whether a chain of links passes through a process's file descriptors (/proc/*/fd)."""
+    path = link
+    for _ in range(40):  # the kernel's own limit on links followed
+        if re.fullmatch(r"/proc/[^/]+/fd", os.path.realpath(path.parent)):
+            return True
+        if not path.is_symlink():
+            return False
+        path = path.parent / os.readlink(path)  # an absolute link replaces the parent
+    return False
+
+
 def write_files(writers: Mapping[Path, Callable[[Path], None]]) -> None:
     """Write every target through `writers[target](temporary path)`, then rename them all into
-    place; when any write fails, no target is changed and no temporary is left.
+    place; when any write fails, no target is changed and no temporary is left. A target that
+    is a device, FIFO or socket is written directly once every temporary is written, and a link
+    is followed (see the module's doc).
 
     A writer writes the whole file at the path it is given (and may raise; nothing is kept).
     Raises OutputFileError for an OSError of any step.
     """
     for target in writers:  # before any work, and so before the first rename of the set
         check_output_file(target)
-    temporaries = {Path(target): temporary_path(target) for target in writers}
+    destinations = {Path(target): destination(target) for target in writers}
+    temporaries = {target: temporary_path(path)
+                   for target, (path, direct) in destinations.items() if not direct}
     try:
-        for target, write in writers.items():
-            target, temporary = Path(target), temporaries[Path(target)]
-            with failures_named(target):
-                target.parent.mkdir(parents=True, exist_ok=True)
-                _remove_stale_temporaries_once(target.parent)
-                write(temporary)
-                _flush_to_disk(temporary)
         for target, temporary in temporaries.items():
             with failures_named(target):
-                os.replace(temporary, target)
+                temporary.parent.mkdir(parents=True, exist_ok=True)
+                _remove_stale_temporaries_once(temporary.parent)
+                writers[target](temporary)
+                _flush_to_disk(temporary)
+        for target, (path, direct) in destinations.items():
+            if direct:
+                with failures_named(target):
+                    writers[target](path)
+        for target, temporary in temporaries.items():
+            with failures_named(target):
+                os.replace(temporary, destinations[target][0])
     finally:
         for temporary in temporaries.values():
             _remove_if_file(temporary)
@@ -119,6 +170,17 @@ def write_file(path, write: Callable[[Path], None]) -> Path:
     HDF5); see write_files. Returns the path."""
     write_files({Path(path): write})
     return Path(path)
+
+
+def messages_stream(path) -> TextIO:
+    """Where a command that writes `path` prints its messages: standard error where `path` is
+    this process's standard output itself (`--out /dev/stdout | jq .` then reads the file and
+    nothing else), else standard output."""
+    try:
+        same = os.path.samestat(os.stat(path), os.fstat(sys.stdout.fileno()))
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+        same = False  # no such file yet, or a standard output without a descriptor (a capture)
+    return sys.stderr if same else sys.stdout
 
 
 def write_bytes(path, data: bytes) -> Path:
@@ -207,6 +269,8 @@ def _path_problem(target: Path) -> str | None:
     try:
         if target.is_dir():
             return "it is a folder; give a file name, or remove the folder"
+        if target.is_block_device():
+            return "it is a block device, which a file would overwrite; give a file name"
         for folder in target.parents:
             if folder.exists():
                 if not folder.is_dir():

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import stat
 import subprocess
 import sys
 
@@ -179,3 +180,111 @@ def test_a_writer_that_needs_a_path_gets_the_temporary(tmp_path):
     assert json.loads(write_file(tmp_path / "table.json", write).read_text()) == [1, 2]
     assert names_in(tmp_path) == ["table.json"]
 
+
+
+# --- targets that are not regular files: links, devices, FIFOs -------------------------------
+
+def device_node(path, minor: int):
+    """A character device node in a temporary folder (1, 3 is what /dev/null is; 1, 7 /dev/full);
+    skips where this user may not make one."""
+    try:
+        os.mknod(path, 0o666 | stat.S_IFCHR, os.makedev(1, minor))
+    except PermissionError:
+        pytest.skip("making a device node needs root")
+    return path
+
+
+def test_a_link_is_followed_and_stays_a_link(tmp_path):
+    real = tmp_path / "real.json"
+    real.write_text("old")
+    link = tmp_path / "link.json"
+    link.symlink_to(real.name)
+    chain = tmp_path / "chain.json"  # a link to a link
+    chain.symlink_to(link.name)
+    write_json(chain, {"new": 1})
+    assert link.is_symlink() and chain.is_symlink()
+    assert json.loads(real.read_text()) == {"new": 1}
+    assert names_in(tmp_path) == ["chain.json", "link.json", "real.json"]  # no temporary left
+    dangling = tmp_path / "dangling.json"
+    dangling.symlink_to("sub/made.json")
+    write_text(dangling, "made")
+    assert dangling.is_symlink() and (tmp_path / "sub" / "made.json").read_text() == "made"
+    loop = tmp_path / "loop.json"
+    loop.symlink_to("loop.json")
+    with pytest.raises(OutputFileError, match="loop.json: its symbolic links form a loop"):
+        write_text(loop, "x")
+
+
+def test_a_device_is_written_directly_and_stays_a_device(tmp_path):
+    null = device_node(tmp_path / "null", 3)
+    write_json(null, {"gone": True})
+    assert stat.S_ISCHR(os.stat(null).st_mode) and names_in(tmp_path) == ["null"]
+    full = device_node(tmp_path / "full", 7)
+    with pytest.raises(OutputFileError, match="cannot write .*full: No space left on device"):
+        write_json(full, {"a": 1})
+    assert stat.S_ISCHR(os.stat(full).st_mode)
+    link = tmp_path / "to-null"  # a link to a device: followed, then written directly
+    link.symlink_to(null)
+    write_text(link, "x")
+    assert link.is_symlink() and stat.S_ISCHR(os.stat(null).st_mode)
+
+
+def test_a_fifo_is_written_directly_to_its_reader(tmp_path):
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    reader = subprocess.Popen(["cat", str(fifo)], stdout=subprocess.PIPE)
+    write_json(fifo, {"through": "the pipe"})
+    out, _ = reader.communicate(timeout=30)
+    assert json.loads(out) == {"through": "the pipe"}
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode) and names_in(tmp_path) == ["pipe"]
+
+
+def test_a_folder_behind_a_link_is_refused_by_name(tmp_path):
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "link").symlink_to("folder")
+    with pytest.raises(OutputFileError, match="link: it is a folder"):
+        write_text(tmp_path / "link", "x")
+
+
+def test_a_command_writes_through_a_fifo_and_a_device(tmp_path):
+    """`lrstereo stats --out` on a named pipe prints through it; on a full device it is one
+    line and the device stays."""
+    from pipeline.datasets.synthetic import SynthConfig, render_dataset
+
+    root = tmp_path / "synth"
+    render_dataset(root, SynthConfig(num_images=1, seed=1, height=48, width=128, focal=150.0,
+                                     baseline=2.6), progress=False)
+    fifo = tmp_path / "stats.pipe"
+    os.mkfifo(fifo)
+    reader = subprocess.Popen(["cat", str(fifo)], stdout=subprocess.PIPE)
+    command = [sys.executable, "-m", "pipeline.cli", "stats", "--root", str(root), "--out"]
+    done = subprocess.run([*command, str(fifo)], capture_output=True, text=True, check=False,
+                          timeout=300)
+    out, _ = reader.communicate(timeout=30)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(out)["images"] == 1 and stat.S_ISFIFO(os.stat(fifo).st_mode)
+    # --out /dev/stdout | jq .: standard output holds the JSON alone, the summary goes to stderr
+    done = subprocess.run([*command, "/dev/stdout"], capture_output=True, text=True, check=False,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["images"] == 1 and "valid pixels" in done.stderr
+    full = device_node(tmp_path / "full", 7)
+    done = subprocess.run([*command, str(full)], capture_output=True, text=True, check=False,
+                          timeout=300)
+    assert done.returncode != 0 and "Traceback" not in done.stderr
+    assert "No space left on device" in done.stderr and stat.S_ISCHR(os.stat(full).st_mode)
+
+
+def test_standard_output_is_written_through_into_a_pipe_and_into_a_file(tmp_path):
+    """`--out /dev/stdout | jq .` and `--out /dev/stdout > file`: the JSON arrives, the node
+    stays (a link to the process's descriptor, not a path to rename over)."""
+    script = ("import sys; from pipeline.output_files import write_json; "
+              "write_json(sys.argv[1], {'out': 1})")
+    piped = subprocess.run([sys.executable, "-c", script, "/dev/stdout"], capture_output=True,
+                           text=True, check=True)
+    assert json.loads(piped.stdout) == {"out": 1}
+    into = tmp_path / "into.json"
+    with open(into, "w") as handle:
+        subprocess.run([sys.executable, "-c", script, "/dev/stdout"], stdout=handle, check=True)
+    assert json.loads(into.read_text()) == {"out": 1} and names_in(tmp_path) == ["into.json"]
+    assert os.path.islink("/dev/stdout")

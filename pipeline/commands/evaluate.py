@@ -17,6 +17,7 @@ masks stage), else none (fg/bg figures n/a); the command prints which.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import inspect
 import sys
 from pathlib import Path
@@ -25,7 +26,7 @@ from pipeline.datasets import READERS, make_reader
 from pipeline.errors import UserError
 from pipeline.masks.store import MaskStore
 from pipeline.metrics import DEFAULT_DEPTH_EDGES
-from pipeline.output_files import check_output_file, write_json
+from pipeline.output_files import check_output_file, messages_stream, write_json
 from pipeline.prediction_scoring import INVALID_PREDICTION_POLICY, evaluate_prediction_folder
 
 
@@ -127,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"lrstereo evaluate: error: {error}", file=sys.stderr)
         return 1
     write_json(args.out, metrics)
-    print_summary(metrics)
-    print(foreground_line)
-    print(f"wrote {args.out}")
+    with contextlib.redirect_stdout(messages_stream(args.out)):  # stdout may be the file
+        print_summary(metrics)
+        print(foreground_line)
+        print(f"wrote {args.out}")
     return 0

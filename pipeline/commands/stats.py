@@ -10,11 +10,12 @@ foreground/) where it has one, else the masks of --masks; the command prints whi
 from __future__ import annotations
 
 import argparse
+import contextlib
 from pathlib import Path
 
 from pipeline.commands.evaluate import add_masks_argument, foreground_masks
 from pipeline.datasets import READERS, make_reader
-from pipeline.output_files import check_output_file, write_json
+from pipeline.output_files import check_output_file, messages_stream, write_json
 from pipeline.pixel_statistics import GROUPS, pixel_statistics
 
 
@@ -40,9 +41,10 @@ def run(args: argparse.Namespace) -> int:
     stats = pixel_statistics(reader, near_far_depth=args.near_far_depth, progress=True,
                              masks=masks)
     write_json(args.out, stats)
-    print(f"{stats['images']} images, {stats['valid_pixels']} valid pixels "
-          f"(near/far at {stats['near_far_depth']:g} m)")
-    for group in GROUPS:
-        print(f"  {group:8s} {stats['percent'][group]:6.2f} %  ({stats['counts'][group]} px)")
-    print(foreground_line)
+    with contextlib.redirect_stdout(messages_stream(args.out)):  # stdout may be the file
+        print(f"{stats['images']} images, {stats['valid_pixels']} valid pixels "
+              f"(near/far at {stats['near_far_depth']:g} m)")
+        for group in GROUPS:
+            print(f"  {group:8s} {stats['percent'][group]:6.2f} %  ({stats['counts'][group]} px)")
+        print(foreground_line)
     return 0

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from pipeline.io import DataFormatError
+from pipeline.output_files import write_text
 
 # data/splits/ of the repository (pipeline/datasets/splits.py -> repository root is 3 levels up).
 # The package is installed editable, so this resolves inside the checkout.
@@ -53,7 +54,6 @@ def write_split(path, ids: Sequence[str], header: str = "") -> None:
     for image_id in ids:
         if not image_id or len(image_id.split()) != 1 or "#" in image_id:
             raise ValueError(f"image id {image_id!r} cannot be written to a split file")
-    path.parent.mkdir(parents=True, exist_ok=True)
     comment = "".join(f"# {line}".rstrip() + "\n" for line in header.splitlines())
-    path.write_text(comment + "".join(f"{image_id}\n" for image_id in ids))
+    write_text(path, comment + "".join(f"{image_id}\n" for image_id in ids))
 

@@ -23,6 +23,8 @@ from torch import nn
 
 from pipeline.cli import main
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
+from pipeline.engine.prediction_inputs import PredictionInputError
+from pipeline.engine.prediction_outputs import PredictionArgumentError
 from pipeline.engine.trainer import seed_everything
 from pipeline.engine.training_checkpoint import save_model
 from pipeline.engine.training_config import build_model
@@ -307,3 +309,23 @@ def test_importing_pipeline_loads_neither_the_api_nor_torch():
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                             check=True)
     assert result.stdout.strip() == "[]"
+
+
+def test_a_pair_the_model_cannot_see_and_wrong_types_are_refused_in_one_line(model_file):
+    model = StereoModel.load(model_file, device="cpu")  # maxdisp 32
+    rng = np.random.default_rng(0)
+
+    def pair(height, width):
+        return [rng.integers(0, 255, (height, width, 3), dtype=np.uint8) for _ in range(2)]
+
+    for height, width in ((1, 1), (16, 16), (15, 64), (48, 32)):
+        with pytest.raises(PredictionInputError, match=rf"the pair is {width} x {height} px: "
+                           r"this model \(maxdisp 32\) needs at least 33 x 16"):
+            model.predict(*pair(height, width))
+    assert model.predict(*pair(16, 33)).disparity.shape == (16, 33)  # the least it takes
+    left, right = pair(48, 64)
+    with pytest.raises(PredictionInputError, match="the left image is a list: give an image"):
+        model.predict(left.tolist(), right)
+    with pytest.raises(PredictionArgumentError, match=r"the focal length \(--focal, px\) must "
+                                                      "be a number, got str '360'"):
+        model.predict(left, right, focal="360", baseline=0.5)

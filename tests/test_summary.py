@@ -39,6 +39,10 @@ def test_the_table_has_a_row_per_file_and_fits_a_screen(tmp_path):
     assert depth[1:] == [f"{0.25 * (i + 1):.2f}" for i in range(8)]
     labelled = summary(str(before), str(after), "--labels", "a", "b")
     assert labelled.stdout.count("\na ") == 2
+    for labels in (["a"], ["a", "b", "c"]):  # one per file, or it is said (no row dropped)
+        wrong = summary(str(before), str(after), "--labels", *labels)
+        assert wrong.returncode == 1 and wrong.stdout == ""
+        assert f"--labels gives {len(labels)} label(s) for 2 file(s)" in wrong.stderr
 
 
 def test_the_default_files_are_the_evaluate_stages_and_a_missing_one_is_named(tmp_path):

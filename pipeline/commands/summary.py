@@ -71,15 +71,12 @@ def summary_table(rows: list[tuple[str, dict]]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.metrics:
-        labels = args.labels or [path.parent.name for path in args.metrics]
-        files = list(zip(labels, args.metrics))
-    else:
-        files = list(PIPELINE_METRICS)
-        labels = args.labels or [label for label, _ in files]
-        files = list(zip(labels, (path for _, path in files)))
-    if args.labels and len(args.labels) != len(files):
-        raise SummaryError(f"--labels gives {len(args.labels)} label(s) for {len(files)} "
+    paths = list(args.metrics) if args.metrics else [path for _, path in PIPELINE_METRICS]
+    if args.labels and len(args.labels) != len(paths):  # before any zip drops a file or a label
+        raise SummaryError(f"--labels gives {len(args.labels)} label(s) for {len(paths)} "
                            "file(s): give one per file")
+    defaults = [path.parent.name for path in paths] if args.metrics else \
+        [label for label, _ in PIPELINE_METRICS]
+    files = list(zip(args.labels or defaults, paths, strict=True))
     print(summary_table([(label, read_metrics(path)) for label, path in files]))
     return 0

@@ -10,6 +10,7 @@ the Python API takes them) and `read_kitti_calibration` its calibration. Errors 
 from __future__ import annotations
 
 import glob
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +28,8 @@ from pipeline.io import (
 )
 
 # Files OpenCV reads that a folder of stereo images is likely to hold.
+# the network's deepest features are 1/16 of the image (feature extraction 1/4, hourglass 1/4)
+MIN_PAIR_SIDE = 16
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp")
 
 
@@ -237,12 +240,33 @@ def _rgb_array(image: np.ndarray, side: str) -> np.ndarray:
 
 
 
+def _image_of(image, side: str) -> np.ndarray:
+    """An image given as a file path or an array; anything else is refused by type."""
+    if isinstance(image, np.ndarray):
+        return _rgb_array(image, side)
+    if isinstance(image, (str, os.PathLike)):
+        return read_image(image)
+    raise PredictionInputError(f"the {side} image is a {type(image).__name__}: give an image "
+                               "file's path or an H x W x 3 uint8 RGB numpy array")
+
+
+def check_pair_size(height: int, width: int, maxdisp: int) -> None:
+    """Refuse a pair the network cannot see: lower or narrower than its deepest features' one
+    cell (MIN_PAIR_SIDE px), or not wider than its disparity range (it would match beyond the
+    image and return disparities the pair cannot hold)."""
+    least_width = max(MIN_PAIR_SIDE, maxdisp + 1)
+    if height < MIN_PAIR_SIDE or width < least_width:
+        raise PredictionInputError(
+            f"the pair is {width} x {height} px: this model (maxdisp {maxdisp}) needs at least "
+            f"{least_width} x {MIN_PAIR_SIDE} (width x height): wider than its disparity range, "
+            f"and at least one {MIN_PAIR_SIDE} px cell of its deepest features")
+
+
 def read_pair(left, right) -> tuple[np.ndarray, np.ndarray]:
     """The left and right RGB images (H x W x 3 uint8) of two image files, or two such arrays
     (checked, not copied); DataFormatError naming the right file (PredictionInputError for
     arrays) when the sizes differ."""
-    left_rgb = _rgb_array(left, "left") if isinstance(left, np.ndarray) else read_image(left)
-    right_rgb = _rgb_array(right, "right") if isinstance(right, np.ndarray) else read_image(right)
+    left_rgb, right_rgb = _image_of(left, "left"), _image_of(right, "right")
     if left_rgb.shape != right_rgb.shape:
         left_name = "" if isinstance(left, np.ndarray) else f" {left}"
         sizes = (f"right image is {right_rgb.shape[1]}x{right_rgb.shape[0]} but the left image"

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import math
+import numbers
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -45,7 +46,15 @@ class PredictionArgumentError(UserError, ValueError):
 
 
 
+def _require_number(value, what: str) -> None:
+    """A number, not a string or another type (focal='360' from a config file, say)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise PredictionArgumentError(f"{what} must be a number, got {type(value).__name__} "
+                                      f"{value!r}")
+
+
 def _require_positive_finite(value: float, what: str) -> None:
+    _require_number(value, what)
     if not (math.isfinite(value) and value > 0):
         raise PredictionArgumentError(f"{what} must be a positive, finite number, got {value}")
 
@@ -62,6 +71,8 @@ def check_depth_arguments(focal: float | None, baseline: float | None, cx: float
         _require_positive_finite(baseline, "the baseline (--baseline, m)")
     for value, what in ((cx, "the principal point x (--cx, px)"),
                         (cy, "the principal point y (--cy, px)")):
+        if value is not None:
+            _require_number(value, what)
         if value is not None and not math.isfinite(value):
             raise PredictionArgumentError(f"{what} must be a finite number, got {value}")
     _require_positive_finite(max_depth, "the farthest depth (--max-depth, m)")

@@ -59,7 +59,9 @@ from tqdm import tqdm
 from pipeline.datasets.kitti import KITTI2015_LAYOUT
 from pipeline.engine.prediction_inputs import (
     PairCalibration,
+    PredictionInputError,
     StereoPairFiles,
+    check_pair_size,
     listed_names,
     read_kitti_calibration,
     read_pair,
@@ -357,6 +359,7 @@ class StereoModel:
         point cloud too; the principal point (cx, cy) defaults to the image centre."""
         check_depth_arguments(focal, baseline, cx, cy, DEFAULT_POINT_CLOUD_MAX_DEPTH)
         left_rgb, right_rgb = read_pair(left, right)
+        check_pair_size(*left_rgb.shape[:2], self.config.maxdisp)
         disparity = predict_disparity(self.network, left_rgb, right_rgb, self.device,
                                       self.precision)
         calibration = None if focal is None else PairCalibration(focal, baseline, cx, cy)
@@ -497,7 +500,10 @@ def predict_pairs(checkpoint, pairs: Sequence[StereoPairFiles], out_dir,
         left_rgb, right_rgb = read_pair(pair.left, pair.right)
         model_started = time.perf_counter()
         # one pair at a time through the padded full-image path: any size, sizes may differ
-        disparity = model.predict(left_rgb, right_rgb).disparity  # waits for it
+        try:
+            disparity = model.predict(left_rgb, right_rgb).disparity  # waits for it
+        except PredictionInputError as error:  # a pair too small for the model, say: name it
+            raise PredictionInputError(f"pair {pair.name} ({pair.left}): {error}") from error
         model_seconds = time.perf_counter() - model_started
         for path in paths.values():
             path.parent.mkdir(parents=True, exist_ok=True)

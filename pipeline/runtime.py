@@ -140,12 +140,18 @@ def launched_with_torchrun() -> bool:
     return int(os.environ.get("WORLD_SIZE", "1")) > 1
 
 
+# how long the machines of a multi-machine training wait for each other at the rendezvous
+RENDEZVOUS_TIMEOUT_S = 600
+
+
 def torchrun_command(script_args: list[str], nproc_per_node: int, nnodes: int = 1,
-                     rendezvous: str = "localhost:29400", run_id: str = "lrstereo") -> list[str]:
+                     rendezvous: str = "localhost:29400", run_id: str = "lrstereo",
+                     join_timeout_s: int = RENDEZVOUS_TIMEOUT_S) -> list[str]:
     """The command that runs `script_args` (a script and its arguments) under torch's own
     launcher, torchrun (torch.distributed.run), as `nproc_per_node` processes on each of
     `nnodes` machines: on one machine a standalone rendezvous; on several, every machine runs
-    the same command and they meet at `rendezvous` (host:port of one of them, c10d)."""
+    the same command and they meet at `rendezvous` (host:port of one of them, c10d), waiting
+    `join_timeout_s` for each other before torchrun gives up."""
     if nproc_per_node < 1 or nnodes < 1:
         raise ValueError(f"nproc_per_node and nnodes must be >= 1, got {nproc_per_node} and "
                          f"{nnodes}")
@@ -155,7 +161,8 @@ def torchrun_command(script_args: list[str], nproc_per_node: int, nnodes: int = 
         command.append("--standalone")
     else:
         command += ["--nnodes", str(nnodes), "--rdzv_backend", "c10d", "--rdzv_endpoint",
-                    rendezvous, "--rdzv_id", run_id]
+                    rendezvous, "--rdzv_id", run_id, "--rdzv_conf",
+                    f"join_timeout={join_timeout_s}"]
     return command + list(script_args)
 
 

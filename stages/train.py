@@ -50,7 +50,7 @@ from pipeline.fingerprint import training_inputs
 from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig
 from pipeline.masks.store import MaskStore
 from pipeline.output_files import write_json
-from pipeline.runtime import launched_with_torchrun, torchrun_command
+from pipeline.runtime import RENDEZVOUS_TIMEOUT_S, launched_with_torchrun, torchrun_command
 
 PHASES = ("pretrain", "finetune")
 PRETRAINED = Path("models/pretrain/model.pt")
@@ -161,7 +161,17 @@ def main(phase: str) -> int:
                                    runtime.rendezvous, run_id=f"lrstereo-{phase}")
         print(f"launching {runtime.processes} training processes: {' '.join(command[1:])}",
               flush=True)
-        return subprocess.run(command, check=False).returncode
+        if runtime.nnodes > 1:  # the launch waits for the others: say for whom and how long
+            print(f"waiting up to {RENDEZVOUS_TIMEOUT_S} s at {runtime.rendezvous} "
+                  f"(runtime.rendezvous) for the other {runtime.nnodes - 1} machine(s) of "
+                  "runtime.nnodes to run this stage with the same params", flush=True)
+        code = subprocess.run(command, check=False).returncode
+        if code != 0 and runtime.nnodes > 1:
+            print(f"{phase}: the training processes ended with exit status {code}; with "
+                  f"runtime.nnodes {runtime.nnodes}, check that every machine runs this stage "
+                  f"and reaches {runtime.rendezvous} (torchrun's lines above say which it was)",
+                  file=sys.stderr)
+        return code
     masks = mask_settings(params)
     # the cache must have been made with today's masks settings (the masks stage records them)
     expected_masks = {"score_threshold": masks.score_threshold,

@@ -58,3 +58,26 @@ def test_two_process_gloo_run_saves_one_model_with_identical_replicas(tmp_path):
     assert any(not torch.equal(initial[k], v) for k, v in model.state_dict().items())
     # rank 0 alone writes files: one checkpoint, no stray temporary files
     assert sorted(p.name for p in work_dir.iterdir()) == ["checkpoint.pt", "model.pt"]
+
+
+def test_a_machine_whose_peer_never_comes_gives_up_at_the_rendezvous_timeout(tmp_path):
+    """runtime.nnodes 2 and no second machine: torchrun stops after the join timeout the
+    command sets, naming the rendezvous, instead of waiting for ever."""
+    import socket
+    import time
+
+    from pipeline.runtime import torchrun_command
+
+    with socket.socket() as probe:  # a free port for the rendezvous
+        probe.bind(("localhost", 0))
+        port = probe.getsockname()[1]
+    script = tmp_path / "never.py"
+    script.write_text("raise SystemExit('the training ran without its peer')\n")
+    command = torchrun_command([str(script)], nproc_per_node=1, nnodes=2,
+                               rendezvous=f"localhost:{port}", join_timeout_s=5)
+    assert "join_timeout=5" in command
+    started = time.monotonic()
+    done = subprocess.run(command, capture_output=True, text=True, check=False, timeout=240)
+    assert done.returncode != 0 and "the training ran" not in done.stderr
+    assert "RendezvousTimeoutError" in done.stderr or "timed out" in done.stderr.lower()
+    assert time.monotonic() - started < 200

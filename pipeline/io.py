@@ -44,6 +44,8 @@ class DataFormatError(UserError, ValueError):
 
 def _require_file(path) -> Path:
     path = Path(path)
+    if path.is_dir():
+        raise DataFormatError(path, "is a folder, not a file; give the file's path")
     if not path.is_file():
         raise DataFormatError(path, "file not found")
     return path

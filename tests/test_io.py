@@ -329,3 +329,10 @@ def test_depth_from_disparity_torch_per_image_calibration_and_gradient():
 
 def test_stereo_calibration_focal_baseline():
     assert StereoCalibration(focal=720.0, baseline=0.54).focal_baseline == pytest.approx(388.8)
+
+
+def test_a_folder_given_as_an_image_is_named_as_a_folder(tmp_path):
+    with pytest.raises(DataFormatError, match="is a folder, not a file"):
+        read_image(tmp_path)
+    with pytest.raises(DataFormatError, match="file not found"):
+        read_image(tmp_path / "missing.png")

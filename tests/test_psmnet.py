@@ -575,6 +575,20 @@ def test_unreadable_checkpoint_is_named_and_no_unsafe_load_is_suggested(tmp_path
     assert raised.value.__cause__ is None and raised.value.__suppress_context__
 
 
+def test_a_checkpoint_cut_at_any_length_says_truncated_and_a_folder_says_folder(tmp_path):
+    whole = _saved_bytes()
+    path = tmp_path / "cut.pt"
+    for length in sorted({1, 64, 1000, 20_000, *range(0, len(whole), len(whole) // 23)} - {0}):
+        path.write_bytes(whole[:length])
+        with pytest.raises(CheckpointError) as raised:
+            load_psmnet_checkpoint(path, small_model())
+        message = str(raised.value)
+        assert message.startswith(f"{path}: not a checkpoint of this project"), (length, message)
+        assert "cannot be read" not in message and "\n" not in message
+    with pytest.raises(CheckpointError, match="is a folder, not a checkpoint file"):
+        load_psmnet_checkpoint(tmp_path, small_model())
+
+
 def test_checkpoint_holding_python_objects_is_refused_safely(tmp_path):
     # e.g. a training script that saved its argparse namespace next to the weights
     path = tmp_path / "with_args.tar"

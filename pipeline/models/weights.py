@@ -33,6 +33,7 @@ interpolation, both bit-identically (max difference 0.0 px); the other setting m
 
 from __future__ import annotations
 
+import errno
 import re
 from pathlib import Path
 
@@ -90,12 +91,21 @@ def read_checkpoint_file(path, not_found_hint: str = "check the path"):
     Raises CheckpointError naming the file when it is missing or is not a checkpoint.
     """
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(path, "is a folder, not a checkpoint file; give the file's path "
+                                    "(e.g. models/finetune/model.pt)")
     if not path.is_file():
         raise CheckpointError(path, f"checkpoint file not found; {not_found_hint}")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
-    except OSError as error:  # e.g. no permission to read it
-        raise CheckpointError(path, f"cannot be read: {error.strerror or error}") from None
+    except OSError as error:
+        if error.errno in (errno.EACCES, errno.EPERM, errno.EIO):  # the file, not its bytes
+            raise CheckpointError(path, f"cannot be read: {error.strerror or error}") from None
+        # torch's zip reader seeks past a cut archive's end: EINVAL, not a reading failure
+        raise CheckpointError(
+            path, "not a checkpoint of this project (a model.pt written by training, or a "
+                  "PyTorch state_dict): it is truncated or corrupt (not a complete archive as "
+                  "torch.save writes)") from None
     except Exception as error:  # noqa: BLE001 (torch raises many kinds for a foreign file)
         raise CheckpointError(
             path, f"not a checkpoint of this project (a model.pt written by training, or a "

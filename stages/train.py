@@ -141,8 +141,10 @@ def run_training_phase(reader, masks_path, model_config: ModelConfig, train_conf
                                     seed=train_config.seed,
                                     **mask_source(train_config, masks, reader))
     def start_over(mismatch: CheckpointMismatchError) -> None:
-        # the old checkpoint stays until the first new epoch replaces it: a run that fails
-        # before that (an unreadable input, say) loses nothing
+        # the old checkpoint stays until the first new epoch replaces it: every mask entry is
+        # read first, so that a damaged cache stops the run before it replaces a finished one
+        if train_config.masks != "oracle":
+            masks.check_entries(reader.ids)
         print(f"Starting this phase over: {mismatch.path} {mismatch.reason}.", flush=True)
 
     return train(model_config, train_config, loss_config, dataset, work_dir,

@@ -99,6 +99,40 @@ def test_a_start_over_that_fails_on_an_unreadable_image_keeps_the_finished_check
     assert checkpoint.read_bytes() == before  # nothing was thrown away before the failure
 
 
+def damage_entry(path, image_id: str) -> None:
+    """Overwrite 32 bytes of one entry's mask data in the HDF5 file itself."""
+    import h5py
+
+    with h5py.File(path, "r") as h5file:
+        mask = h5file["images"][image_id]["mask"]
+        offset = mask.id.get_chunk_info(0).byte_offset if mask.chunks else mask.id.get_offset()
+    with open(path, "r+b") as handle:
+        handle.seek(offset)
+        handle.write(b"\xff" * 32)
+
+
+def test_a_damaged_mask_entry_stops_a_start_over_before_the_checkpoint_is_replaced(tmp_path):
+    """32 bytes overwritten in one entry: the cache's fingerprint changes, so the phase starts
+    over; every entry is read first and the damaged one named, and the finished checkpoint
+    stays, whichever entry it is (also one that only a later epoch would have read)."""
+    data = tmp_path / "data"
+    render_dataset(data, SynthConfig(num_images=8, seed=1, height=48, width=128), progress=False)
+    reader = make_reader("kitti2015", data)
+    recipe = replace(RECIPE, epochs=2)  # an epoch's step reads a few of the 8 images
+    for image_id in reader.ids:
+        masks, work = tmp_path / "masks.h5", tmp_path / "work"
+        write_masks(masks, reader)
+        shutil.rmtree(work, ignore_errors=True)
+        run_training_phase(reader, masks, TINY_MODEL, recipe, TINY_LOSS, work,
+                           mask_settings=MASK_SETTINGS)
+        before = (work / "checkpoint.pt").read_bytes()
+        damage_entry(masks, image_id)
+        with pytest.raises(MaskCacheError, match=f"the entry of image '{image_id}' cannot be"):
+            run_training_phase(reader, masks, TINY_MODEL, recipe, TINY_LOSS, work,
+                               mask_settings=MASK_SETTINGS)
+        assert (work / "checkpoint.pt").read_bytes() == before, image_id
+
+
 def test_another_split_of_the_same_size_starts_over_naming_it(phase, capsys):
     run, _ = phase
     run(ids=("000000_10", "000001_10"))

@@ -309,6 +309,14 @@ class MaskStore:
                 )
         return self
 
+    def check_entries(self, ids) -> MaskStore:
+        """Read the entry of every id in `ids` once: MaskCacheError naming the first that is
+        damaged, before a training that would replace a finished checkpoint meets it mid-epoch.
+        Returns the store."""
+        for image_id in ids:
+            self.entry(image_id)
+        return self
+
     def close(self) -> None:
         if self._h5file is not None and self._pid == os.getpid():
             self._h5file.close()

@@ -37,7 +37,6 @@ functions, so that importing this module (and `lrstereo`) never needs them.
 from __future__ import annotations
 
 import importlib
-import os
 import warnings
 from pathlib import Path
 
@@ -47,6 +46,7 @@ import torch
 from pipeline.errors import UserError
 from pipeline.models.inference import normalize_image
 from pipeline.models.psmnet import STACKHOURGLASS_SIZE_MULTIPLE
+from pipeline.output_files import write_file
 
 INPUT_NAMES = ("left", "right")
 OUTPUT_NAME = "disparity"
@@ -226,22 +226,20 @@ def export_onnx(model: torch.nn.Module, path, height: int, width: int,
     check_inputs = [prepare_pair(left_rgb, right_rgb, *size)[:2] for size in check_sizes]
 
     model = model.cpu().eval()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # Written beside the target and renamed into place once checked: no unchecked file is left.
-    temporary = path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
-    try:
+    checks = []
+
+    def export_and_check(temporary: Path) -> None:
+        # through the one writer: renamed into place only once checked, so no unchecked file is
+        # left, and a full or read-only disk is one OutputFileError line
         _export_to_file(model, temporary, height, width, dynamic)
         session = onnx_session(temporary)
-        checks = []
         for (check_height, check_width), (left, right) in zip(check_sizes, check_inputs):
             difference = _checked_difference(model, session, left, right, dynamic, tolerance,
                                              path)
             checks.append({"height": check_height, "width": check_width,
                            "max_abs_diff_px": difference})
-        os.replace(temporary, path)
-    finally:
-        if temporary.is_file():
-            temporary.unlink()
+
+    write_file(path, export_and_check)
     return {"path": str(path), "height": height, "width": width, "dynamic": dynamic,
             "opset": ONNX_OPSET, "checks": checks, "tolerance_px": tolerance}
 

@@ -469,3 +469,29 @@ def test_pairs_and_an_out_in_a_folder_named_with_a_non_utf8_byte(data_root, mode
     assert result.returncode == 0, result.stderr
     assert read_disparity_png(folder / "out" / "disparity.png").shape == (SYNTH.height,
                                                                           SYNTH.width)
+
+
+def predict_modes(data_root) -> dict[str, list[str]]:
+    """Every way `lrstereo predict` takes its pairs, over the rendered set."""
+    left, right = data_root / "image_2", data_root / "image_3"
+    return {"one pair": ["--left", str(left / "000000_10.png"), "--right",
+                         str(right / "000000_10.png")],
+            "two folders": ["--left-dir", str(left), "--right-dir", str(right)],
+            "two globs": ["--left", str(left / "*.png"), "--right", str(right / "*.png")],
+            "a KITTI root": ["--kitti-root", str(data_root)]}
+
+
+@pytest.mark.parametrize("mode", ["one pair", "two folders", "two globs", "a KITTI root"])
+def test_every_predict_mode_into_a_read_only_folder_is_one_line(data_root, model_file, tmp_path,
+                                                                 mode):
+    from output_failure_helpers import one_error_line, read_only_folder
+
+    out = tmp_path / "out"
+    out.mkdir()
+    with read_only_folder(out):
+        result = run_lrstereo(["predict", "--checkpoint", str(model_file),
+                               *predict_modes(data_root)[mode], "--out", str(out)])
+        assert list(out.iterdir()) == []
+    assert result.returncode == 1
+    line = one_error_line(result.stderr, "lrstereo predict")
+    assert f"cannot write {out}" in line and "choose a folder" in line, line

@@ -505,8 +505,7 @@ def predict_pairs(checkpoint, pairs: Sequence[StereoPairFiles], out_dir,
         except PredictionInputError as error:  # a pair too small for the model, say: name it
             raise PredictionInputError(f"pair {pair.name} ({pair.left}): {error}") from error
         model_seconds = time.perf_counter() - model_started
-        for path in paths.values():
-            path.parent.mkdir(parents=True, exist_ok=True)
+        # the writer makes the folders, and says in one line why it cannot
         write_all_or_nothing(pair_writers(paths, left_rgb, disparity, known, max_depth,
                                             model_seconds))
         result.predicted.append(pair.name)

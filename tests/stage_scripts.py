@@ -9,7 +9,6 @@ find PyPI's `evaluate` first where it is installed).
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import sys
 from pathlib import Path
 
@@ -17,16 +16,9 @@ STAGES = Path(__file__).resolve().parents[1] / "stages"
 if str(STAGES) not in sys.path:
     sys.path.insert(0, str(STAGES))
 
+from params_check import load_stage, params_problems  # noqa: F401 (load_stage: the tests' way in)
 
-def load_stage(name: str):
-    """stages/<name>.py as the module stage_<name> (loaded once)."""
-    module_name = f"stage_{name}"
-    if module_name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(module_name, STAGES / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[module_name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[module_name]
+from pipeline.config_dicts import ConfigError
 
 
 def stage_module(name: str):
@@ -35,15 +27,9 @@ def stage_module(name: str):
 
 
 def build_stage_configs(params: dict) -> None:
-    """Build every record the stages build from `params` (what each stage checks first)."""
-    stage_params = stage_module("stage_params")
-    synth, detector, train = (load_stage(name) for name in ("synth", "detector", "train"))
-    for dataset in params["data"]:
-        stage_params.dataset_section(params["data"], dataset)
-    synth.synth_configs(params["synth"])
-    detector.detector_config(params["detector"])
-    stage_params.mask_settings(params)
-    stage_params.eval_settings(params)
-    stage_params.runtime_settings(params)
-    for phase in train.PHASES:
-        train.phase_configs(params, phase)
+    """Build every record the stages build from `params` (what each stage checks first);
+    ConfigError listing what they refuse (stages/params_check.py; the files they name aside)."""
+    problems = [line for line in params_problems(params)
+                if ".root:" not in line and ".weights:" not in line]
+    if problems:
+        raise ConfigError("; ".join(problems))

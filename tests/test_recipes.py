@@ -4,6 +4,7 @@ the `dvc exp run` command."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -82,3 +83,25 @@ def test_the_command_runs_dvc_exp_run_with_the_recipe_then_your_options():
                            capture_output=True, text=True, check=False)
     assert wrong.returncode == 1 and wrong.stderr.startswith("exp: no recipe")
     assert yaml.safe_load((PROJECT / "recipes" / "paper.yaml").read_text())["loss"]["lambda"] == 0.6
+
+
+@pytest.mark.parametrize("extra", [[], ["-S", "loss.lambda=2"], ["--queue"],
+                                   ["--queue", "-S", "loss.lambda=0.6,2"]])
+def test_the_paper_recipe_without_its_data_names_every_missing_item_and_changes_nothing(
+        tmp_path, extra):
+    if Path("/data/DrivingStereo").exists() or Path("/data/kitti2015").exists():
+        pytest.skip("this machine has the paper's datasets at the default roots")
+    status = ["git", "status", "--porcelain", "--untracked-files=all"]
+    before = subprocess.run(status, cwd=PROJECT, capture_output=True, text=True, check=True)
+    done = subprocess.run([sys.executable, str(PROJECT / "scripts" / "exp.py"), "paper", *extra],
+                          cwd=PROJECT, capture_output=True, text=True, check=False, timeout=300,
+                          env={**os.environ, "TORCH_HOME": str(tmp_path / "torch-home")})
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "nothing was run, queued or changed" in done.stderr and "Traceback" not in done.stderr
+    for missing in ("/data/DrivingStereo: dataset root not found",
+                    "/data/kitti2015/training: dataset root not found",
+                    "maskrcnn_resnet50_fpn_coco-bf2d0c1e.pth into the folder"):
+        assert missing in done.stderr
+    assert ("lambda must be in [0, 1], got 2" in done.stderr) == ("2" in " ".join(extra))
+    after = subprocess.run(status, cwd=PROJECT, capture_output=True, text=True, check=True)
+    assert after.stdout == before.stdout  # no params.yaml, dvc.lock or data rewritten

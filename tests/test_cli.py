@@ -131,3 +131,33 @@ def test_a_folder_name_that_is_not_utf8_is_read_and_written_by_every_command(sma
                              "--out", str(base / "metrics.json")])
     assert evaluate.returncode == 0, evaluate.stderr
     assert json.loads((base / "metrics.json").read_text())["images"] == 2
+
+
+@pytest.mark.parametrize("command", ["synth", "sgbm"])
+def test_the_folder_writing_commands_on_a_read_only_or_full_disk_are_one_line(small_set, tmp_path,
+                                                                               command):
+    """synth into a read-only folder; sgbm there and onto a full disk."""
+    root, _ = small_set
+    out = tmp_path / "out"
+    args = {"synth": ["synth", "--out", str(out), "--num", "1", "--height", "48", "--width", "128"],
+            "sgbm": ["sgbm", "--root", str(root), "--out", str(out), "--maxdisp", "32"]}[command]
+    out.mkdir()
+    with read_only_folder(out):
+        result = run_lrstereo(args)
+        assert list(out.iterdir()) == []
+    assert result.returncode == 1
+    assert f"cannot write {out}" in one_error_line(result.stderr, f"lrstereo {command}")
+    if command == "synth":  # into a new folder only: the full disk's link would make it not empty
+        return
+    result = run_lrstereo(args, full_disk_for=out / "000000_10.png")
+    assert result.returncode == 1
+    line = one_error_line(result.stderr, f"lrstereo {command}")
+    assert "No space left on device" in line, line
+
+
+def test_sgbm_on_a_pair_narrower_than_its_disparity_range_is_one_line(small_set, tmp_path):
+    root, _ = small_set  # 128 px wide: OpenCV crashed the process on it at maxdisp 128
+    result = run_lrstereo(["sgbm", "--root", str(root), "--out", str(tmp_path / "out")])
+    assert result.returncode == 1
+    assert "the pair is 128 px wide: SGBM with maxdisp 128 matches over 128 disparities and " \
+        "needs at least 129 px" in one_error_line(result.stderr, "lrstereo sgbm")

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from pipeline.errors import UserError
+
 # OpenCV's disparities are fixed point with 4 fractional bits
 SGBM_DISPARITY_SCALE = 16.0
 
@@ -37,11 +39,20 @@ class SGBMConfig:
             raise ValueError(f"SGBM block_size must be odd and >= 1, got {self.block_size}")
 
 
+class SGBMInputError(UserError, ValueError):
+    """A pair SGBM cannot match at its settings."""
+
+
+def num_disparities(config: SGBMConfig) -> int:
+    """OpenCV's numDisparities: maxdisp rounded up to a multiple of 16."""
+    return -(-config.maxdisp // 16) * 16
+
+
 def make_matcher(config: SGBMConfig) -> cv2.StereoSGBM:
     channels = 3
     return cv2.StereoSGBM_create(
         minDisparity=0,
-        numDisparities=-(-config.maxdisp // 16) * 16,
+        numDisparities=num_disparities(config),
         blockSize=config.block_size,
         P1=8 * channels * config.block_size ** 2,
         P2=32 * channels * config.block_size ** 2,
@@ -73,7 +84,13 @@ def fill_invalid_disparities(disparity: np.ndarray, valid: np.ndarray) -> np.nda
 def sgbm_disparity(left: np.ndarray, right: np.ndarray, config: SGBMConfig = SGBMConfig()
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Disparity (float32 px, dense after filling) of an RGB uint8 pair, and SGBM's own valid
-    mask (the pixels it matched, before filling)."""
+    mask (the pixels it matched, before filling). A pair not wider than numDisparities is
+    refused (SGBMInputError): OpenCV fails an assertion on it, or crashes the process."""
+    width = left.shape[1]
+    if width <= num_disparities(config):
+        raise SGBMInputError(f"the pair is {width} px wide: SGBM with maxdisp {config.maxdisp} "
+                             f"matches over {num_disparities(config)} disparities and needs at "
+                             f"least {num_disparities(config) + 1} px; pass a smaller --maxdisp")
     raw = make_matcher(config).compute(left, right).astype(np.float32) / SGBM_DISPARITY_SCALE
     valid = raw > 0
     return fill_invalid_disparities(raw, valid), valid

@@ -112,12 +112,13 @@ runtime:
   # and the detector. auto: fp16 on CUDA, bf16 on a CPU with bf16 in hardware (avx512_bf16 or
   # AMX), fp32 on other CPUs; a training uses bf16 on the CPU only where this CPU's kernels
   # pass a check of its convolutions (docs/REPRODUCIBILITY.md); the training metrics record
-  # which ran (docs/PRECISION.md: why bf16)
+  # which ran (docs/PRECISION.md: why bf16). With portable: true below, fp32
   precision: auto
-  # true: every kernel library that picks its code by CPU (oneDNN, MKL, ATen, numpy, OpenCV)
-  # pinned to one path all x86 kinds run, and fp32: the same params give the same bits on every
-  # kind checked (docs/REPRODUCIBILITY.md), at 2 threads unless OMP_NUM_THREADS says otherwise.
-  # false: the fastest kernels of this CPU and `precision` as set (auto: bf16 where it pays)
+  # true: every kernel library that picks its code by CPU (oneDNN, MKL, ATen, numpy) pinned to
+  # one path all x86 kinds run, and fp32 (precision auto means fp32 then): the same params give
+  # the same bits on every kind checked (docs/REPRODUCIBILITY.md), at 2 threads unless
+  # OMP_NUM_THREADS says otherwise; slower (bench/README.md, section 12). false: this CPU's
+  # fastest kernels and `precision` as set, auto being the fast, machine-specific choice
   portable: true
   # true: training recomputes the feature extraction's and the 3D aggregation's activations in
   # backward instead of keeping them: the same weights, about 0.55x the memory for about 1.3x

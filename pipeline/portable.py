@@ -24,7 +24,7 @@ prints them again):
 
 Each library reads its variable once, when it loads, so the pins must be in the environment
 before the process imports torch or numpy: `restart_with_pins()` starts the same command again
-with them (os.execve: the same process id, so DVC and torchrun see nothing), and torchrun's
+with them (os.execve: the same process id, so whoever started it sees nothing), and torchrun's
 workers and DataLoader workers inherit them. This module imports neither, for that reason.
 
 What no variable pins: oneDNN and MKL choose blockings from the cache sizes the CPU reports;

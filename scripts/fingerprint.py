@@ -2,6 +2,7 @@
 
     python scripts/fingerprint.py            # this machine's against every committed kind
     python scripts/fingerprint.py --record   # and write (or replace) this kind's file
+    python scripts/fingerprint.py --strict   # exit 1 where any other kind differs too
 
 A fingerprint is what the portable mode (`runtime.portable: true`) computes here, as hashes:
 
@@ -17,7 +18,10 @@ A fingerprint is what the portable mode (`runtime.portable: true`) computes here
 Each kind's file is results/fingerprints/<kind>.json, named from the CPU's model, family/model
 and widest vector extension, and holds that machine's record. Files are compared only where
 they were made from the same code and params (their `code` hash): a fingerprint of other code
-says nothing about this one's bits. Exit status 1 where a comparable kind differs.
+says nothing about this one's bits. Exit status 1 where this kind's own committed fingerprint
+(of the same code) differs: the mode does not repeat on one kind. Another kind that differs is
+named with its first differing op (docs/REPRODUCIBILITY.md says which kinds agree); with
+--strict that fails too.
 """
 
 from __future__ import annotations
@@ -159,6 +163,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--record", action="store_true",
                         help=f"write this kind's fingerprint into {FOLDER.relative_to(PROJECT)}/")
+    parser.add_argument("--strict", action="store_true",
+                        help="exit 1 where another kind's fingerprint differs, not only this kind's")
     args = parser.parse_args()
     from pipeline.portable import portable_in_force, restart_with_pins
 
@@ -177,7 +183,8 @@ def main() -> int:
             continue
         differences = compare(mine, theirs)
         print(f"{label}: " + ("the same bits" if not differences else "; ".join(differences)))
-        status |= bool(differences)
+        if differences and (theirs["kind"] == mine["kind"] or args.strict):
+            status = 1
     if args.record:
         write_json(FOLDER / f"{mine['kind']}.json", mine)
         print(f"wrote {(FOLDER / mine['kind']).relative_to(PROJECT)}.json")

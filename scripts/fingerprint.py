@@ -3,12 +3,15 @@
     python scripts/fingerprint.py            # this machine's against every committed kind
     python scripts/fingerprint.py --record   # and write (or replace) this kind's file
     python scripts/fingerprint.py --strict   # exit 1 where any other kind differs too
+    python scripts/fingerprint.py --lock DIR/dvc.lock   # the pipeline part from a tiny project
+                                                        # already reproduced (the tests' own)
 
 A fingerprint is what the portable mode (`runtime.portable: true`) computes here, as hashes:
 
 - pipeline: every output of `dvc repro` on the tiny recipe (recipes/tiny.yaml) in a copy of the
-  project (study.tiny_project): rendered data, detector weights, mask caches, pretrained and
-  finetuned weights, metrics, as dvc.lock records them (its md5s).
+  project (study.tiny_project), at PIPELINE_THREADS threads (as the tests reproduce it, so that
+  their tiny project's dvc.lock is a fingerprint too): rendered data, detector weights, mask
+  caches, pretrained and finetuned weights, metrics, as dvc.lock records them (its md5s).
 - step: one training step of params.yaml's network (its width, hourglasses and maxdisp, its
   crop and batch) on a seeded random batch: the output of every module in the order the
   forward pass runs them, then the gradient flowing out of every module in the order backward
@@ -39,6 +42,8 @@ import yaml
 PROJECT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(PROJECT / "stages"))  # stage_params, as the stages import it
 FOLDER = PROJECT / "results" / "fingerprints"
+# the tiny pipeline's thread count (tests/test_pipeline_dvc.py's project runs at it too)
+PIPELINE_THREADS = "1"
 # the stages' outputs dvc.lock records, in pipeline order (the first that differs is named)
 STAGE_ORDER = ("synth@pretrain", "synth@finetune", "detector", "masks@pretrain", "masks@finetune",
                "stats", "pretrain", "finetune", "evaluate")
@@ -96,18 +101,21 @@ def step_fingerprint(params: dict) -> dict:
 
 # --- the pipeline: the tiny recipe's dvc repro ---------------------------------------------
 
-def pipeline_fingerprint() -> tuple[dict, str]:
-    """(output path -> md5 of each stage's outputs, in STAGE_ORDER; the code hash: the md5 of
-    every dep and param dvc.lock records) of the tiny recipe's `dvc repro` in a fresh copy."""
+def tiny_pipeline_lock() -> dict:
+    """dvc.lock's stages after `dvc repro` of the tiny recipe in a fresh copy of the project."""
     from study.tiny_project import make_tiny_project, project_environment, run
 
-    env = project_environment()
-    env.pop("OMP_NUM_THREADS", None)  # the portable mode's thread count, as a stage has it
+    env = project_environment(OMP_NUM_THREADS=PIPELINE_THREADS)
     with tempfile.TemporaryDirectory(prefix="lrstereo-fingerprint-") as folder:
         root = make_tiny_project(Path(folder) / "tiny", env)
         print("fingerprint: dvc repro of the tiny recipe (about a minute)", flush=True)
         run(["dvc", "repro"], root, env)
-        lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
+        return yaml.safe_load((root / "dvc.lock").read_text())["stages"]
+
+
+def pipeline_fingerprint(lock: dict) -> tuple[dict, str]:
+    """(output path -> md5 of each stage's outputs, in STAGE_ORDER; the code hash: the md5 of
+    every dep and param dvc.lock records) of a tiny project's dvc.lock stages."""
     outputs, code = {}, hashlib.sha256()
     for stage in STAGE_ORDER:
         entry = lock[stage]
@@ -145,16 +153,19 @@ def compare(mine: dict, theirs: dict) -> list[str]:
     return differences
 
 
-def this_machine() -> dict:
-    """This machine's fingerprint, computed in the portable mode."""
+def this_machine(lock_path: Path | None = None) -> dict:
+    """This machine's fingerprint, computed in the portable mode (the pipeline part read from
+    `lock_path`, a reproduced tiny project's dvc.lock, where given)."""
     from stage_params import load_params
 
     from pipeline.machine import kind_name, machine_description
 
     params = load_params(PROJECT / "params.yaml")
-    outputs, code = pipeline_fingerprint()
+    lock = yaml.safe_load(lock_path.read_text())["stages"] if lock_path else tiny_pipeline_lock()
+    outputs, code = pipeline_fingerprint(lock)
     machine = machine_description()
     return {"kind": kind_name(machine), "machine": machine, "code": code,
+            "pipeline_threads": PIPELINE_THREADS,
             "command": "python scripts/fingerprint.py --record", "pipeline": outputs,
             "step": step_fingerprint(params)}
 
@@ -163,6 +174,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--record", action="store_true",
                         help=f"write this kind's fingerprint into {FOLDER.relative_to(PROJECT)}/")
+    parser.add_argument("--lock", type=Path, default=None,
+                        help="a tiny project's dvc.lock, reproduced at PIPELINE_THREADS threads "
+                             "in the portable mode, instead of running one")
     parser.add_argument("--strict", action="store_true",
                         help="exit 1 where another kind's fingerprint differs, not only this kind's")
     args = parser.parse_args()
@@ -170,7 +184,7 @@ def main() -> int:
 
     if not portable_in_force():
         restart_with_pins("fingerprint")  # the step runs in this process: pinned before torch
-    mine = this_machine()
+    mine = this_machine(args.lock)
     from pipeline.output_files import write_json
 
     status = 0

@@ -11,10 +11,13 @@ no step appears twice.
 from __future__ import annotations
 
 import csv
+import io
 import os
 from pathlib import Path
 
 from dvclive import Live
+
+from pipeline.output_files import write_text
 
 
 class DVCLiveLogger:
@@ -70,5 +73,6 @@ def drop_rows_after(live_dir, step: int) -> None:
             continue
         step_column = rows[0].index("step")
         kept = [rows[0]] + [row for row in rows[1:] if int(row[step_column]) <= step]
-        with open(tsv, "w", newline="", encoding="utf-8") as handle:
-            csv.writer(handle, delimiter="\t", lineterminator=os.linesep).writerows(kept)
+        text = io.StringIO()
+        csv.writer(text, delimiter="\t", lineterminator=os.linesep).writerows(kept)
+        write_text(tsv, text.getvalue())  # whole or not at all, as every file here

@@ -62,6 +62,29 @@ def test_repro_runs_every_stage_and_writes_metrics(repo):
     assert json.loads((root / "results/masks/finetune/metrics.json").read_text())["images"] == 6
 
 
+def test_the_tiny_pipeline_gives_the_committed_fingerprint_of_its_kind(repo):
+    """The portable mode's check (scripts/fingerprint.py) on this module's tiny project, before
+    any other test changes it: its outputs and one training step against every committed kind;
+    it fails where this kind's own record, from the same code, gives other bits."""
+    from pipeline.machine import kind_name, machine_description
+
+    root, _, _ = repo
+    env = {name: value for name, value in project_environment().items()
+           if name != "OMP_NUM_THREADS"}  # the step at the portable mode's thread count
+    done = subprocess.run([sys.executable, str(PROJECT / "scripts" / "fingerprint.py"), "--lock",
+                           str(root / "dvc.lock")], capture_output=True, text=True, check=False,
+                          env=env, timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    kind = kind_name(machine_description())
+    mine = PROJECT / "results" / "fingerprints" / f"{kind}.json"
+    if not mine.is_file():
+        assert "no fingerprint committed for this kind" in done.stdout
+    elif json.loads(mine.read_text())["code"] in done.stdout:  # recorded from other code
+        assert "not comparable" in done.stdout
+    else:
+        assert f"{kind} (this kind): the same bits" in done.stdout, done.stdout
+
+
 def stale_stages(root, env) -> set[str]:
     return set(run_json(["dvc", "status", "--json"], root, env))
 

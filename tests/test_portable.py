@@ -1,10 +1,10 @@
 """The portable mode (`runtime.portable`): a stage started without the pins starts again with
 them, and the kernel libraries then run the pinned code (their own verbose logs say which); it
 computes in fp32; machine records name the pins; the fingerprint check names the first op where
-two fingerprints differ, and this machine's equals the committed one of its kind."""
+two fingerprints differ (this machine's against the committed one of its kind:
+tests/test_pipeline_dvc.py, on its tiny project)."""
 
 import copy
-import json
 import os
 import subprocess
 import sys
@@ -13,7 +13,7 @@ from pathlib import Path
 import yaml
 from stage_scripts import stage_module
 
-from pipeline.machine import kind_name, machine_description, machine_label
+from pipeline.machine import machine_description, machine_label
 from pipeline.portable import PORTABLE_PINS
 
 PROJECT = Path(__file__).resolve().parents[1]
@@ -104,20 +104,3 @@ def test_the_comparison_names_the_first_op_that_differs():
     again = fingerprint.step_fingerprint(params)
     assert again == mine["step"]
     assert again["forward"][0][0] == "feature_extraction.firstconv.0.0"
-
-
-def test_this_machine_gives_the_committed_fingerprint_of_its_kind():
-    """The whole check: the tiny pipeline and the step in the portable mode, against every
-    committed kind. It fails where a kind recorded from the same code gives other bits."""
-    done = subprocess.run([sys.executable, str(PROJECT / "scripts" / "fingerprint.py")],
-                          capture_output=True, text=True, check=False, env=unpinned_environment() | {
-                              "ONEDNN_VERBOSE": "0", "MKL_VERBOSE": "0"}, timeout=1200)
-    assert done.returncode == 0, done.stdout + done.stderr
-    kind = kind_name(machine_description())
-    mine = PROJECT / "results" / "fingerprints" / f"{kind}.json"
-    if not mine.is_file():
-        assert "no fingerprint committed for this kind" in done.stdout
-    elif json.loads(mine.read_text())["code"] in done.stdout:  # recorded from other code
-        assert "not comparable" in done.stdout
-    else:
-        assert f"{kind} (this kind): the same bits" in done.stdout

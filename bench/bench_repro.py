@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 import yaml
-from common import PROJECT, cpu_flags, cpu_model
+from common import PROJECT, machine_description
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "repro.json"
 DEFAULT_EXPERIMENT = ["loss.lambda=0.8"]
@@ -128,6 +128,11 @@ def benchmark(args, scratch: Path) -> dict:
         print(f"{stage:>16}: {result['wall_s']:7.1f} s wall, {result['cpu_s']:7.1f} s CPU")
     total = sum(timing["wall_s"] for timing in timings)
     print(f"{'dvc repro':>16}: {total:7.1f} s wall in all")
+    # what the run changed in the clone: nothing, where the committed dvc.lock and results are
+    # what this machine produces (the portable mode, on a kind whose fingerprint agrees)
+    changed = subprocess.run(["git", "status", "--porcelain"], cwd=clone, capture_output=True,
+                             text=True, check=True).stdout.splitlines()
+    print(f"git status after dvc repro: {'clean' if not changed else ', '.join(changed)}")
 
     validation = headline_metrics(clone)
     check(run_timed(["git", "add", "-A"], clone, env))
@@ -139,13 +144,15 @@ def benchmark(args, scratch: Path) -> dict:
     print(f"{' '.join(command)}: {experiment['wall_s']:.1f} s wall; reran {', '.join(reran)}")
 
     return {
-        "machine": {"platform": platform.platform(), "cpu_model": cpu_model(),
-                    "cpu_count": os.cpu_count(), "cpu_flags": cpu_flags()},
+        "machine": {**machine_description(), "platform": platform.platform()},
+        "runtime_portable": yaml.safe_load((clone / "params.yaml").read_text())["runtime"].get(
+            "portable", False),
         "source": str(args.source),
         "commit": commit,
         "overrides": args.set,
         "stages": timings,
         "repro_wall_s": total,
+        "changed_after_repro": changed,
         "validation": validation,
         "experiment": {"command": " ".join(command), "wall_s": experiment["wall_s"],
                        "cpu_s": experiment["cpu_s"], "stages_rerun": reran},

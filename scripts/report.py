@@ -104,7 +104,7 @@ def decisive_page(out: Path | None = None) -> Path:
         planned=len(planned), lam=lam,
         fg_lam=fg_lam, figures=drawn,
         mask_stats=json.loads(stats.read_text()) if stats.is_file() else None,
-        estimate=decisive.estimate(PROJECT, recipe, decisive.SECOND_ROUND),
+        estimate=decisive.recorded_estimate(PROJECT, recipe, folder / "second_round_estimate.json"),
         paper_step_cost=paper_step_cost(PROJECT / "bench" / "results" / "study_model.json"),
         stopped=decisive.STOPPED,
         not_run=tuple(name for name in planned if "run" not in study.get(name, {})))

@@ -201,7 +201,9 @@ def section_setup(context: Context, study: dict) -> str:
     model, synth = params["model"], params["synth"]
     val_images = study.get("pretrained", {}).get("metrics", {}).get("images", "-")
     labels, unrecorded = machines_of(study)
-    machine = ("; ".join(labels) if labels else "a machine the run records do not name") + \
+    machine = ("; ".join(labels) if labels else "a machine the run records do not name (the "
+               "pairs take them as runs of one machine and precision, which the records cannot "
+               "confirm; study.runs.comparable)") + \
         (f" ({unrecorded} run(s) without a machine record)" if labels and unrecorded else "")
     pretrain = study.get("pretrained", {}).get("pretrain.json", {}).get("seconds")
     experiments = [r["seconds"] for r in records_of(study)]

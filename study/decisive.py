@@ -319,10 +319,23 @@ def seconds_per_step(project: Path, phase: str) -> float:
                      "once to measure its step")
 
 
-def estimate(project: Path, recipe: dict[str, object], parts=PARTS, names=None) -> Estimate:
+def recorded_estimate(project: Path, recipe: dict[str, object], record: Path) -> Estimate | None:
+    """The second round's estimate as made before it ran: its plan's steps at the seconds per
+    step recorded then (`record`, a JSON of pretrain_rate_s and finetune_rate_s), so that the
+    page says what was estimated, whichever machine regenerates it. None without the record."""
+    if not record.is_file():
+        return None
+    rates = json.loads(record.read_text())
+    return estimate(project, recipe, SECOND_ROUND,
+                    rates=(rates["pretrain_rate_s"], rates["finetune_rate_s"]))
+
+
+def estimate(project: Path, recipe: dict[str, object], parts=PARTS, names=None,
+             rates: tuple[float, float] | None = None) -> Estimate:
     """The training cost of the study's runs (`parts`, or the runs called `names`) on
     project's params.yaml with a recipe's (flattened) overrides, at the seconds per step of
-    the project's default run (results/<phase>/metrics.json: the same model and crops). The
+    the project's default run on this machine (seconds_per_step; or `rates`, pretraining and
+    finetuning s per step, where given). The
     fg/bg runs count at the paper's lambda while the tuning has chosen none (only their number
     matters). Not counted: the detector, the masks, evaluation and DVC's own time."""
     from pipeline.datasets.splits import read_split
@@ -334,8 +347,6 @@ def estimate(project: Path, recipe: dict[str, object], parts=PARTS, names=None) 
     images = params["synth"]["pretrain"]["images"]
     pretrain_steps, finetune_steps = training_steps(
         planned, params, lambda split: images if split is None else len(read_split(project / split)))
-    rates = {}
-    for phase in ("pretrain", "finetune"):
-        rates[phase] = seconds_per_step(project, phase)
-    return Estimate(len(planned), pretrain_steps, finetune_steps, rates["pretrain"],
-                    rates["finetune"])
+    pretrain_rate, finetune_rate = rates or (seconds_per_step(project, "pretrain"),
+                                             seconds_per_step(project, "finetune"))
+    return Estimate(len(planned), pretrain_steps, finetune_steps, pretrain_rate, finetune_rate)

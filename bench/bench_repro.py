@@ -135,8 +135,9 @@ def benchmark(args, scratch: Path) -> dict:
     print(f"git status after dvc repro: {'clean' if not changed else ', '.join(changed)}")
 
     validation = headline_metrics(clone)
-    check(run_timed(["git", "add", "-A"], clone, env))
-    check(run_timed(["git", "commit", "-qm", "bench: repro outputs"], clone, env))
+    if changed:  # the experiment starts from a committed workspace
+        check(run_timed(["git", "add", "-A"], clone, env))
+        check(run_timed(["git", "commit", "-qm", "bench: repro outputs"], clone, env))
     command = ["dvc", "exp", "run"] + [part for item in args.exp_set for part in ("-S", item)]
     experiment = run_timed(command, clone, env)
     check(experiment)

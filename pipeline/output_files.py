@@ -257,8 +257,13 @@ def _reason(error: OSError, target: Path) -> str:
         return problem
     if error.errno == errno.EISDIR and error.filename is not None:  # not the target: its temporary
         return f"a folder {error.filename} is in the way of its temporary file; remove it"
-    reason = error.strerror or str(error)
-    fix = FIXES.get(error.errno)
+    number, reason = error.errno, error.strerror or str(error)
+    named = re.search(r"errno = (\d+)", reason)  # HDF5 says its errno inside a long message
+    if number is None and named:
+        number = int(named.group(1))
+        reason = os.strerror(number)
+    fix = FIXES.get(number)
+    reason = " ".join(reason.split())  # one line, whatever the library's message held
     return f"{reason}; {fix}" if fix else reason
 
 

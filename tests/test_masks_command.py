@@ -247,3 +247,24 @@ def test_an_out_that_is_a_folder_is_one_line(rendered, tmp_path, capsys):
     message = run_failing(["masks", "--images", str(images), "--out", str(tmp_path / "masks.h5"),
                            "--weights", str(detector), "--overwrite", *RUN], capsys)
     assert f"cannot write {tmp_path / 'masks.h5'}: it is a folder" in message
+
+
+@pytest.mark.parametrize("disk", ["read-only folder", "full disk"])
+def test_masks_onto_a_disk_that_refuses_them_is_one_line(rendered, tmp_path, disk):
+    from output_failure_helpers import one_error_line, read_only_folder, run_lrstereo
+
+    _, images, detector = rendered
+    folder = tmp_path / "out"
+    folder.mkdir()
+    out = folder / "masks.h5"
+    command = ["masks", "--images", str(images), "--out", str(out), "--weights", str(detector),
+               *RUN]
+    if disk == "full disk":
+        result = run_lrstereo(command, full_disk_for=out)
+    else:
+        with read_only_folder(folder):
+            result = run_lrstereo(command)
+    assert result.returncode == 1
+    line = one_error_line(result.stderr, "lrstereo masks")
+    assert f"cannot write {out}" in line or f"cannot write {folder}" in line, line
+    assert not out.exists()

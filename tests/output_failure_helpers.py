@@ -114,6 +114,18 @@ def run_lrstereo(args: list[str], full_disk_for: Path | None = None) -> subproce
                           errors="backslashreplace")
 
 
+DISKS = ("read-only folder", "full disk")
+
+
+def run_lrstereo_on(disk: str, args: list[str], target: Path) -> subprocess.CompletedProcess:
+    """`lrstereo ARGS` whose write of `target` meets `disk` (one of DISKS): its folder made
+    read-only for the run, or the write going to a full disk."""
+    if disk == "full disk":
+        return run_lrstereo(args, full_disk_for=target)
+    with read_only_folder(target.parent):
+        return run_lrstereo(args)
+
+
 def one_error_line(stderr: str, prog: str) -> str:
     """The one `prog: error: ...` line of `stderr`, checked to be its last line and to come
     with no traceback (progress bars may come before it)."""

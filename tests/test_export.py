@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from output_failure_helpers import DISKS, one_error_line, run_lrstereo_on
 from torch import nn
 
 from pipeline.cli import main
@@ -213,20 +214,13 @@ def test_unusable_flags_are_named_and_nothing_is_written(flags, message, model_f
     assert not onnx_path.parent.exists()
 
 
-@pytest.mark.parametrize("disk", ["read-only folder", "full disk"])
+@pytest.mark.parametrize("disk", DISKS)
 def test_an_export_onto_a_disk_that_refuses_it_is_one_line(model_file, tmp_path, disk):
-    from output_failure_helpers import one_error_line, read_only_folder, run_lrstereo
-
     folder = tmp_path / "onnx"
     folder.mkdir()
     onnx_path = folder / "model.onnx"
-    command = ["export", "--checkpoint", str(model_file), "--onnx", str(onnx_path),
-               "--height", "64", "--width", "160"]
-    if disk == "full disk":
-        result = run_lrstereo(command, full_disk_for=onnx_path)
-    else:
-        with read_only_folder(folder):
-            result = run_lrstereo(command)
+    result = run_lrstereo_on(disk, ["export", "--checkpoint", str(model_file), "--onnx",
+                                    str(onnx_path), "--height", "64", "--width", "160"], onnx_path)
     assert result.returncode == 1
     line = one_error_line(result.stderr, "lrstereo export")
     assert line.startswith(f"lrstereo export: error: cannot write {onnx_path}: "), line

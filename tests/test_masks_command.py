@@ -13,6 +13,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from output_failure_helpers import DISKS, one_error_line, run_lrstereo_on
 
 from pipeline.classes import VEHICLE_CLASSES
 from pipeline.cli import main
@@ -249,21 +250,14 @@ def test_an_out_that_is_a_folder_is_one_line(rendered, tmp_path, capsys):
     assert f"cannot write {tmp_path / 'masks.h5'}: it is a folder" in message
 
 
-@pytest.mark.parametrize("disk", ["read-only folder", "full disk"])
+@pytest.mark.parametrize("disk", DISKS)
 def test_masks_onto_a_disk_that_refuses_them_is_one_line(rendered, tmp_path, disk):
-    from output_failure_helpers import one_error_line, read_only_folder, run_lrstereo
-
     _, images, detector = rendered
     folder = tmp_path / "out"
     folder.mkdir()
     out = folder / "masks.h5"
-    command = ["masks", "--images", str(images), "--out", str(out), "--weights", str(detector),
-               *RUN]
-    if disk == "full disk":
-        result = run_lrstereo(command, full_disk_for=out)
-    else:
-        with read_only_folder(folder):
-            result = run_lrstereo(command)
+    result = run_lrstereo_on(disk, ["masks", "--images", str(images), "--out", str(out),
+                                    "--weights", str(detector), *RUN], out)
     assert result.returncode == 1
     line = one_error_line(result.stderr, "lrstereo masks")
     assert f"cannot write {out}" in line or f"cannot write {folder}" in line, line

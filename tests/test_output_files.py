@@ -264,7 +264,9 @@ def test_a_command_writes_through_a_fifo_and_a_device(tmp_path):
     assert done.returncode == 0, done.stderr
     assert json.loads(out)["images"] == 1 and stat.S_ISFIFO(os.stat(fifo).st_mode)
     # --out /dev/stdout | jq .: standard output holds the JSON alone, the summary goes to stderr
-    done = subprocess.run([*command, "/dev/stdout"], capture_output=True, text=True, check=False,
+    stdout = tmp_path / "stdout"  # what /dev/stdout is, made here: a regression replaces only it
+    stdout.symlink_to("/proc/self/fd/1")
+    done = subprocess.run([*command, str(stdout)], capture_output=True, text=True, check=False,
                           timeout=300)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["images"] == 1 and "valid pixels" in done.stderr
@@ -280,11 +282,13 @@ def test_standard_output_is_written_through_into_a_pipe_and_into_a_file(tmp_path
     stays (a link to the process's descriptor, not a path to rename over)."""
     script = ("import sys; from pipeline.output_files import write_json; "
               "write_json(sys.argv[1], {'out': 1})")
-    piped = subprocess.run([sys.executable, "-c", script, "/dev/stdout"], capture_output=True,
+    stdout = tmp_path / "stdout"  # what /dev/stdout is, made here: a regression replaces only it
+    stdout.symlink_to("/proc/self/fd/1")
+    piped = subprocess.run([sys.executable, "-c", script, str(stdout)], capture_output=True,
                            text=True, check=True)
     assert json.loads(piped.stdout) == {"out": 1}
     into = tmp_path / "into.json"
     with open(into, "w") as handle:
-        subprocess.run([sys.executable, "-c", script, "/dev/stdout"], stdout=handle, check=True)
-    assert json.loads(into.read_text()) == {"out": 1} and names_in(tmp_path) == ["into.json"]
-    assert os.path.islink("/dev/stdout")
+        subprocess.run([sys.executable, "-c", script, str(stdout)], stdout=handle, check=True)
+    assert json.loads(into.read_text()) == {"out": 1}
+    assert names_in(tmp_path) == ["into.json", "stdout"] and stdout.is_symlink()

@@ -23,7 +23,7 @@ from pathlib import Path
 from common import PROJECT, machine_description, write_report
 
 from study.recipes import set_flags
-from study.runner import DONE, experiments_state
+from study.runner import DONE, experiments_state, start_workers
 from study.tiny_project import make_tiny_project, project_environment, run
 
 
@@ -52,7 +52,7 @@ def queue(root: Path, env: dict, lambdas: list[float], tag: str) -> float:
     for name, lam in zip(names, lambdas):
         run(["dvc", "exp", "run", "--queue", "-q", "-n", name, *set_flags({"loss.lambda": lam})],
             root, env)
-    run(["dvc", "queue", "start", "-j", "1"], root, env)
+    start_workers(root, 1)
     while True:
         states = experiments_state(root)
         if all(states.get(name, {}).get("state") == DONE for name in names):

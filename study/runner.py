@@ -39,6 +39,7 @@ from __future__ import annotations
 import json
 import re
 import subprocess
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -92,6 +93,21 @@ def experiments_state(project: Path) -> dict[str, dict]:
             states[name] = {"state": DONE if state == SUCCESS else state, "rev": rev,
                             "log": (executor.get("local") or {}).get("log")}
     return states
+
+
+def start_workers(project: Path, jobs: int) -> None:
+    """`dvc queue start -j JOBS`, its words printed here. They pass through a file: DVC's launcher
+    leaves a process holding the command's standard output until the worker ends, so a caller
+    reading that output through a pipe (as a test or a log collector does) would wait for the
+    worker to end rather than for this call."""
+    with tempfile.TemporaryFile() as output:
+        started = subprocess.run(["dvc", "queue", "start", "-j", str(jobs)], cwd=project,
+                                 stdout=output, stderr=subprocess.STDOUT, check=False)
+        output.seek(0)
+        words = output.read().decode(errors="replace")
+    print(words, end="", flush=True)
+    if started.returncode != 0:
+        raise StudyError(f"dvc queue start failed: {words.strip()}")
 
 
 def queue_has_worker(project: Path) -> bool | None:
@@ -243,6 +259,8 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
     # polls in a row that found runs queued and no worker; whether a worker was started again
     # and has not started a run since
     workerless_polls, restarted = 0, False
+    # polls in a row that did not find a run this call queued in DVC's list at all
+    missing_polls: dict[str, int] = {}
     # wall time of a run: from the previous run's end (or the call's start) to its own, which
     # is the run's own with one worker
     last_end = time.time()
@@ -268,8 +286,18 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                 log = f" ({state['log']})" if state.get("log") else ""
                 raise StudyError(f"experiment {name} failed: see `dvc queue logs {name}`{log}; "
                                  "fix it and run the same command again")
-            elif state.get("state") in (QUEUED, RUNNING) or name in queued_here:
-                queued_here.add(name)  # queued by an earlier call, or starting: wait for it
+            elif state.get("state") in (QUEUED, RUNNING):
+                queued_here.add(name)  # queued by an earlier call, or by this one: wait for it
+                missing_polls.pop(name, None)
+                waiting = True
+            elif name in queued_here:
+                # queued here but in no state DVC shows: a worker setting up its workspace hides
+                # it for a moment; a task lost by the queue's broker hides it for good
+                missing_polls[name] = missing_polls.get(name, 0) + 1
+                if missing_polls[name] > WORKERLESS_POLLS:
+                    raise StudyError(f"experiment {name} left DVC's queue without finishing or "
+                                     "failing: see `dvc queue status`; run the same command "
+                                     "again to queue it again")
                 waiting = True
             else:
                 if not upstream_ready:
@@ -280,11 +308,11 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                 waiting = True
         if waiting:
             if not worker:
-                dvc(project, "queue", "start", "-j", str(jobs), capture=False)
+                start_workers(project, jobs)
                 worker = True
             elif any(states.get(name, {}).get("state") == RUNNING for name in planned):
                 workerless_polls, restarted = 0, False
-            elif queue_has_worker(project) is False:
+            elif queue_has_worker(project) is not True:  # none, or no answer to read
                 workerless_polls += 1
             else:
                 workerless_polls = 0
@@ -295,6 +323,6 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                                      "run the same command again to go on")
                 print("study: runs wait in DVC's queue and it has no worker; starting one again",
                       flush=True)
-                dvc(project, "queue", "start", "-j", str(jobs), capture=False)
+                start_workers(project, jobs)
                 workerless_polls, restarted = 0, True
             time.sleep(POLL_SECONDS)

@@ -33,9 +33,23 @@ def project_environment(**changes: str) -> dict[str, str]:
                 GIT_COMMITTER_NAME="tiny", GIT_COMMITTER_EMAIL="tiny@localhost", **changes)
 
 
-def run(args: list[str], cwd: Path, env: dict) -> str:
-    """Run a command in the tiny project; RuntimeError with its output when it fails."""
-    done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, check=False)
+# longer than any command of a tiny project takes on the slowest CPU kind here (minutes), so that
+# a command that hangs fails with its output instead of holding its caller for good
+COMMAND_TIMEOUT_S = 1200
+
+
+def run(args: list[str], cwd: Path, env: dict, timeout: float = COMMAND_TIMEOUT_S) -> str:
+    """Run a command in the tiny project; RuntimeError with its output when it fails or runs
+    past `timeout` seconds."""
+    try:
+        done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True,
+                              check=False, timeout=timeout)
+    except subprocess.TimeoutExpired as stopped:
+        # what it printed so far (bytes here, whatever `text` says)
+        printed = [text.decode(errors="replace") if isinstance(text, bytes) else text or ""
+                   for text in (stopped.stdout, stopped.stderr)]
+        raise RuntimeError(f"{' '.join(args)} still ran after {timeout:.0f} s in {cwd}, "
+                           f"stopped:\n{printed[0][-3000:]}\n{printed[1][-3000:]}") from None
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(args)} failed in {cwd}:\n{done.stdout[-3000:]}\n"
                            f"{done.stderr[-3000:]}")

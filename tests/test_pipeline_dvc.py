@@ -19,19 +19,14 @@ from pathlib import Path
 import pytest
 import yaml
 
-from study.tiny_project import make_tiny_project, project_environment
+from study.tiny_project import COMMAND_TIMEOUT_S, make_tiny_project, project_environment, run
 
 PROJECT = Path(__file__).resolve().parents[1]
 
-def run(args, cwd, env):
-    result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, check=False)
-    assert result.returncode == 0, f"{' '.join(args)} failed:\n{result.stdout}\n{result.stderr}"
-    return result.stdout + result.stderr
-
-
 def run_json(args, cwd, env):
     """A `dvc ... --json` command's standard output, parsed (its log goes to stderr)."""
-    result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, check=False)
+    result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, check=False,
+                            timeout=COMMAND_TIMEOUT_S)
     assert result.returncode == 0, f"{' '.join(args)} failed:\n{result.stderr}"
     return json.loads(result.stdout)
 
@@ -43,7 +38,10 @@ def repo(tmp_path_factory):
     log = run(["dvc", "repro"], root, env)
     run(["git", "add", "-A"], root, env)
     run(["git", "commit", "-qm", "repro"], root, env)
-    return root, env, log
+    yield root, env, log
+    # no queue worker of the study tests outlives the module
+    subprocess.run(["dvc", "queue", "stop", "--kill"], cwd=root, env=env, capture_output=True,
+                   check=False, timeout=COMMAND_TIMEOUT_S)
 
 
 def test_repro_runs_every_stage_and_writes_metrics(repo):
@@ -233,7 +231,7 @@ def test_the_study_runner_queues_its_runs_trains_shared_stages_once_and_exports(
     with (root / "params.yaml").open("a") as params:
         params.write("# an uncommitted edit\n")
     refused = subprocess.run(studies, cwd=root, env=env, capture_output=True, text=True,
-                             check=False)
+                             check=False, timeout=COMMAND_TIMEOUT_S)
     assert refused.returncode != 0 and "uncommitted" in refused.stderr
     run(["git", "checkout", "--", "params.yaml"], root, env)
 

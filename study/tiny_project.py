@@ -35,7 +35,7 @@ def project_environment(**changes: str) -> dict[str, str]:
 
 # longer than any command of a tiny project takes on the slowest CPU kind here (minutes), so that
 # a command that hangs fails with its output instead of holding its caller for good
-COMMAND_TIMEOUT_S = 1200
+COMMAND_TIMEOUT_S = 600
 
 
 def run(args: list[str], cwd: Path, env: dict, timeout: float = COMMAND_TIMEOUT_S) -> str:

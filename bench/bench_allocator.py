@@ -42,7 +42,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from common import PROJECT, command_line, machine_description, write_report
+from bench_common import PROJECT, command_line, machine_description, write_report
 
 GIB = 2**30
 SETTINGS = {
@@ -66,8 +66,8 @@ import json, resource, statistics, sys, time
 from dataclasses import replace
 sys.path.insert(0, {bench!r})
 import torch
-from common import build_model, default_case, make_training_step, paper_case, random_batch
-from common import read_params
+from bench_common import build_model, default_case, make_training_step, paper_case, random_batch
+from bench_common import read_params
 from pipeline.host_memory import keep_freed_memory
 if {keep_freed!r}:
     assert keep_freed_memory()

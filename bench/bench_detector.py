@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 import torch
-from common import (
+from bench_common import (
     PROJECT,
     default_device,
     machine_description,

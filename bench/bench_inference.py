@@ -24,7 +24,6 @@ Results: bench/results/inference.json.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from pathlib import Path
@@ -32,7 +31,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from common import PROJECT, machine_description, machine_label, read_params
+from bench_common import PROJECT, machine_description, machine_label, read_params, write_report
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "inference.json"
 KITTI_SIZE = (375, 1242)  # rows, columns of a KITTI 2015 frame
@@ -83,7 +82,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUTPUT)
+    parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT)
     args = parser.parse_args()
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -126,12 +125,10 @@ def main() -> None:
               f"({medians['fp32'] / medians['bf16']:.2f}x); bf16 - fp32: max "
               f"{difference.max():.3f} px, mean {difference.mean():.4f} px")
 
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({
+    write_report(args.output, {
         "machine": machine, "command": f"python bench/bench_inference.py --repeats {args.repeats}",
         "size": list(KITTI_SIZE), "pair": pair_source, "results": results,
-    }, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    })
 
 
 if __name__ == "__main__":

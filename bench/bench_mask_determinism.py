@@ -30,7 +30,6 @@ still reading and writing in batches. Results: bench/results/mask_determinism.js
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
 import statistics
 import tempfile
@@ -40,7 +39,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from common import PROJECT, cpu_flags, machine_description, machine_label, read_params
+from bench_common import (
+    PROJECT,
+    cpu_flags,
+    machine_description,
+    machine_label,
+    read_params,
+    write_report,
+)
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "mask_determinism.json"
 FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile", "amx_int8")
@@ -282,9 +288,7 @@ def main() -> None:
             report["detectors"][name] = measure_detector(name, spec, str(root), work, args.repeats)
             if spec["checkpoint"] is not None:
                 report["detectors"][name]["detector"]["checkpoint"] = "trained here (temporary)"
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.output}")
+    write_report(args.output, report)
 
 
 if __name__ == "__main__":

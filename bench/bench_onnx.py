@@ -28,7 +28,6 @@ weights (seed 0); timings do not depend on the weights, the differences do.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shlex
 import statistics
@@ -40,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from common import PROJECT, machine_description, read_params
+from bench_common import PROJECT, machine_description, read_params, write_report
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "onnx.json"
 KITTI_SIZE = (384, 1248)
@@ -183,9 +182,7 @@ def main() -> None:
                  "no spinning; the two alternate",
         "results": results,
     }
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.output}")
+    write_report(args.output, report)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from common import (
+from bench_common import (
     PROJECT,
     build_model,
     default_case,

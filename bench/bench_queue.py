@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import PROJECT, machine_description, write_report
+from bench_common import PROJECT, machine_description, write_report
 
 from study.recipes import set_flags
 from study.runner import DONE, experiments_state, start_workers

@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 import yaml
-from common import PROJECT, machine_description
+from bench_common import PROJECT, machine_description, write_report
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "repro.json"
 DEFAULT_EXPERIMENT = ["loss.lambda=0.8"]
@@ -182,9 +182,7 @@ def main() -> None:
             print(f"kept {scratch}")
         else:
             shutil.rmtree(scratch, ignore_errors=True)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.output}")
+    write_report(args.output, report)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ pools the 1/4-size features in 64x64 windows (clamped to the input), and BatchNo
 mode needs at least two pooled values per channel, which 256x512 gives (1x2). Smaller crops
 train at batch 2 and up.
 
-Time: every case in ONE process, alternating (common.alternate: one warm-up step each, then
+Time: every case in ONE process, alternating (bench_common.alternate: one warm-up step each, then
 `--repeats` rounds, the order flipping every round), so that the machine's noise, which moves
 a figure taken minutes apart by tens of percent here, slows all cases alike; the median of each
 is reported. One model per maxdisp (the same seed) serves every crop of it. Peak memory: each
@@ -34,11 +34,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 from pathlib import Path
 
 import torch
-from common import (
+from bench_common import (
     PROJECT,
     VsCase,
     alternate,
@@ -49,6 +48,7 @@ from common import (
     random_inputs,
     run_in_fresh_process,
     vm_hwm_mb,
+    write_report,
 )
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "scaling.json"
@@ -90,7 +90,7 @@ def peak_memory(case: VsCase, threads: int) -> dict:
 
 
 def alternating_step_times(chosen: list[VsCase], repeats: int) -> dict:
-    """Every case's training step in this process, alternating (common.alternate)."""
+    """Every case's training step in this process, alternating (bench_common.alternate)."""
     steps = {}
     for maxdisp in sorted({case.maxdisp for case in chosen}):
         torch.manual_seed(0)
@@ -156,7 +156,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--tiny", action="store_true", help="small sizes, a smoke test")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUTPUT)
+    parser.add_argument("--output", type=Path, default=DEFAULT_OUTPUT)
     args = parser.parse_args()
 
     machine = machine_description(torch.device("cpu"))
@@ -200,14 +200,13 @@ def main() -> None:
             fit["paper_case_share_growing_with_maxdisp"] = grows / paper[key]
             print(f"{key}: {100 * grows / paper[key]:.0f} % of the paper case's grows with maxdisp")
 
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     command = "python bench/bench_scaling.py" + (" --tiny" if args.tiny else "") + \
         f" --repeats {args.repeats}"
-    args.out.write_text(json.dumps({"machine": machine, "command": command, "batch": 1,
-                                    "model": {"width": 32, "num_hourglasses": 3},
-                                    "fits": fits, "rows": table}, indent=2) + "\n")
-    plot(table, args.out.with_suffix(".png"), machine_label(machine))
-    print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
+    write_report(args.output, {"machine": machine, "command": command, "batch": 1,
+                               "model": {"width": 32, "num_hourglasses": 3},
+                               "fits": fits, "rows": table}, quiet=True)
+    plot(table, args.output.with_suffix(".png"), machine_label(machine))
+    print(f"wrote {args.output} and {args.output.with_suffix('.png')}")
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ crashed here) is recorded instead of ending the benchmark. Every figure is the m
     .venv/bin/python bench/bench_training_step.py --tiny   # seconds: a smoke test of every path
 
 What the bench scripts share (the machine record, timing, peak memory, fresh processes, the
-step cases, their random batch, model and training step) is in bench/common.py.
+step cases, their random batch, model and training step) is in bench/bench_common.py.
 """
 
 from __future__ import annotations
@@ -33,21 +33,24 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from common import (
+from bench_common import (
     PROJECT,
     StepCase,
     build_model,
     default_case,
     default_device,
+    device_with_threads,
     machine_description,
     machine_label,
     make_training_step,
     median_time,
     paper_case,
     peak_memory_mb,
+    print_case,
     random_batch,
     read_params,
     run_in_fresh_process,
+    write_report,
 )
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "training_step.json"
@@ -99,11 +102,9 @@ def run_steps(args) -> list[dict]:
         result = run_in_fresh_process(measure_step_case, case, repeats, args.device, args.threads)
         result = {**asdict(case), **result}
         results.append(result)
-        if "error" in result:
-            print(f"{case.name:>34}: {result['error']}")
-        else:
-            print(f"{case.name:>34}: {result['median_s']:.3f} s/step, "
-                  f"{result['samples_per_s']:.2f} samples/s, peak {result['peak_memory_mb']:.0f} MB")
+        print_case(f"{case.name:>34}", result, lambda r: (
+            f"{r['median_s']:.3f} s/step, {r['samples_per_s']:.2f} samples/s, "
+            f"peak {r['peak_memory_mb']:.0f} MB"))
     return results
 
 
@@ -319,11 +320,9 @@ def run_inference(args) -> list[dict]:
         result = run_in_fresh_process(measure_inference, tuple(args.inference_size),
                                       args.paper_repeats, args.device, args.threads, precision)
         results.append(result)
-        if "error" in result:
-            print(f"inference {precision}: {result['error']}")
-        else:
-            print(f"inference {args.inference_size[0]}x{args.inference_size[1]} {precision}: "
-                  f"{result['median_s']:.2f} s/image, peak {result['peak_memory_mb']:.0f} MB")
+        print_case(f"inference {args.inference_size[0]}x{args.inference_size[1]} {precision}",
+                   result, lambda r: (f"{r['median_s']:.2f} s/image, "
+                                      f"peak {r['peak_memory_mb']:.0f} MB"))
     return results
 
 
@@ -374,9 +373,7 @@ def parse_args():
 
 def main() -> None:
     args = parse_args()
-    if args.threads > 0:
-        torch.set_num_threads(args.threads)
-    device = torch.device(args.device)
+    device = device_with_threads(args.device, args.threads)
     report = {"machine": machine_description(device), "tiny": args.tiny}
     if args.output.exists():  # keep the sections not rerun this time
         previous = json.loads(args.output.read_text())
@@ -384,9 +381,7 @@ def main() -> None:
     print(f"machine: {machine_label(report['machine'])}")
     for name in args.only:
         report[name] = SECTIONS[name](args)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.output}")
+    write_report(args.output, report)
 
 
 if __name__ == "__main__":

@@ -36,14 +36,13 @@ fraction of this device's fp32 peak it reaches, the peak taken as a 4096x4096 ma
     .venv/bin/python bench/bench_vs_original.py --tiny    # smoke test, 256x256 / maxdisp 48
 
 Results: bench/results/vs_original.json (the machine, the command, every step time). The
-two networks, the step, the alternation and the memory processes are in bench/common.py,
-which bench_scaling.py and device_check.py use too.
+two networks, the step, the alternation and the memory processes are in
+bench/bench_common.py, which bench_scaling.py and device_check.py use too.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import tempfile
@@ -52,7 +51,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import torch
-from common import (
+from bench_common import (
     ORIGINAL_CODE,
     ORIGINAL_COMMIT,
     OUR_VARIANTS,
@@ -61,11 +60,13 @@ from common import (
     VsCase,
     command_line,
     default_device,
+    device_with_threads,
     machine_description,
     machine_label,
     measure_case,
     memory_of_both,
     timed,
+    write_report,
 )
 
 from pipeline.host_memory import keep_freed_memory
@@ -138,9 +139,7 @@ def parse_args():
 
 def main() -> None:
     args = parse_args()
-    if args.threads > 0:
-        torch.set_num_threads(args.threads)
-    device = torch.device(args.device)
+    device = device_with_threads(args.device, args.threads)
     started = time.perf_counter()
     report = {
         "machine": {**machine_description(device), "load_average_at_start": list(os.getloadavg())},
@@ -158,10 +157,6 @@ def main() -> None:
     }
     print(f"machine: {machine_label(report['machine'])}; "
           f"load average {report['machine']['load_average_at_start']}")
-
-    def write() -> None:
-        args.output.parent.mkdir(parents=True, exist_ok=True)
-        args.output.write_text(json.dumps(report, indent=2) + "\n")
 
     cases = [VsCase(*args.size, args.maxdisp, batch) for batch in args.batches]
     # memory first, each model in a fresh process, while this one holds nothing big
@@ -219,10 +214,10 @@ def main() -> None:
                 f"{name} {result['flops'][name] / 1e9:.0f} GFLOP/step, "
                 f"{100 * result['fraction_of_matmul_peak'][name]:.1f} % of the matmul peak"
                 for name in result["flops"]))
-        write()
+        write_report(args.output, report, quiet=True)
     report["machine"]["load_average_at_end"] = list(os.getloadavg())
     report["total_seconds"] = time.perf_counter() - started
-    write()
+    write_report(args.output, report, quiet=True)
     print(f"wrote {args.output} ({report['total_seconds']:.0f} s)")
 
 

@@ -3,7 +3,7 @@
 Whoever first has such a machine runs it once (under 8 minutes) and records the figures:
 
     bash bench/device_check.sh              # = .venv/bin/python bench/device_check.py
-    .venv/bin/python bench/device_check.py --cpu-smoke --out /tmp/x.json   # 1-2 min, no GPU
+    .venv/bin/python bench/device_check.py --cpu-smoke --output /tmp/x.json   # 1-2 min, no GPU
 
 Sections, in order; each catches its own failure and records it (status ok / partial / failed /
 skipped), prints as it goes, and the JSON (default bench/results/device_check.json) is
@@ -56,9 +56,12 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import torch
-from common import (
+from bench_common import (
     ORIGINAL_CODE,
     PROJECT,
+    TINY_LOSS,
+    TINY_MODEL,
+    TINY_TRAIN,
     StepCase,
     VsCase,
     build_model,
@@ -70,6 +73,7 @@ from common import (
     random_batch,
     read_params,
     synchronize,
+    write_report,
 )
 
 DEFAULT_OUTPUT = PROJECT / "bench" / "results" / "device_check.json"
@@ -382,14 +386,6 @@ def section_ddp(sizes: Sizes, device: torch.device, args) -> dict:
     return result
 
 
-def tiny_configs():
-    """The tiny model, recipe and loss every engine test trains with (tests/engine_train_helper)."""
-    sys.path.insert(0, str(HELPER.parent))
-    from engine_train_helper import TINY_LOSS, TINY_MODEL, TINY_TRAIN
-
-    return TINY_MODEL, TINY_TRAIN, TINY_LOSS
-
-
 def tiny_dataset(data: Path, crop):
     from pipeline.datasets import make_reader
     from pipeline.datasets.training import StereoTrainingDataset
@@ -416,7 +412,7 @@ def ddp_worker(args) -> None:
         device = torch.device("cuda", local_rank) if cuda else torch.device("cpu")
         if cuda:
             torch.cuda.set_device(device)
-        model_config, train_config, loss_config = tiny_configs()
+        model_config, train_config, loss_config = TINY_MODEL, TINY_TRAIN, TINY_LOSS
         dataset = tiny_dataset(Path(args.ddp_data), train_config.crop)
 
         # the project's trainer on this device (fp16 autocast on CUDA); WORLD_SIZE=1: one process
@@ -461,7 +457,7 @@ def ddp_worker(args) -> None:
     except Exception as error:  # noqa: BLE001 - reported to the parent
         result["error"] = f"{type(error).__name__}: {error}"
         result["traceback"] = tail(traceback.format_exc(), 4000)
-    Path(args.ddp_result).write_text(json.dumps(result, indent=2))
+    write_report(Path(args.ddp_result), result, quiet=True)
     sys.exit(0 if result["ok"] else 1)
 
 
@@ -561,7 +557,7 @@ def section_parity(sizes: Sizes, device: torch.device, args) -> dict:
         checkpoint = args.checkpoint
         result["trained"] = f"given: {checkpoint}"
     else:
-        model_config, train_config, loss_config = tiny_configs()
+        model_config, train_config, loss_config = TINY_MODEL, TINY_TRAIN, TINY_LOSS
         data = render(args.work / "parity-train", sizes.parity_train_images, (128, 416), seed=5)
         config = replace(train_config, device="cpu", epochs=sizes.parity_epochs, milestones=())
         start = time.perf_counter()
@@ -618,7 +614,7 @@ def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cpu-smoke", action="store_true",
                         help="every section on the CPU at tiny sizes (seconds; figures meaningless)")
-    parser.add_argument("--out", type=Path, default=None,
+    parser.add_argument("--output", type=Path, default=None,
                         help=f"JSON report (default {DEFAULT_OUTPUT.relative_to(PROJECT)}; "
                              "--cpu-smoke: a file in the temp folder)")
     parser.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
@@ -634,8 +630,8 @@ def parse_args(argv=None):
     for name in ("--ddp-device", "--ddp-backend", "--ddp-data", "--ddp-work", "--ddp-result"):
         parser.add_argument(name, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.out is None:
-        args.out = (Path(tempfile.gettempdir()) / "device_check_cpu_smoke.json"
+    if args.output is None:
+        args.output = (Path(tempfile.gettempdir()) / "device_check_cpu_smoke.json"
                     if args.cpu_smoke else DEFAULT_OUTPUT)
     return args
 
@@ -673,8 +669,7 @@ def main(argv=None) -> int:
 
     def write() -> None:
         report["total_seconds"] = time.perf_counter() - started
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2) + "\n")
+        write_report(args.output, report, quiet=True)
 
     try:
         for name in args.only:
@@ -702,7 +697,7 @@ def main(argv=None) -> int:
             shutil.rmtree(args.work, ignore_errors=True)
     write()
     statuses = {name: entry["status"] for name, entry in report["sections"].items()}
-    log(f"wrote {args.out} ({report['total_seconds']:.0f} s): {statuses}")
+    log(f"wrote {args.output} ({report['total_seconds']:.0f} s): {statuses}")
     return 0 if all(status == "ok" for status in statuses.values()) else 1
 
 

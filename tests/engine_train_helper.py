@@ -35,20 +35,17 @@ from pipeline.datasets import make_reader
 from pipeline.datasets.training import StereoTrainingDataset
 from pipeline.engine import distributed
 from pipeline.engine.trainer import train
-from pipeline.engine.training_config import ModelConfig, TrainConfig, build_model
-from pipeline.losses import LossConfig
+from pipeline.engine.training_config import build_model
 from pipeline.models import load_psmnet_checkpoint
 from pipeline.runtime import init_distributed
 
-STAGES = Path(__file__).resolve().parents[1] / "stages"
+PROJECT = Path(__file__).resolve().parents[1]
+STAGES = PROJECT / "stages"
 
-# The tiny settings every engine test trains with (tests import them from here).
-TINY_MODEL = ModelConfig(maxdisp=32, width=8, num_hourglasses=1)
-TINY_LOSS = LossConfig(variant="disp+fgbg", maxdisp=32)
-
-
-TINY_TRAIN = TrainConfig(epochs=2, lr=1e-3, milestones=(1,), batch_size=2, crop=(32, 64), seed=3,
-                         workers=0, device="cpu", log_every=1)
+# The tiny settings every engine test trains with (tests import them from here); they live in
+# bench/bench_common.py, which bench/device_check.py trains with as well.
+sys.path.insert(0, str(PROJECT / "bench"))
+from bench_common import TINY_LOSS, TINY_MODEL, TINY_TRAIN
 
 
 class StallingDataset(StereoTrainingDataset):

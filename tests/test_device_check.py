@@ -20,7 +20,7 @@ SCRIPT = PROJECT / "bench" / "device_check.py"
 
 def test_cpu_smoke_runs_every_section_and_records_the_machine(tmp_path):
     out = tmp_path / "x.json"
-    command = [sys.executable, str(SCRIPT), "--cpu-smoke", "--out", str(out),
+    command = [sys.executable, str(SCRIPT), "--cpu-smoke", "--output", str(out),
                "--work", str(tmp_path / "work")]
     result = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=PROJECT,
                             check=False)

@@ -1,10 +1,12 @@
 """What the bench scripts share: the project's root and params, the machine they ran on, the
-command line, timing and peak memory, fresh processes for cases, the original PSMNet code
-against ours, and a training step with the project's loss.
+command line, the one writer of their result files, timing and peak memory, fresh processes
+for cases, the original PSMNet code against ours, a training step with the project's loss, and
+the tiny training settings of the engine tests (which tests/engine_train_helper.py imports
+from here).
 
 Each script of bench/ runs as `python bench/<script>.py`, so this folder is first on sys.path
-and `from common import ...` finds this module. No bench script imports another: what two of
-them use lives here, once.
+and `from bench_common import ...` finds this module (a name no published package has). No
+bench script imports another, nor anything under tests/: what two of them use lives here, once.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ import torch
 import torch.nn.functional as F
 import yaml
 
+from pipeline.engine.training_config import ModelConfig, TrainConfig
+from pipeline.losses import LossConfig
 from pipeline.machine import cpu_flags, cpu_model, machine_description, machine_label
 from study.statistics import log_ratio_interval
 
@@ -42,6 +46,9 @@ __all__ = [
     "OURS_CHECKPOINTED",
     "OUR_VARIANTS",
     "PROJECT",
+    "TINY_LOSS",
+    "TINY_MODEL",
+    "TINY_TRAIN",
     "StepCase",
     "VsCase",
     "alternate",
@@ -54,6 +61,7 @@ __all__ = [
     "cpu_model",
     "default_case",
     "default_device",
+    "device_with_threads",
     "import_original",
     "machine_description",
     "machine_label",
@@ -67,6 +75,7 @@ __all__ = [
     "paired_ratio_of",
     "paper_case",
     "peak_memory_mb",
+    "print_case",
     "psmnet_loss",
     "random_batch",
     "random_inputs",
@@ -106,14 +115,37 @@ def command_line() -> str:
                     [shown(sys.executable), shown(sys.argv[0]), *sys.argv[1:]])
 
 
-def write_report(path: Path, report: dict) -> None:
-    """Write a benchmark's JSON record (making its folder) and say where."""
+def write_report(path: Path, report: dict, quiet: bool = False) -> None:
+    """Write a benchmark's JSON record (making its folder) and, unless `quiet`, say where."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {path}")
+    if not quiet:
+        print(f"wrote {path}")
+
+
+# --- the engine tests' tiny training run (tests/engine_train_helper.py, device_check) ---------
+
+# The tiny settings every engine test trains with (tests import them through
+# tests/engine_train_helper.py); device_check's ddp and parity sections train with them too.
+TINY_MODEL = ModelConfig(maxdisp=32, width=8, num_hourglasses=1)
+TINY_LOSS = LossConfig(variant="disp+fgbg", maxdisp=32)
+TINY_TRAIN = TrainConfig(epochs=2, lr=1e-3, milestones=(1,), batch_size=2, crop=(32, 64), seed=3,
+                         workers=0, device="cpu", log_every=1)
 
 
 # --- timing and memory ------------------------------------------------------------------------
+
+def device_with_threads(device_name: str, threads: int) -> torch.device:
+    """torch.device(device_name), torch's CPU threads set to `threads` where it is > 0."""
+    if threads > 0:
+        torch.set_num_threads(threads)
+    return torch.device(device_name)
+
+
+def print_case(label: str, result: dict, words) -> None:
+    """One measured case on the console: its error, or `words(result)`."""
+    print(f"{label}: {result['error'] if 'error' in result else words(result)}")
+
 
 def synchronize(device: torch.device) -> None:
     if device.type == "cuda":

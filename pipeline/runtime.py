@@ -41,6 +41,17 @@ class DeviceError(UserError, RuntimeError):
     """A device setting this machine cannot run."""
 
 
+def check_runtime_settings(device: str, precision: str) -> None:
+    """ValueError naming the choices when a device or precision setting is none of
+    DEVICE_CHOICES / PRECISION_CHOICES: the check a settings record makes when it is built,
+    before any work. Whether this machine can run them is resolve_device's and
+    check_precision's to say."""
+    if device not in DEVICE_CHOICES:
+        raise ValueError(f"device '{device}' is unknown; use one of {DEVICE_CHOICES}")
+    if precision not in PRECISION_CHOICES:
+        raise ValueError(f"precision '{precision}' is unknown; use one of {PRECISION_CHOICES}")
+
+
 def resolve_device(name: str, local_rank: int | None = None) -> torch.device:
     """The torch device for a device setting: auto = CUDA when available, else the CPU.
 

@@ -24,13 +24,9 @@ stays free of torch.
 
 from __future__ import annotations
 
+from pipeline.engine.model_loading import ORIGINAL_PSMNET, ModelSettingsError
 from pipeline.engine.prediction_inputs import PairCalibration
-from pipeline.engine.stereo_prediction import (
-    ORIGINAL_PSMNET,
-    ModelSettingsError,
-    StereoModel,
-    StereoPrediction,
-)
+from pipeline.engine.stereo_prediction import StereoModel, StereoPrediction
 from pipeline.errors import UserError
 from pipeline.models.weights import CheckpointError
 

@@ -31,8 +31,8 @@ _KITTI_DISPARITY_WIDTHS = np.array([114, 185, 114, 174, 114, 185, 114], dtype=np
 
 # Error bands of the normalised error e (upper bounds; the last band is open) and their RGB
 # colours, blue = good to red = bad; e = 1 is the D1 outlier threshold.
-_ERROR_BAND_UPPER = np.array([1 / 16, 1 / 8, 1 / 4, 1 / 2, 1, 2, 4, 8, 16, np.inf])
-_ERROR_BAND_COLOURS = np.array([
+ERROR_BAND_UPPER = np.array([1 / 16, 1 / 8, 1 / 4, 1 / 2, 1, 2, 4, 8, 16, np.inf])
+ERROR_BAND_COLOURS = np.array([
     [49, 54, 149], [69, 117, 180], [116, 173, 209], [171, 217, 233], [224, 243, 248],
     [254, 224, 144], [253, 174, 97], [244, 109, 67], [215, 48, 39], [165, 0, 38],
 ], dtype=np.uint8)
@@ -76,9 +76,9 @@ def disparity_error_map(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | No
     valid = np.asarray(valid, dtype=bool) & (gt > 0) & np.isfinite(gt)
     pred = np.nan_to_num(np.asarray(pred, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
     error = normalised_disparity_error(pred, gt)
-    band = np.searchsorted(_ERROR_BAND_UPPER, error, side="right")
-    band = np.minimum(band, len(_ERROR_BAND_COLOURS) - 1)
-    rgb = _ERROR_BAND_COLOURS[band]
+    band = np.searchsorted(ERROR_BAND_UPPER, error, side="right")
+    band = np.minimum(band, len(ERROR_BAND_COLOURS) - 1)
+    rgb = ERROR_BAND_COLOURS[band]
     rgb[~valid] = 0
     return rgb
 

@@ -14,9 +14,9 @@ from pathlib import Path
 from stage_params import apply_runtime_settings, dataset_reader, eval_settings, load_params
 
 from pipeline.engine.model_evaluation import evaluate_model
-from pipeline.engine.stereo_prediction import load_model
+from pipeline.engine.model_loading import load_model
 from pipeline.errors import exit_code_of
-from pipeline.masks.store import MaskStore
+from pipeline.masks.store import foreground_masks
 from pipeline.output_files import write_json
 from pipeline.runtime import resolve_device
 
@@ -46,21 +46,13 @@ def depth_bin_rows(metrics: dict, include_open_bin: bool = False) -> list[dict]:
     return rows
 
 
-def foreground_masks(reader) -> MaskStore | None:
-    """None where the samples have their own foreground; else the finetuning set's mask cache,
-    checked to hold every validation image."""
-    if reader[0].foreground is not None:
-        return None
-    print(f"evaluate: the dataset has no foreground annotation; fg/bg from the masks of {MASKS}")
-    return MaskStore(MASKS).check(ids=reader.ids)
-
-
 def main() -> int:
     params = load_params()
     runtime = apply_runtime_settings(params)
     settings = eval_settings(params)
     reader = dataset_reader(params["data"], "finetune", "val_split", occluded=settings.occluded)
-    masks = foreground_masks(reader)
+    masks, foreground_line = foreground_masks(MASKS, reader)
+    print(f"evaluate: {foreground_line}")
     device = resolve_device(runtime.device)
     for name, (weights, out_dir) in MODELS.items():
         print(f"evaluate: {name} model {weights} on {len(reader)} images")

@@ -23,7 +23,7 @@ from pipeline.config_dicts import ConfigError, config_from_dict, reject_unknown_
 from pipeline.datasets import make_reader
 from pipeline.host_memory import keep_freed_memory
 from pipeline.portable import portable_in_force, restart_with_pins
-from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES, DeviceError, resolve_device
+from pipeline.runtime import DeviceError, check_runtime_settings, resolve_device
 
 PARAMS_FILE = Path("params.yaml")
 # where the synth stages render the embedded benchmark's sets (synth@pretrain, synth@finetune);
@@ -122,11 +122,7 @@ class RuntimeSettings:
     rendezvous: str
 
     def __post_init__(self):
-        if self.device not in DEVICE_CHOICES:
-            raise ValueError(f"device '{self.device}' is unknown; use one of {DEVICE_CHOICES}")
-        if self.precision not in PRECISION_CHOICES:
-            raise ValueError(f"precision '{self.precision}' is unknown; use one of "
-                             f"{PRECISION_CHOICES}")
+        check_runtime_settings(self.device, self.precision)
         if self.portable and self.precision not in ("auto", "fp32"):
             raise ValueError(f"precision '{self.precision}' with portable: true: the portable "
                              "mode computes in fp32 (bits that repeat on every CPU kind); set "

@@ -38,6 +38,7 @@ from pipeline.masks.store import (
     MaskEntry,
     MaskStore,
     cache_attrs,
+    foreground_masks,
     write_mask_store,
 )
 from pipeline.pixel_statistics import pixel_statistics
@@ -315,13 +316,15 @@ def test_the_evaluate_stage_uses_the_mask_cache_only_without_an_annotation(sets,
     evaluate_stage = load_stage("evaluate")
 
     monkeypatch.chdir(tmp_path)
-    assert evaluate_stage.foreground_masks(make_reader("kitti2015", sets["original"])) is None
+    store, line = foreground_masks(evaluate_stage.MASKS, make_reader("kitti2015", sets["original"]))
+    assert store is None and line.endswith("data/masks/finetune.h5 is not used")
     with pytest.raises(MaskCacheError, match="data/masks/finetune.h5 not found"):
-        evaluate_stage.foreground_masks(make_reader("rig", sets["rig"]))
+        foreground_masks(evaluate_stage.MASKS, make_reader("rig", sets["rig"]))
     (tmp_path / "data" / "masks").mkdir(parents=True)
     shutil.copy(sets["masks"], tmp_path / "data" / "masks" / "finetune.h5")
-    store = evaluate_stage.foreground_masks(make_reader("rig", sets["rig"]))
+    store, line = foreground_masks(evaluate_stage.MASKS, make_reader("rig", sets["rig"]))
     assert store.ids == sets["ids"]
+    assert line.startswith("foreground (fg/bg): the masks of data/masks/finetune.h5")
 
 
 def test_params_point_the_pipeline_at_a_rig_folder(sets, tmp_path, monkeypatch):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.engine.stereo_prediction import MODEL_SETTING_FLAGS, ORIGINAL_PSMNET
+from pipeline.engine.model_loading import MODEL_SETTING_FLAGS, ORIGINAL_PSMNET
 from pipeline.models.psmnet import VARIANTS
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from pipeline.datasets import READERS, make_reader
 from pipeline.errors import UserError
-from pipeline.masks.store import MaskStore
+from pipeline.masks.store import foreground_masks
 from pipeline.metrics import DEFAULT_DEPTH_EDGES
 from pipeline.output_files import check_output_file, messages_stream, write_json
 from pipeline.prediction_scoring import INVALID_PREDICTION_POLICY, evaluate_prediction_folder
@@ -66,23 +66,6 @@ def add_masks_argument(parser: argparse.ArgumentParser) -> None:
                         help="mask cache (HDF5 of `lrstereo masks` or the masks stage) whose "
                              "vehicle masks split fg/bg where the dataset has no annotation of "
                              "its own (no obj_map)")
-
-
-def foreground_masks(masks_path: Path | None, reader) -> tuple[MaskStore | None, str]:
-    """(the mask cache to score fg/bg with, or None; a line saying which foreground is used).
-
-    The dataset's own annotation wins (as pipeline.datasets.foreground_of decides per image);
-    a cache is opened only where the dataset has none, and checked to hold every image.
-    """
-    if reader[0].foreground is not None:
-        unused = f"; {masks_path} is not used" if masks_path is not None else ""
-        return None, f"foreground (fg/bg): the dataset's own annotation{unused}"
-    if masks_path is None:
-        return None, ("foreground (fg/bg): none, the dataset has no annotation of its own; "
-                      "pass --masks masks.h5 (from `lrstereo masks`) to split fg/bg")
-    store = MaskStore(masks_path).check(ids=reader.ids)
-    return store, (f"foreground (fg/bg): the masks of {masks_path} (the dataset has no "
-                   "annotation of its own)")
 
 
 def reader_options(args: argparse.Namespace) -> dict:

@@ -42,7 +42,7 @@ import argparse
 from pathlib import Path
 
 from pipeline.commands._model_settings import add_model_setting_arguments, given_model_settings
-from pipeline.engine.stereo_prediction import load_model
+from pipeline.engine.model_loading import load_model
 from pipeline.errors import UserError
 from pipeline.io import read_image
 from pipeline.onnx_export import (

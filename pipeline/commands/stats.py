@@ -13,8 +13,9 @@ import argparse
 import contextlib
 from pathlib import Path
 
-from pipeline.commands.evaluate import add_masks_argument, foreground_masks
+from pipeline.commands.evaluate import add_masks_argument
 from pipeline.datasets import READERS, make_reader
+from pipeline.masks.store import foreground_masks
 from pipeline.output_files import check_output_file, messages_stream, write_json
 from pipeline.pixel_statistics import GROUPS, pixel_statistics
 

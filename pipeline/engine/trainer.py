@@ -4,7 +4,8 @@
 
 One run, step by step: `restore_training_state` (a fresh seeded model, the init weights, or
 the checkpoint of an interrupted run), then per epoch `seed_epoch`, `train_one_epoch` and
-`save_checkpoint`, then `finish_training` (equal DDP replicas, model.pt).
+`save_checkpoint`, then `finish_training` (equal DDP replicas, model.pt). The batches (each
+process's share, the seeded loader, `seed_epoch`) are pipeline.engine.training_loader's.
 
 Files in work_dir:
 - checkpoint.pt after every epoch (see pipeline.engine.training_checkpoint), written atomically. A run
@@ -37,8 +38,6 @@ from typing import Protocol
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, RandomSampler
-from torch.utils.data.distributed import DistributedSampler
 from tqdm import tqdm
 
 from pipeline.checkpoint_files import atomic_torch_save
@@ -55,10 +54,17 @@ from pipeline.engine.training_checkpoint import (
     save_model,
 )
 from pipeline.engine.training_config import ModelConfig, TrainConfig, build_model
+from pipeline.engine.training_loader import (
+    check_dataset,
+    make_loader,
+    process_batch_size,
+    seed_epoch,
+    steps_in_epoch,
+    to_device,
+)
 from pipeline.errors import UserError
 from pipeline.losses import LOSS_PARAMS_RENAMES, LossConfig, stereo_loss
 from pipeline.models import load_psmnet_checkpoint
-from pipeline.models.feature_extraction import smallest_pooled_map
 from pipeline.precision_check import checked_precision, kernel_cases
 from pipeline.runtime import (
     autocast,
@@ -138,17 +144,6 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)  # seeds every CUDA device too
 
 
-def epoch_seed(seed: int, epoch: int) -> int:
-    """The shuffling seed of one epoch: a function of (seed, epoch) only, so resume repeats it."""
-    return int(np.random.SeedSequence([seed, epoch]).generate_state(1)[0])
-
-
-def _to_device(batch: dict, device: torch.device) -> dict:
-    non_blocking = device.type == "cuda"
-    return {key: value.to(device, non_blocking=non_blocking) if torch.is_tensor(value) else value
-            for key, value in batch.items()}
-
-
 def _mean_parts(parts: dict, context, device) -> dict:
     """The loss parts averaged over processes, so every rank sees (and decides on) the same."""
     if not context.enabled:
@@ -156,42 +151,6 @@ def _mean_parts(parts: dict, context, device) -> dict:
     names = list(parts)
     values = torch.tensor([parts[name] for name in names], dtype=torch.float64, device=device)
     return dict(zip(names, distributed.mean_over_processes(values, context).tolist()))
-
-
-def _make_loader(dataset, train_config: TrainConfig, context, device):
-    """DataLoader with a per-epoch seeded shuffle (RandomSampler or DistributedSampler)."""
-    batch_size = process_batch_size(train_config, context.world_size)
-    generator = torch.Generator()
-    if context.enabled:
-        sampler = DistributedSampler(dataset, num_replicas=context.world_size, rank=context.rank,
-                                     shuffle=True, seed=train_config.seed, drop_last=True)
-    else:
-        sampler = RandomSampler(dataset, generator=generator)
-    loader = DataLoader(
-        dataset, batch_size=batch_size, sampler=sampler, num_workers=train_config.workers,
-        drop_last=True, pin_memory=device.type == "cuda", generator=generator,
-    )
-    if len(loader) == 0:
-        raise ValueError(
-            f"the training set has {len(dataset)} samples, fewer than one batch of {batch_size} "
-            f"per process: lower batch_size (now {train_config.batch_size}) or add data"
-        )
-    return loader, sampler, generator
-
-
-def _steps_per_epoch(loader, train_config: TrainConfig) -> int:
-    if train_config.steps_per_epoch is None:
-        return len(loader)
-    return min(len(loader), train_config.steps_per_epoch)
-
-
-def _check_dataset(dataset, train_config: TrainConfig) -> None:
-    crop = getattr(dataset, "crop_size", None)
-    if crop is not None and tuple(crop) != tuple(train_config.crop):
-        raise ValueError(
-            f"the dataset crops {tuple(crop)} but the train config says crop "
-            f"{tuple(train_config.crop)}: build StereoTrainingDataset with crop_size=config.crop"
-        )
 
 
 def train(model_config: ModelConfig, train_config: TrainConfig, loss_config: LossConfig,
@@ -227,22 +186,6 @@ def train(model_config: ModelConfig, train_config: TrainConfig, loss_config: Los
         teardown(context)
 
 
-def process_batch_size(train_config: TrainConfig, world_size: int) -> int:
-    """Each of `world_size` processes' share of the batch. ValueError, before any work, when
-    the batch does not split evenly, or when one image per process meets a crop that PSMNet's
-    SPP pools to 1x1 (both sides under 512 px): BatchNorm refuses that in the first step."""
-    batch_size = distributed.per_process_batch_size(train_config.batch_size, world_size)
-    height, width = train_config.crop
-    if batch_size * smallest_pooled_map(height, width) < 2:
-        per = "" if world_size == 1 else f" over {world_size} processes"
-        raise ValueError(
-            f"batch_size {train_config.batch_size}{per} gives one image per process, and the "
-            f"{height}x{width} crop pools PSMNet's coarsest SPP branch to 1x1: BatchNorm needs "
-            "more than one value per channel in training. Use a batch of 2 or more per process, "
-            "or a crop with a side of 512 px or more")
-    return batch_size
-
-
 def _kernel_cases(model_config: ModelConfig, batch_size: int, crop) -> list:
     """The convolution calls (pipeline.precision_check) of a training step of this model,
     batch and crop; the global RNG is left as it was, so the run's weights and draws do not
@@ -255,7 +198,7 @@ def _kernel_cases(model_config: ModelConfig, batch_size: int, crop) -> list:
 
 def _train(model_config, train_config, loss_config, dataset, work_dir, init_weights, logger,
            inputs, device, context, on_mismatch) -> TrainingResult:
-    _check_dataset(dataset, train_config)
+    check_dataset(dataset, train_config)
     checkpoint_path = work_dir / CHECKPOINT_NAME
     settings = run_settings(model_config, train_config, loss_config, len(dataset), init_weights,
                             inputs, loss_renames=LOSS_PARAMS_RENAMES)
@@ -270,8 +213,8 @@ def _train(model_config, train_config, loss_config, dataset, work_dir, init_weig
                                        init_weights, device, resume=False)
     start_epoch = state.epoch
     state.model = distributed.wrap_model(state.model, context, device)
-    loader, sampler, generator = _make_loader(dataset, train_config, context, device)
-    steps_per_epoch = _steps_per_epoch(loader, train_config)
+    loader, sampler, generator = make_loader(dataset, train_config, context, device)
+    steps_per_epoch = steps_in_epoch(loader, train_config)
 
     logger = logger if context.is_main else None
     if logger is not None:
@@ -358,29 +301,19 @@ def restore_training_state(model_config: ModelConfig, train_config: TrainConfig,
     return state
 
 
-def seed_epoch(dataset, sampler, generator: torch.Generator, seed: int, epoch: int) -> None:
-    """Make the epoch's crops and order functions of (seed, epoch), so a resumed run repeats them."""
-    if hasattr(dataset, "set_epoch"):
-        dataset.set_epoch(epoch)
-    if isinstance(sampler, DistributedSampler):
-        sampler.set_epoch(epoch)
-    else:
-        generator.manual_seed(epoch_seed(seed, epoch))
-
-
 def train_one_epoch(state: TrainingState, loader, epoch: int, loss_config: LossConfig,
                     train_config: TrainConfig, device, context, progress, logger,
                     checkpoint_path: Path) -> dict[str, float]:
     """One epoch's optimizer steps (at most train_config.steps_per_epoch); return its mean loss
     parts. Raises TrainingDivergedError, before the step, at a non-finite loss."""
-    steps_per_epoch = _steps_per_epoch(loader, train_config)
+    steps_per_epoch = steps_in_epoch(loader, train_config)
     state.model.train()
     lr = state.optimizer.param_groups[0]["lr"]
     sums = {}
     for step_in_epoch, batch in enumerate(loader):
         if step_in_epoch >= steps_per_epoch:
             break
-        batch = _to_device(batch, device)
+        batch = to_device(batch, device)
         with autocast(train_config.precision, device):
             outputs = state.model(batch["left"], batch["right"])
             total, parts = stereo_loss(outputs, batch, loss_config)

@@ -9,7 +9,7 @@ import torch
 
 from pipeline.engine.mask_sources import MASK_SOURCES
 from pipeline.models.psmnet import STACKHOURGLASS_SIZE_MULTIPLE, check_settings
-from pipeline.runtime import DEVICE_CHOICES, PRECISION_CHOICES
+from pipeline.runtime import check_runtime_settings
 
 
 @dataclass(frozen=True)
@@ -94,11 +94,7 @@ class TrainConfig:
         if len(self.crop) != 2 or min(self.crop) < 1 or any(c % STACKHOURGLASS_SIZE_MULTIPLE for c in self.crop):
             raise ValueError(f"crop must be [height, width], each a positive multiple of "
                              f"{STACKHOURGLASS_SIZE_MULTIPLE} (the network's coarsest stride), got {list(self.crop)}")
-        if self.device not in DEVICE_CHOICES:
-            raise ValueError(f"device '{self.device}' is unknown; use one of {DEVICE_CHOICES}")
-        if self.precision not in PRECISION_CHOICES:
-            raise ValueError(f"precision '{self.precision}' is unknown; use one of "
-                             f"{PRECISION_CHOICES}")
+        check_runtime_settings(self.device, self.precision)
         if self.steps_per_epoch is not None and self.steps_per_epoch < 1:
             raise ValueError(f"steps_per_epoch must be >= 1 or null, got {self.steps_per_epoch}")
         if self.log_every < 1:

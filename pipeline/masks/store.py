@@ -18,6 +18,9 @@ synthetic vehicle masks of 375 x 1242, 23 % foreground, ragged borders): none 93
 gzip-1 1.35 MB, gzip-4 0.91 MB; random read of one mask 0.2 / 0.9 / 0.4 / 1.1 ms. gzip-1 is
 smaller than lzf and faster to read, while gzip-4 saves a few hundred kB per dataset for reads
 and writes about twice as slow, and the training loader reads one mask per sample.
+
+`foreground_masks` picks the foreground a dataset's fg/bg split uses: its own annotation, else
+a cache (checked to hold every image), else none; with the line that says which.
 """
 
 from __future__ import annotations
@@ -333,3 +336,25 @@ class MaskStore:
         state["_h5file"] = None
         state["_pid"] = None
         return state
+
+
+# --- which foreground a dataset's fg/bg split uses -------------------------------------------
+
+def foreground_masks(masks_path, reader) -> tuple[MaskStore | None, str]:
+    """(the mask cache to split `reader`'s fg/bg with, or None; a line saying which foreground
+    is used), for `lrstereo evaluate`, `lrstereo stats` and the evaluate stage.
+
+    The dataset's own annotation wins (as pipeline.datasets.foreground_of decides per image):
+    a cache is opened only where the reader's samples have none, and checked to hold every
+    image of the reader (MaskCacheError, naming the file and the fix, otherwise).
+    `masks_path` None: no cache was given.
+    """
+    if reader[0].foreground is not None:
+        unused = f"; {masks_path} is not used" if masks_path is not None else ""
+        return None, f"foreground (fg/bg): the dataset's own annotation{unused}"
+    if masks_path is None:
+        return None, ("foreground (fg/bg): none, the dataset has no annotation of its own; "
+                      "pass --masks masks.h5 (from `lrstereo masks`) to split fg/bg")
+    store = MaskStore(masks_path).check(ids=reader.ids)
+    return store, (f"foreground (fg/bg): the masks of {masks_path} (the dataset has no "
+                   "annotation of its own)")

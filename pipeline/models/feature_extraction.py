@@ -100,8 +100,8 @@ class ClampedAvgPool2d(nn.Module):
     wherever it worked and turns an oversized window into a pool over that whole side, so small
     training crops (64x128 input -> 16x32 features) work too. A branch pooled down to 1x1
     feeds BatchNorm one value per channel and image, which training mode refuses at batch 1
-    (the original has the same limit at 256x256): pipeline.engine.trainer.process_batch_size
-    refuses that batch before training.
+    (the original has the same limit at 256x256): pipeline.engine.training_loader's
+    process_batch_size refuses that batch before training.
     """
 
     def __init__(self, size: int):

@@ -1,5 +1,5 @@
 # The decisive recipe: the study of docs/RESULTS.md's question, semantics or reweighting
-# (`python scripts/studies.py run --recipe decisive --parts decisive`; its plan is study/decisive.py).
+# (`python scripts/studies.py run --recipe decisive --parts decisive`; its plan is study/decisive/plan.py).
 #
 # - every variant pretrains with its own loss (the runs set pretrain.loss, pretrain.masks and
 #   pretrain.seed): 40 epochs of the 400 pretraining pairs (4000 steps of batch 4), lr 1e-3 then
@@ -7,7 +7,7 @@
 # - finetuning 10 epochs, lr drop after 8, as the benchmark-long recipe;
 # - the model, crops and evaluation are params.yaml's (width 8, one hourglass, maxdisp 128,
 #   64 x 256 crops): the paper's network costs about 4x per step here and would not fit the
-#   study's 10 CPU hours with its seeds (study/decisive.py: the cost estimate).
+#   study's 10 CPU hours with its seeds (study/decisive/plan.py: the cost estimate).
 pretrain:
   epochs: 40
   milestones: [30]

@@ -1,42 +1,37 @@
-"""The reports' figures (matplotlib, files only): the decisive study's per-bin changes, lambda
-curves, the variants against L_disp and the error maps; the ablations' lambda curve.
+"""What the studies' figures share (matplotlib, files only): the one saver, the colours, and
+paired changes drawn with their intervals. Each study draws its own in study/<name>/figures.py;
+the default run's pictures are study.default_run's.
 
-Each `draw_*` writes a PNG and returns True, or returns False without writing when it has no
-runs to draw yet. The numbers come from study.decisive_findings and study.ablations_report.
+Each `draw_*` of a study writes a PNG and returns True, or returns False without writing when it
+has no runs to draw yet.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import matplotlib
 
 matplotlib.use("Agg")  # files only, no display
-import matplotlib.pyplot as plt
-import numpy as np
+import matplotlib.pyplot as plt  # the figure modules take pyplot from here
 
-from study.ablations_report import lambda_points
-from study.decisive import main_name
-from study.decisive_findings import (
-    BASELINE,
-    LABELS,
-    SEMANTIC_MEASURES,
-    bin_rows,
-    compare,
-    label_at,
-    lambda_curve,
-    variant_at,
-)
-from study.experiments import BASELINE as ABLATIONS_BASELINE
-from study.experiments import LAMBDA_GRID, PAPER_LAMBDA, run_name
-from study.measures import ALL_BINS
-from study.runs import metrics_of
-
+plt.style.use("default")  # no matplotlibrc of the user: the same pixels everywhere
+DPI = 100
+PNG_METADATA = {"Software": None}  # no matplotlib version in the bytes (PNG has no date by default)
 COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:red", "tab:brown")
 
 
-def _errorbars(axis, x, differences, colour, label, offset=0.0) -> None:
+def save_figure(fig, path: Path, tight: bool = True) -> bool:
+    """Write `fig` to `path` as a PNG that repeats byte for byte, close it; True."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if tight:
+        fig.tight_layout()
+    fig.savefig(path, dpi=DPI, metadata=PNG_METADATA)
+    plt.close(fig)
+    return True
+
+
+def errorbars(axis, x, differences, colour, label, offset=0.0) -> None:
     """Relative changes (%) with their 95 % intervals at positions x (+ offset)."""
     xs, ys, low, high = [], [], [], []
     for position, d in zip(x, differences):
@@ -52,136 +47,6 @@ def _errorbars(axis, x, differences, colour, label, offset=0.0) -> None:
                       markersize=4)
 
 
-def _save(fig, path: Path) -> bool:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return True
-
-
-def drawn_pairs(lam: float | None) -> list[tuple[str, str, str]]:
-    """(variant, baseline, label) of the per-bin figure: the mask sources at lambda 0.6 against
-    the background-matched control, and the depth loss against L_disp."""
-    control = variant_at("fgbg-background-matched", PAPER_LAMBDA, lam)
-    return [(variant_at("fgbg", PAPER_LAMBDA, lam), control,
-             f"detector - background-matched, lambda {PAPER_LAMBDA:g}"),
-            (variant_at("fgbg-oracle", PAPER_LAMBDA, lam), control,
-             f"oracle - background-matched, lambda {PAPER_LAMBDA:g}"),
-            ("disp-depth", BASELINE, "L_disp + L_depth - L_disp")]
-
-
-def draw_bins(study: dict, lam: float | None, path: Path) -> bool:
-    """Per-bin paired changes: depth and disparity error, all pixels and vehicles."""
-    panels = (("depth", "depth EPE, all pixels"), ("depth_fg", "depth EPE, vehicles"),
-              ("disparity", "disparity EPE, all pixels"),
-              ("disparity_fg", "disparity EPE, vehicles"))
-    drawn = [(label, bin_rows(study, variant, baseline))
-             for variant, baseline, label in drawn_pairs(lam)]
-    if not any(rows for _, rows in drawn):
-        return False
-    fig, axes = plt.subplots(2, 2, figsize=(12, 7), sharex=True)
-    x = np.arange(len(ALL_BINS))
-    for axis, (field, title) in zip(axes.flat, panels):
-        for k, (label, rows) in enumerate(drawn):
-            if rows:
-                _errorbars(axis, x, [getattr(r, field) for r in rows], COLOURS[k], label,
-                           offset=(k - 1) * 0.2)
-        axis.axhline(0, color="grey", linewidth=0.8)
-        axis.set_title(f"{title}: change (%)")
-        axis.set_xticks(x, ALL_BINS, rotation=45)
-    for axis in axes[1]:
-        axis.set_xlabel("true depth (m)")
-    axes[0, 0].legend(fontsize=8)
-    return _save(fig, path)
-
-
-def _interval_bars(means, intervals) -> list[list[float]]:
+def interval_bars(means, intervals) -> list[list[float]]:
     return [[m - (i or (m, m))[0] for m, i in zip(means, intervals)],
             [(i or (m, m))[1] - m for m, i in zip(means, intervals)]]
-
-
-def draw_lambda(study: dict, path: Path) -> bool:
-    """D1 all / fg / bg on the tuning split against lambda (interval over pretraining seeds),
-    with the reference variants."""
-    curves = {label: lambda_curve(study, label) for label in ("D1 all", "D1 fg", "D1 bg")}
-    if all(p is None for curve in curves.values() for p in curve.values()):
-        return False
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for axis, (label, curve) in zip(axes, curves.items()):
-        points = [(lam, curve[f"{lam:g}"]) for lam in LAMBDA_GRID if curve[f"{lam:g}"]]
-        if points:
-            means = [p.mean for _, p in points]
-            axis.errorbar([lam for lam, _ in points], means,
-                          yerr=_interval_bars(means, [p.by_seed for _, p in points]),
-                          fmt="o-", capsize=3, label="L_disp + lambda fg/bg")
-        for reference, colour in (("disp", "red"), ("disp-depth", "tab:blue")):
-            p = curve[reference]
-            if p is None:
-                continue
-            axis.axhline(p.mean, color=colour, linestyle=":", label=LABELS[reference])
-        axis.set_xlabel("lambda")
-        axis.set_ylabel(f"{label} (%)")
-        axis.set_title(f"{label}, tuning split")
-    axes[0].legend(fontsize=8)
-    return _save(fig, path)
-
-
-def draw_controls(study: dict, lam: float | None, path: Path) -> bool:
-    """The fg/bg loss with each mask source at lambda 0.6 and the first round's lambda, and the
-    unsplit depth loss, against L_disp."""
-    variants = [(v, PAPER_LAMBDA) for v in ("fgbg", "fgbg-oracle", "fgbg-background-matched")]
-    variants += [("disp-depth", None)]
-    changes = {}
-    for variant, at in variants:
-        name = variant if at is None else variant_at(variant, at, lam)
-        changes[label_at(variant, at)] = [
-            c.by_seed if (c := compare(study, name, BASELINE, label)) else None
-            for label in SEMANTIC_MEASURES]
-    if all(d is None for ds in changes.values() for d in ds):
-        return False
-    fig, axis = plt.subplots(figsize=(12, 4))
-    x = np.arange(len(SEMANTIC_MEASURES))
-    for k, (label, ds) in enumerate(changes.items()):
-        _errorbars(axis, x, ds, COLOURS[k], label, offset=(k - 1.5) * 0.15)
-    axis.axhline(0, color="grey", linewidth=0.8)
-    axis.set_xticks(x, SEMANTIC_MEASURES, rotation=20)
-    axis.set_ylabel("change against L_disp (%)")
-    axis.legend(fontsize=8)
-    return _save(fig, path)
-
-
-def draw_error_maps(folder: Path, rows: list[tuple[str, str]], path: Path) -> bool:
-    """Each (variant, label)'s error map of the first validation image (seeds 0, 0)."""
-    maps = []
-    for variant, label in rows:
-        found = sorted((folder / main_name(variant, 0, 0)).glob("error_*.png"))
-        if found:
-            maps.append((label, cv2.imread(str(found[0]))[:, :, ::-1]))
-    if not maps:
-        return False
-    fig, axes = plt.subplots(len(maps), 1, figsize=(8, 1.9 * len(maps)), squeeze=False)
-    for axis, (label, image) in zip(axes[:, 0], maps):
-        axis.imshow(image)
-        axis.set_title(label, fontsize=9)
-        axis.axis("off")
-    return _save(fig, path)
-
-
-def draw_ablations_lambda_curve(study: dict, path: Path) -> bool:
-    """The paper's ablations: D1 all/fg/bg against lambda (first seed), L_disp as a line."""
-    points = lambda_points(study)
-    if not points:
-        return False
-    base = metrics_of(study, run_name(ABLATIONS_BASELINE, 0))
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
-    for axis, group in zip(axes, ("all", "fg", "bg")):
-        axis.plot([p[0] for p in points], [p[1]["d1"][group] for p in points], "o-",
-                  label="L_disp + lambda fg/bg")
-        if base:
-            axis.axhline(base["d1"][group], color="red", linestyle=":", label="L_disp")
-        axis.set_xlabel("lambda")
-        axis.set_ylabel(f"D1 {group} (%)")
-        axis.set_title(f"D1 {group}")
-    axes[0].legend()
-    return _save(fig, path)

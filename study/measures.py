@@ -4,8 +4,8 @@ A run's metrics are its evaluate.json (`lrstereo evaluate`, the evaluate stage):
 bad-N for all / fg / bg pixels, and per 10 m bin of true depth the depth error, the disparity
 error, the signed depth bias and the pixel count, for all pixels and per group ("depth_epe",
 "depth_epe_fg", "epe_by_depth", "depth_pixels_bg", ...). Ranges of bins are pooled weighted by
-their pixel counts. Every report (study.ablations_report, study.decisive_report,
-study.precision_report, the two-run comparison) names its measures from MEASURES, so a label
+their pixel counts. Every report (study.ablations.page, study.decisive.page,
+study.precision.page, the two-run comparison) names its measures from MEASURES, so a label
 means the same thing on every page.
 """
 

@@ -48,16 +48,16 @@ import yaml
 
 from pipeline.machine import machine_description
 from pipeline.portable import kernel_pins
-from study.experiments import ERROR_MAP, EXPORTS, PRETRAINED_EXPORTS, results_folder
+from study.layout import ERROR_MAP, EXPORTS, PRETRAINED_EXPORTS, results_folder
 from study.recipes import set_flags
 
 # the stages before training, the same in every run of a study whose overrides leave their params
 UPSTREAM_STAGES = ("synth", "detector", "masks")
-POLL_SECONDS = 20
+POLL_SECONDS = 20  # between looks at DVC's queue (a study's run takes minutes to hours)
 SHOW_ATTEMPTS = 5
-# polls with runs queued and no worker before the call starts one again: a worker just started
-# takes a few seconds to answer
-WORKERLESS_POLLS = 3
+# how long runs wait queued with no worker before the call starts one again: a worker just
+# started takes a few seconds to answer
+WORKERLESS_SECONDS = 60
 QUEUED, RUNNING, FAILED, SUCCESS, DONE = "queued", "running", "failed", "success", "done"
 
 
@@ -116,6 +116,14 @@ def queue_has_worker(project: Path) -> bool | None:
     status = dvc(project, "queue", "status")
     found = re.search(r"Worker status: (\d+) active, (\d+) idle", status.stdout)
     return None if found is None else int(found[1]) + int(found[2]) > 0
+
+
+def only(planned, names) -> list[tuple[str, dict[str, object]]]:
+    """The planned runs called one of `names`; ValueError naming those that are not planned."""
+    unknown = sorted(set(names) - {name for name, _ in planned})
+    if unknown:
+        raise ValueError(" ".join(unknown))
+    return [(name, overrides) for name, overrides in planned if name in names]
 
 
 def is_done(folder: Path, name: str) -> bool:
@@ -244,7 +252,8 @@ def commit_time(project: Path, rev: str) -> int:
 
 def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dict]]],
               jobs: int = 1, shared_pretraining: bool = True,
-              pictured: Callable[[str], bool] = lambda name: False) -> int:
+              pictured: Callable[[str], bool] = lambda name: False,
+              poll_seconds: float = POLL_SECONDS) -> int:
     """Queue the runs `plan()` gives that have not been exported, start `jobs` workers, export
     each as it finishes and plan again, until every planned run is exported; returns how many
     were exported. StudyError when an experiment queued by this call fails (the worker goes on
@@ -294,7 +303,7 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                 # queued here but in no state DVC shows: a worker setting up its workspace hides
                 # it for a moment; a task lost by the queue's broker hides it for good
                 missing_polls[name] = missing_polls.get(name, 0) + 1
-                if missing_polls[name] > WORKERLESS_POLLS:
+                if missing_polls[name] * poll_seconds > WORKERLESS_SECONDS:
                     raise StudyError(f"experiment {name} left DVC's queue without finishing or "
                                      "failing: see `dvc queue status`; run the same command "
                                      "again to queue it again")
@@ -316,7 +325,7 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                 workerless_polls += 1
             else:
                 workerless_polls = 0
-            if workerless_polls >= WORKERLESS_POLLS:
+            if workerless_polls * poll_seconds >= WORKERLESS_SECONDS:
                 if restarted:
                     raise StudyError("DVC's queue worker stopped again before starting a run: "
                                      "see .dvc/tmp/exps/celery/*.out and `dvc queue status`; "
@@ -325,4 +334,4 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                       flush=True)
                 start_workers(project, jobs)
                 workerless_polls, restarted = 0, True
-            time.sleep(POLL_SECONDS)
+            time.sleep(poll_seconds)

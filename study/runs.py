@@ -4,7 +4,8 @@ A study is a dict run name -> entry, as `read_study` returns it; an entry holds 
 run's evaluate.json), "run" (its run.json: params, seconds, machine, commit) where there is one,
 the phases' records (pretrain.json, finetune.json, pretrained_evaluate.json) and the per-epoch
 L_disp of its training as (epoch, value) rows. Runs are found by the names the plans give them
-(study.experiments, study.decisive), keyed by their seeds for study.statistics.
+(study.layout; a study's own keys in its folder), keyed by their seeds for
+study.statistics.
 """
 
 from __future__ import annotations
@@ -15,18 +16,8 @@ import statistics
 from pathlib import Path
 
 from pipeline.machine import compute_class, machine_label
-from study.decisive import (
-    FINETUNE_SEEDS,
-    PRETRAIN_SEEDS,
-    THIRD_SEED,
-    TUNING_SEEDS,
-    main_name,
-    tuning_variant,
-)
-from study.experiments import run_name, seed_of
+from study.layout import seed_of
 
-# every pretraining seed of the decisive study, both rounds
-DECISIVE_PRETRAIN_SEEDS = (*PRETRAIN_SEEDS, THIRD_SEED)
 # the files of a run's folder read besides evaluate.json and run.json
 RECORDS = ("pretrain.json", "finetune.json", "pretrained_evaluate.json")
 LOSS_LOGS = ("finetune_disp_per_epoch.tsv", "pretrain_disp_per_epoch.tsv")
@@ -131,19 +122,6 @@ def by_seed(study: dict, variant: str) -> dict[int, dict]:
     return records_by_key(study, seed_names(study, variant))
 
 
-def seed_pair_names(variant: str, sparse: bool = False) -> dict[tuple[int, int], str]:
-    """(pretraining seed, finetuning seed) -> the run name of `variant` in the decisive study."""
-    return {(p, f): main_name(variant, p, f, sparse)
-            for p in DECISIVE_PRETRAIN_SEEDS for f in FINETUNE_SEEDS}
-
-
-def tuning_names(lam: float | None, reference: str | None = None) -> dict[tuple[int, int], str]:
-    """(pretraining seed, finetuning seed) -> the run name of the tuning split's runs of one
-    lambda (or the reference variant `reference`)."""
-    return {(p, f): run_name(tuning_variant(lam, reference, p), f)
-            for p in TUNING_SEEDS for f in FINETUNE_SEEDS}
-
-
 def records_by_key(study: dict, names: dict, record: str = "metrics") -> dict:
     """key -> `record` (evaluate.json's metrics, or e.g. "pretrained_evaluate.json") of the
     finished runs among `names` (key -> run name)."""
@@ -162,20 +140,6 @@ def paired_records(study: dict, names: dict, base_names: dict,
                                      if key not in kept])
     return ({key: study[names[key]][record] for key in kept},
             {key: study[base_names[key]][record] for key in kept}, crossed)
-
-
-def by_seed_pair(study: dict, variant: str, sparse: bool = False,
-                 record: str = "metrics") -> dict[tuple[int, int], dict]:
-    """(pretraining seed, finetuning seed) -> `record` of `variant`'s finished runs of the
-    decisive study (one variant's runs: for pairs, paired_records)."""
-    return records_by_key(study, seed_pair_names(variant, sparse), record)
-
-
-def tuning_by_seed_pair(study: dict, lam: float | None,
-                        reference: str | None = None) -> dict[tuple[int, int], dict]:
-    """(pretraining seed, finetuning seed) -> metrics of the tuning runs of one lambda (or the
-    reference variant `reference`), over the pretraining seeds the tuning ran from."""
-    return records_by_key(study, tuning_names(lam, reference))
 
 
 def metrics_of(study: dict, name: str) -> dict | None:

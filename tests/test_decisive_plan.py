@@ -1,4 +1,4 @@
-"""The decisive study's plan (study/decisive.py): which runs, with which overrides, in which order.
+"""The decisive study's plan (study/decisive/plan.py): which runs, with which overrides, in which order.
 
 A pretraining is trained once only if every run that shares it comes in one block; lambda is
 read from the tuning runs' records as the study runner (study.runner) writes them.
@@ -10,8 +10,8 @@ import json
 
 import pytest
 
-from study import decisive
-from study.experiments import LAMBDA_GRID
+from study.decisive import plan as decisive
+from study.layout import LAMBDA_GRID
 
 
 def pretraining_of(overrides: dict) -> tuple:

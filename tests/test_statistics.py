@@ -128,7 +128,7 @@ def test_no_other_module_computes_an_interval_or_a_verdict():
 
 
 def test_every_report_takes_its_statistics_from_the_one_module():
-    for module in ("ablations_report", "decisive_findings", "precision_report", "tables"):
+    for module in ("ablations/page", "decisive/findings", "precision/page", "tables"):
         text = (PROJECT / "study" / f"{module}.py").read_text()
         assert "from study.statistics import" in text, module
-    assert "from study.statistics import" in (PROJECT / "bench" / "common.py").read_text()
+    assert "from study.statistics import" in (PROJECT / "bench" / "bench_common.py").read_text()

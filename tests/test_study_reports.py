@@ -17,17 +17,17 @@ from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
 from pipeline.machine import machine_description, machine_label
 from pipeline.masks.store import MaskEntry, cache_attrs, write_mask_store
-from study import (
-    ablations_report,
-    decisive,
-    decisive_findings,
-    decisive_report,
-    figures,
-    precision_report,
-)
+from study.ablations import page as ablations_page
+from study.ablations.figures import draw_lambda_curve
+from study.decisive import figures as decisive_figures
+from study.decisive import findings as decisive_findings
+from study.decisive import page as decisive_page
+from study.decisive import plan as decisive_plan
+from study.decisive.runs import by_seed_pair
 from study.mask_statistics import mask_source_stats
 from study.measures import ALL_BINS, FAR, LONG, NEAR, pooled
-from study.runs import by_seed, by_seed_pair, machines_of, read_study
+from study.precision import page as precision_page
+from study.runs import by_seed, machines_of, read_study
 
 PROJECT = Path(__file__).resolve().parents[1]
 
@@ -129,32 +129,29 @@ def ablation_study(depth_gain=(8.0, 8.2, 7.8), split=(9.0, 9.4, 8.6), fg=(11.0, 
 
 
 def checks_by_name(study: dict) -> dict:
-    return {check.expectation: check for check in ablations_report.expectations(study)}
+    return {check.expectation: check for check in ablations_page.expectations(study)}
 
 
 def test_a_far_gain_holds_only_where_its_interval_shows_it_and_is_big_enough():
     checks = checks_by_name(ablation_study())
     depth = checks["L_disp + L_depth: 50-80 m depth EPE -15 % or better"]
     assert depth.verdict == "holds" and depth.measured.startswith("-20.0 % [")
-    assert depth.former is None  # the mean rule said yes too
     split = checks["L_disp + lambda fg/bg (lambda 0.6): 50-80 m depth EPE -15 % or better"]
     assert split.verdict == "shown, smaller than 15 %"
 
 
-def test_where_the_one_rule_changes_a_word_the_page_says_so():
+def test_a_far_gain_whose_interval_reaches_zero_is_not_shown():
     # the depth loss: -20 % on the mean, but one seed gains nothing: not shown
     study = ablation_study(depth_gain=(6.0, 6.0, 10.0))
     check = checks_by_name(study)["L_disp + L_depth: 50-80 m depth EPE -15 % or better"]
-    assert check.verdict == "not shown" and check.former == "yes"
-    page = ablations_report.section_expectations(study)
-    assert "Words changed by the one verdict rule" in page
-    assert '"yes" then, *not shown* now' in page
+    assert check.verdict == "not shown"
+    assert "| not shown |" in ablations_page.section_expectations(study)
 
 
 def test_the_fg_check_rests_on_the_interval_and_sgbm_on_each_seed():
     checks = checks_by_name(ablation_study(fg=(11.0, 13.5, 10.0)))  # mean lower, not shown
     fg = checks["fg/bg split lowers foreground D1 against L_disp"]
-    assert fg.verdict == "not shown" and fg.former == "yes"
+    assert fg.verdict == "not shown" and " points [" in fg.measured
     study = ablation_study()
     study["sgbm"] = {"metrics": metrics(d1=(14.0, 20.0, 12.0), epe=0.5)}
     checks = checks_by_name(study)
@@ -164,10 +161,10 @@ def test_the_fg_check_rests_on_the_interval_and_sgbm_on_each_seed():
 
 def test_late_trend_and_the_lr_drop_window():
     epochs = list(enumerate([5.0, 3.0, 1.0, 0.9, 0.8, 0.7, 0.6], start=1))
-    assert ablations_report.late_trend(epochs) == pytest.approx(-50.0)
-    assert ablations_report.late_trend(epochs[:2]) is None
-    assert ablations_report.lr_drop_in_window({"epochs": 10, "milestones": [8]})
-    assert not ablations_report.lr_drop_in_window({"epochs": 10, "milestones": [5]})
+    assert ablations_page.late_trend(epochs) == pytest.approx(-50.0)
+    assert ablations_page.late_trend(epochs[:2]) is None
+    assert ablations_page.lr_drop_in_window({"epochs": 10, "milestones": [8]})
+    assert not ablations_page.lr_drop_in_window({"epochs": 10, "milestones": [5]})
 
 
 def test_the_ablations_page_has_its_tables_and_a_figure(tmp_path):
@@ -179,16 +176,16 @@ def test_the_ablations_page_has_its_tables_and_a_figure(tmp_path):
               "synth": {"height": 128, "width": 416, "focal": 360.0, "baseline": 1.08,
                         "pretrain": {"images": 400}},
               "finetune": {"epochs": 10, "milestones": [8]}}
-    context = ablations_report.Context(
+    context = ablations_page.Context(
         recipe="benchmark-long", overrides={"pretrain": {"epochs": 40}}, params=params,
         train_pairs=160, command="python scripts/report.py ablations", figure="figures/x.png",
         discussion="benchmark-long_discussion.md", superseded="It supersedes X (commit abc).")
-    page = ablations_report.render(context, study)
+    page = ablations_page.render(context, study)
     for heading in ("## Table 3", "## Table 4", "## Table 5", "## Paired differences",
                     "## The lambda curve (seed 0)", "## Convergence", "## Discussion"):
         assert heading in page
     assert "It supersedes X (commit abc)." in page and "(paper)" in page
-    assert figures.draw_ablations_lambda_curve(study, tmp_path / "curve.png")
+    assert draw_lambda_curve(study, tmp_path / "curve.png")
     assert (tmp_path / "curve.png").stat().st_size > 0
 
 
@@ -206,7 +203,7 @@ def precision_study() -> dict:
 
 def test_the_precision_page_says_not_shown_where_the_interval_holds_zero():
     rows = {line.split(" | ")[0].lstrip("| "): line
-            for line in precision_report.report(precision_study(), "cmd").splitlines()
+            for line in precision_page.report(precision_study(), "cmd").splitlines()
             if line.startswith("| ")}
     assert rows["EPE all"].endswith("| bf16 higher |")
     assert rows["D1 all"].endswith("| not shown |")
@@ -215,7 +212,7 @@ def test_the_precision_page_says_not_shown_where_the_interval_holds_zero():
 
 def test_two_single_runs_take_their_interval_from_the_seed_spread():
     spread = by_seed(precision_study(), "fp32")
-    rows = {row["measure"]: row for row in precision_report.compare_single_runs(
+    rows = {row["measure"]: row for row in precision_page.compare_single_runs(
         metrics(d1=(5.0, 10.0, 4.0), epe=1.0), metrics(d1=(9.0, 10.0, 4.0), epe=1.0), spread)}
     # fp32's D1 all has no spread over the seeds (5.0 each): any difference is shown
     assert rows["D1 all"]["verdict"] == "higher"
@@ -231,7 +228,7 @@ JITTER = dict(zip(SEEDS, (0.02, -0.01, -0.01, 0.015, -0.02, 0.005, 0.01, -0.005,
 def add(study: dict, variant: str, make, sparse: bool = False) -> None:
     """Runs of `variant` for every seed pair: make(jitter, pretraining seed) -> metrics."""
     for (p, f), jitter in JITTER.items():
-        study[decisive.main_name(variant, p, f, sparse)] = {"metrics": make(jitter, p)}
+        study[decisive_plan.main_name(variant, p, f, sparse)] = {"metrics": make(jitter, p)}
 
 
 def far(value: float, **kwargs) -> dict:
@@ -250,7 +247,7 @@ def test_a_consistent_gain_is_shown_and_disagreeing_pretrainings_are_not():
     assert gain.by_seed.n == 3 and gain.by_pair.n == 9
     split = decisive_findings.compare(study, "fgbg", "disp", "depth EPE 60-80 m")
     assert split.verdict == "not shown"  # three pretrainings: -3, +0.5, +0.5
-    words = decisive_report.comparison("fg/bg", "L_disp", split)
+    words = decisive_page.comparison("fg/bg", "L_disp", split)
     assert "**not shown to differ**" in words and "3 pretraining seeds" in words
     assert "9 pairs: [" in words
 
@@ -273,7 +270,7 @@ def test_pairs_are_made_only_within_one_compute_class_and_the_rest_are_named():
     assert len(gain.left_out) == 6
     assert "disp-depth-p1-seed0 (EPYC (avx2), fp32) with disp-p1-seed0 (Xeon (amx_tile), bf16)" \
         in gain.left_out
-    words = decisive_report.comparison("L_disp + L_depth", "L_disp", gain)
+    words = decisive_page.comparison("L_disp + L_depth", "L_disp", gain)
     assert "Left out, their runs in different compute classes: disp-depth-p1-seed0" in words
     # one precision on one class is not enough: bf16 and fp32 on the Xeon are two classes
     for entry in study.values():
@@ -300,19 +297,21 @@ def test_the_expected_directions_use_the_pretraining_seeds():
     add(study, "disp-depth", lambda j, p: metrics(
         depth_epe={**dict.fromkeys(NEAR, 1.01 + j / 100), **dict.fromkeys(LONG, 8.0)}))
     add(study, "fgbg", lambda j, p: metrics(d1=(5.5 - j, 9.0 - j, 4.0)))
-    verdicts = {v.expectation.split(":")[0] + v.comparison.measure: v.verdict
-                for v in decisive_findings.expected_directions(study, 0.0)}
-    assert verdicts["L_disp + L_depthdepth EPE 60-80 m"] == "holds"
-    assert verdicts["L_disp + L_depthdepth EPE 0-20 m"] == "holds"
-    assert verdicts["L_disp + fg/bg (lambda 0)D1 all"] == "fails (higher)"
-    assert verdicts["the fg/bg split (lambda 0) lowers D1 fg against the unsplit depth lossD1 fg"] \
-        == "holds"
+    checks = decisive_findings.expected_directions(study, 0.0)
+
+    def verdict(start):
+        return next(v.verdict for v in checks if v.expectation.startswith(start))
+
+    assert verdict("L_disp + L_depth: 60-80 m depth EPE") == "holds"
+    assert verdict("L_disp + L_depth: 0-20 m depth EPE") == "holds"
+    assert verdict("L_disp + fg/bg (lambda 0): D1 all") == "fails (higher)"
+    assert verdict("the fg/bg split (lambda 0) lowers D1 fg") == "holds"
 
 
 def test_the_answer_follows_the_controls_at_each_lambda():
     study = {}
     lam = 0.0
-    context = decisive_report.Context(command="", recipe="decisive", params=None, planned=1,
+    context = decisive_page.Context(command="", recipe="decisive", params=None, planned=1,
                                       lam=lam, fg_lam=None, figures={}, mask_stats=None,
                                       estimate=None)
     # at lambda 0.6 the detector's masks beat the background-matched pixels on D1 fg
@@ -321,7 +320,7 @@ def test_the_answer_follows_the_controls_at_each_lambda():
     # at lambda 0 they do alike
     add(study, "fgbg", lambda j, p: far(9.0 + j, d1=(5.0 + j, 9.0 + j, 4.0)))
     add(study, "fgbg-background-matched", lambda j, p: far(9.0 - j, d1=(5.0 - j, 9.0 - j, 4.0)))
-    answer = decisive_report.section_answer(study, context)
+    answer = decisive_page.section_answer(study, context)
     assert "At lambda 0.6 the detector's masks train better than background pixels" in answer
     assert "on D1 fg (3 pretraining seeds)" in answer
     assert "At lambda 0 the detector's masks are not shown to train better" in answer
@@ -330,30 +329,30 @@ def test_the_answer_follows_the_controls_at_each_lambda():
     assert "depends on which pixels the detector's masks mark" in answer
     # the oracle's masks at lambda 0.6 no better than the control: the gain is not the vehicles'
     add(study, "fgbg-oracle-l06", lambda j, p: far(9.0, d1=(5.0 - j, 10.0 - j, 4.0)))
-    answer = decisive_report.section_answer(study, context)
+    answer = decisive_page.section_answer(study, context)
     assert "The oracle's masks (exactly the vehicles) are not shown to train better" in answer
     assert "that it is their being vehicles is not shown" in answer
     # ... and better than it: then it is which pixels are vehicles
     add(study, "fgbg-oracle-l06", lambda j, p: far(9.0, d1=(5.0 + j, 9.0 + j, 4.0)))
-    answer = decisive_report.section_answer(study, context)
+    answer = decisive_page.section_answer(study, context)
     assert "The oracle's masks (exactly the vehicles) train better than the control on D1 fg" in answer
     assert "depends on which pixels are vehicles, not only on how many" in answer
     # the last pretraining seed's runs of the control at lambda 0.6 not yet there
-    last = decisive.THIRD_SEED
+    last = decisive_plan.THIRD_SEED
     for name in [name for name in study if name.startswith("fgbg-background-matched-l06-")
                  and f"-p{last}-" in name]:
         del study[name]
-    answer = decisive_report.section_answer(study, context)
+    answer = decisive_page.section_answer(study, context)
     assert "(2 pretraining seeds)" in answer
     assert "Of the 3 pretraining seeds planned, 2 have finished: this may change" in answer
 
 
 def write_tuning(study: dict, d1_fg) -> None:
     """Tuning runs of both tuning pretraining seeds: D1 all 9 %, D1 fg d1_fg(lambda, seed)."""
-    for p in decisive.TUNING_SEEDS:
-        for f in decisive.FINETUNE_SEEDS:
+    for p in decisive_plan.TUNING_SEEDS:
+        for f in decisive_plan.FINETUNE_SEEDS:
             for lam in (0.0, 0.2, 0.4, 0.6, 0.8, 1.0):
-                name = f"{decisive.tuning_variant(lam, pretrain_seed=p)}-seed{f}"
+                name = f"{decisive_plan.tuning_variant(lam, pretrain_seed=p)}-seed{f}"
                 study[name] = {"metrics": metrics(d1=(9.0 + 0.01 * f, d1_fg(lam, p) + 0.01 * f,
                                                       4.0))}
 
@@ -373,18 +372,18 @@ def test_the_lambda_curve_rests_on_both_tuning_seeds():
 def test_the_lambda_section_names_the_pretraining_seeds_its_runs_came_from():
     study = {}
     write_tuning(study, lambda lam, p: 20 + abs(lam - 0.8) * 5)
-    context = decisive_report.Context(command="", recipe="decisive", params=None, planned=1,
+    context = decisive_page.Context(command="", recipe="decisive", params=None, planned=1,
                                       lam=0.0, fg_lam=None, figures={}, mask_stats=None,
                                       estimate=None)
-    both = decisive_report.section_lambda(study, context)
+    both = decisive_page.section_lambda(study, context)
     assert "pretrainings of seeds 0, 2;" in both and "(2, 6)" in both
     for name in [name for name in study if "-p2-" in name and not name.endswith("seed0")]:
         del study[name]  # the third seed's pretraining with one of its three finetunings
-    partial = decisive_report.section_lambda(study, context)
+    partial = decisive_page.section_lambda(study, context)
     assert "pretrainings of seeds 0, 2;" in partial and "(2, 4)" in partial
     for name in [name for name in study if "-p2-" in name]:
         del study[name]
-    first = decisive_report.section_lambda(study, context)
+    first = decisive_page.section_lambda(study, context)
     assert "pretrainings of seed 0 (seed 2 planned, not run yet);" in first and "(1, 3)" in first
 
 
@@ -398,17 +397,17 @@ def test_the_cost_section_times_each_machine_of_a_round_apart():
     study = {"tune-p2-disp-seed0": entry("family 25 model 1", 0.6),
              "tune-p2-disp-seed1": entry("family 25 model 1", 0.6),
              "fgbg-p2-seed0": entry(None, 0.2)}
-    context = decisive_report.Context(command="", recipe="decisive", params=None, planned=1,
+    context = decisive_page.Context(command="", recipe="decisive", params=None, planned=1,
                                       lam=0.0, fg_lam=None, figures={}, mask_stats=None,
                                       estimate=None)
-    lines = decisive_report.section_cost(study, context).splitlines()
+    lines = decisive_page.section_cost(study, context).splitlines()
     newer = next(line for line in lines if "(family 25 model 1)" in line)
     older = next(line for line in lines if "on Some CPU, 2 cores" in line)
     assert "a mean 0.600 s per pretraining step" in newer and "2 exported runs" in newer
     assert "a mean 0.200 s per pretraining step" in older and "1 exported runs" in older
     assert any("name the CPU by its model name only" in line for line in lines)
     del study["fgbg-p2-seed0"]
-    assert "model name only" not in decisive_report.section_cost(study, context)
+    assert "model name only" not in decisive_page.section_cost(study, context)
 
 
 def test_bin_rows_give_disparity_beyond_80_m_and_depth_inside():
@@ -430,14 +429,14 @@ def test_the_decisive_page_draws_its_figures_and_counts_the_runs(tmp_path):
     for entry in study.values():
         entry["run"] = {"seconds": 100, "machine": MACHINE}
         entry["finetune.json"] = {"precision": "fp32"}  # one compute class: all paired
-    assert figures.draw_bins(study, 0.0, tmp_path / "bins.png")
-    assert figures.draw_controls(study, 0.0, tmp_path / "controls.png")
-    assert not figures.draw_lambda(study, tmp_path / "lambda.png")  # no tuning run yet
-    context = decisive_report.Context(command="cmd", recipe="decisive", params=None,
+    assert decisive_figures.draw_bins(study, 0.0, tmp_path / "bins.png")
+    assert decisive_figures.draw_controls(study, 0.0, tmp_path / "controls.png")
+    assert not decisive_figures.draw_lambda(study, tmp_path / "lambda.png")  # no tuning run yet
+    context = decisive_page.Context(command="cmd", recipe="decisive", params=None,
                                       planned=200, lam=0.0, fg_lam=None,
                                       figures={"bins": "figures/bins.png"}, mask_stats=None,
                                       estimate=None)
-    page = decisive_report.render(context, study)
+    page = decisive_page.render(context, study)
     assert f"in progress: {len(study)} of the 200 runs" in page
     assert "![per-bin change](figures/bins.png)" in page
     assert "*(lambda curve: no figure yet, its runs have not finished)*" in page
@@ -456,11 +455,11 @@ def test_a_stopped_study_says_why_and_which_runs_it_did_not_make():
         entry["finetune.json"] = {"precision": "fp32"}  # one compute class: all paired
     not_run = ("fgbg-background-matched-p1-seed0", "fgbg-l08-p0-seed0", "fgbg-l08-p0-seed1",
                "fgbg-oracle-l08-p2-seed2")
-    context = decisive_report.Context(command="cmd", recipe="decisive", params=None,
+    context = decisive_page.Context(command="cmd", recipe="decisive", params=None,
                                       planned=len(study) + len(not_run), lam=0.0, fg_lam=0.8,
                                       figures={}, mask_stats=None, estimate=None,
                                       stopped="its budget ran out", not_run=not_run)
-    page = decisive_report.render(context, study)
+    page = decisive_page.render(context, study)
     assert (f"The study stopped before the end of its plan: its budget ran out. {len(study)} of "
             f"the {len(study) + len(not_run)} runs planned have finished") in page
     assert ("not run: L_disp + fg/bg (detector masks), lambda 0.8: 2 runs; L_disp + fg/bg "
@@ -506,5 +505,5 @@ def test_the_report_command_names_a_missing_study_and_recipe(tmp_path):
                               capture_output=True, text=True, check=False)
     missing = report("ablations", "--recipe", "no-such-recipe", "--out", str(tmp_path / "R.md"))
     assert missing.returncode != 0 and "no run in results/ablation/no-such-recipe" in missing.stderr
-    empty = report("precision", "--study", str(tmp_path), "--out", str(tmp_path / "P.md"))
-    assert empty.returncode != 0 and "holds no fp32-seed<N>" in empty.stderr
+    empty = report("precision", "--recipe", "no-such-recipe", "--out", str(tmp_path / "P.md"))
+    assert empty.returncode != 0 and "no-such-recipe holds no fp32-seed<N>" in empty.stderr

@@ -15,17 +15,9 @@ from dataclasses import dataclass
 
 import yaml
 
-from study.experiments import (
-    BASELINE,
-    LABELS,
-    LAMBDA_GRID,
-    PAPER_LAMBDA,
-    SWEEP,
-    lambda_name,
-    run_name,
-    seed_of,
-    sweep_name,
-)
+from study.ablations.plan import BASELINE, LABELS, SWEEP, sweep_name
+from study.expectations import Expectation
+from study.layout import LAMBDA_GRID, PAPER_LAMBDA, lambda_name, run_name, seed_of
 from study.measures import BEYOND, BINS, FAR, MEASURES, NEAR, pooled
 from study.runs import (
     by_seed,
@@ -98,18 +90,7 @@ def paired(study: dict, variant: str, label: str, baseline: str = BASELINE) -> D
 
 # --- the expected directions ---------------------------------------------------------------------
 
-@dataclass(frozen=True)
-class Check:
-    """One expected direction, what was measured, its verdict under the one rule, and the word
-    the former rule (seed means against the threshold, no interval) gave, where it differs."""
-
-    expectation: str
-    measured: str
-    verdict: str
-    former: str | None = None
-
-
-def expectations(study: dict) -> list[Check]:
+def expectations(study: dict) -> list[Expectation]:
     """The issue's expected directions, checked on the finished runs."""
     checks = []
     for variant in ("disp-depth", lambda_name(PAPER_LAMBDA)):
@@ -117,32 +98,22 @@ def expectations(study: dict) -> list[Check]:
                                                                         "depth EPE 0-20 m")
         if far is None:
             continue
-        checks.append(_check(f"{LABELS[variant]}: 50-80 m depth EPE -{FAR_GAIN_PERCENT:g} % or "
-                             "better", far, expect_lower(far, FAR_GAIN_PERCENT),
-                             far.relative <= -FAR_GAIN_PERCENT, relative=True))
-        checks.append(_check(f"{LABELS[variant]}: 0-20 m depth EPE within "
-                             f"+{NEAR_ALLOWANCE_PERCENT:g} %", near,
-                             expect_within(near, NEAR_ALLOWANCE_PERCENT),
-                             near.relative <= NEAR_ALLOWANCE_PERCENT, relative=True))
+        checks.append(Expectation(f"{LABELS[variant]}: 50-80 m depth EPE -{FAR_GAIN_PERCENT:g} % "
+                                  "or better", far, expect_lower(far, FAR_GAIN_PERCENT)))
+        checks.append(Expectation(f"{LABELS[variant]}: 0-20 m depth EPE within "
+                                  f"+{NEAR_ALLOWANCE_PERCENT:g} %", near,
+                                  expect_within(near, NEAR_ALLOWANCE_PERCENT)))
     split = lambda_name(PAPER_LAMBDA)
     for other in ("disp-depth", BASELINE):
         d = paired(study, split, "D1 fg", baseline=other)
         if d is not None:
-            checks.append(_check(f"fg/bg split lowers foreground D1 against {LABELS[other]}", d,
-                                 expect_lower(d), d.mean < 0, unit="points"))
+            checks.append(Expectation(f"fg/bg split lowers foreground D1 against {LABELS[other]}",
+                                      d, expect_lower(d), relative=False, unit="points"))
     checks += sgbm_checks(study)
     return checks
 
 
-def _check(expectation: str, d: Difference, verdict: str, former_holds: bool,
-           relative: bool = False, unit: str = "") -> Check:
-    former = "yes" if former_holds else "no"
-    changed = former != ("yes" if verdict == "holds" else "no")
-    measured = interval_words(d, relative=relative, unit=unit)
-    return Check(expectation, measured, verdict, former if changed else None)
-
-
-def sgbm_checks(study: dict) -> list[Check]:
+def sgbm_checks(study: dict) -> list[Expectation]:
     """The learned model (L_disp + lambda fg/bg) beats SGBM on D1 and EPE: each seed's run
     against SGBM's one (deterministic) result."""
     split = by_seed(study, lambda_name(PAPER_LAMBDA))
@@ -152,8 +123,9 @@ def sgbm_checks(study: dict) -> list[Check]:
     checks = []
     for label in ("D1 all", "EPE all"):
         d = paired_difference(split, sgbm, MEASURES[label].of, UNIT_RUN)
-        checks.append(_check(f"learned (L_disp + lambda fg/bg) beats SGBM on {label}", d,
-                             expect_lower(d), d.mean < 0, unit=MEASURES[label].difference_unit))
+        checks.append(Expectation(f"learned (L_disp + lambda fg/bg) beats SGBM on {label}", d,
+                                  expect_lower(d), relative=False,
+                                  unit=MEASURES[label].difference_unit))
     return checks
 
 
@@ -242,12 +214,6 @@ def section_expectations(study: dict) -> str:
     lines = ["## Expected directions (from the issue), checked", "",
              table(["expectation", "measured: difference [95 % interval]", "verdict"],
                    [[c.expectation, c.measured, c.verdict] for c in checks])]
-    changed = [c for c in checks if c.former is not None]
-    if changed:
-        lines += ["", ("Words changed by the one verdict rule: this page used to judge each "
-                       "expectation by the seed means against its threshold, without an "
-                       "interval, and said:"), ""]
-        lines += [f"- {c.expectation}: \"{c.former}\" then, *{c.verdict}* now." for c in changed]
     return "\n".join(lines)
 
 

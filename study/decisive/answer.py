@@ -9,8 +9,8 @@ matters, not that their being vehicles does.
 
 from __future__ import annotations
 
-from study.decisive_findings import compare, left_out, variant_at
-from study.runs import DECISIVE_PRETRAIN_SEEDS
+from study.decisive.findings import compare, left_out, variant_at
+from study.decisive.runs import DECISIVE_PRETRAIN_SEEDS
 from study.statistics import SHOWN_HIGHER, SHOWN_LOWER
 
 ANSWER_MEASURES = ("D1 fg", "depth EPE 50-80 m, fg", "D1 all")

@@ -12,10 +12,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from study.decisive import MAIN_VARIANTS, lambda_variant
-from study.experiments import LAMBDA_GRID
+from study.decisive.plan import MAIN_VARIANTS, lambda_variant
+from study.decisive.runs import seed_pair_names, tuning_by_seed_pair, tuning_names
+from study.expectations import Expectation
+from study.layout import LAMBDA_GRID
 from study.measures import ALL_BINS, BEYOND, MEASURES, depth_bin_measure
-from study.runs import paired_records, seed_pair_names, tuning_by_seed_pair, tuning_names
+from study.runs import paired_records
 from study.statistics import (
     UNIT_PRETRAINING,
     UNIT_RUN,
@@ -185,26 +187,18 @@ def against_best(study: dict, label: str, best: float) -> dict[float, Difference
 
 # --- the expected directions ---------------------------------------------------------------------
 
-@dataclass(frozen=True)
-class Verdict:
-    """One expected direction: the comparison it rests on and its verdict (pretraining seeds
-    as the unit), and the verdict the pairs' interval gives, labelled, where it differs."""
-
-    expectation: str
-    comparison: Comparison
-    relative: bool
-    verdict: str
-    by_pair: str
-
-
-def expected_directions(study: dict, lam: float | None, sparse: bool = False) -> list[Verdict]:
-    """The first round's expected directions, checked on the finished runs."""
+def expected_directions(study: dict, lam: float | None,
+                        sparse: bool = False) -> list[Expectation]:
+    """The first round's expected directions, checked on the finished runs: the verdict rests
+    on the pretraining seeds, the pairs' beside it."""
     checks = []
 
     def add(expectation, variant, baseline, label, judge, relative=True):
         c = compare(study, variant, baseline, label, sparse)
         if c is not None:
-            checks.append(Verdict(expectation, c, relative, judge(c.by_seed), judge(c.by_pair)))
+            checks.append(Expectation(expectation, c.by_seed, judge(c.by_seed), relative,
+                                      MEASURES[label].difference_unit, c.by_pair,
+                                      judge(c.by_pair), c.left_out))
 
     add(f"L_disp + L_depth: 60-80 m depth EPE -{LONG_RANGE_GAIN:g} % or better against L_disp",
         "disp-depth", BASELINE, "depth EPE 60-80 m", lambda d: expect_lower(d, LONG_RANGE_GAIN))

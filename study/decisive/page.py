@@ -1,9 +1,9 @@
 """docs/RESULTS.md of the decisive study, in words made from its numbers.
 
 Every sentence that compares two things is written by `comparison` from a
-study.decisive_findings.Comparison, so its words ("lower", "higher", "not shown to differ") are
+study.decisive.findings.Comparison, so its words ("lower", "higher", "not shown to differ") are
 the verdict of the interval over pretraining seeds, never the mean's alone; the interval over
-the pairs stands beside it, labelled. The design is read from the plan (study.decisive) and the
+the pairs stands beside it, labelled. The design is read from the plan (study.decisive.plan) and the
 runs' params. Nothing here reads a file or draws: the report command does, and hands the
 figures' paths in.
 """
@@ -12,18 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from study.decisive import (
-    FINETUNE_SEEDS,
-    FIRST_ROUND,
-    PRETRAIN_SEEDS,
-    THIRD_SEED,
-    TUNING_PRETRAINED,
-    TUNING_SEEDS,
-    experiments,
-    main_name,
-)
-from study.decisive_answer import answer_at
-from study.decisive_findings import (
+from study.decisive.answer import answer_at
+from study.decisive.findings import (
     BASELINE,
     CHOSEN_PAIRS,
     LABELS,
@@ -43,17 +33,20 @@ from study.decisive_findings import (
     source_comparisons,
     variant_at,
 )
-from study.experiments import LAMBDA_GRID, PAPER_LAMBDA
-from study.measures import MEASURES, group_key
-from study.runs import (
-    DECISIVE_PRETRAIN_SEEDS,
-    by_seed_pair,
-    machine_of,
-    paired_records,
-    records_of,
-    run_class,
-    seed_pair_names,
+from study.decisive.plan import (
+    FINETUNE_SEEDS,
+    FIRST_ROUND,
+    PRETRAIN_SEEDS,
+    THIRD_SEED,
+    TUNING_PRETRAINED,
+    TUNING_SEEDS,
+    experiments,
+    main_name,
 )
+from study.decisive.runs import DECISIVE_PRETRAIN_SEEDS, by_seed_pair, seed_pair_names
+from study.layout import LAMBDA_GRID, PAPER_LAMBDA
+from study.measures import MEASURES, group_key
+from study.runs import machine_of, paired_records, records_of, run_class
 from study.statistics import NOT_SHOWN, SHOWN_HIGHER, SHOWN_LOWER, summarize
 from study.tables import change_cell, fmt, interval_words, spread, table
 
@@ -74,7 +67,7 @@ class Context:
     fg_lam: float | None        # the second round's lambda of lowest D1 fg (None until known)
     figures: dict[str, str]     # figure name -> path relative to the report
     mask_stats: dict | None     # the mask sources' statistics (study.mask_statistics)
-    estimate: object | None     # the second round's cost estimate (study.decisive.Estimate)
+    estimate: object | None     # the second round's cost estimate (study.decisive.plan.Estimate)
     # the paper's network's training step over the study model's, and where it was measured
     paper_step_cost: tuple[float, str] | None = None
     stopped: str | None = None  # why the study stopped before its plan's end (None: it goes on)
@@ -91,9 +84,9 @@ def left_out_words(crossed: list[str]) -> str:
             f"classes: {'; '.join(crossed)}.")
 
 
-def pairs_left_out(c: Comparison) -> str:
+def pairs_left_out(left_out) -> str:
     """'; 2 pairs left out (two compute classes)' ('' for none), after a table's figure."""
-    n = len(c.left_out)
+    n = len(left_out)
     return f"; {n} pair{'s' if n != 1 else ''} left out (two compute classes)" if n else ""
 
 
@@ -179,7 +172,7 @@ def section_title(context: Context, study: dict) -> str:
 
 
 def section_answer(study: dict, context: Context) -> str:
-    """The study's answer, one paragraph a lambda (study.decisive_answer)."""
+    """The study's answer, one paragraph a lambda (study.decisive.answer)."""
     lambdas = [lam for lam in (PAPER_LAMBDA, context.fg_lam, context.lam) if lam is not None]
     found = [answer_at(study, lam, context.lam, stopped=context.stopped is not None)
              for lam in dict.fromkeys(lambdas)]
@@ -212,7 +205,8 @@ def section_design(context: Context) -> str:
          f"hourglass(es), maxdisp {model['maxdisp']}" + (
              "" if context.paper_step_cost is None else
              f" (the paper's network costs {context.paper_step_cost[0]:.1f}x its training step "
-             f"at these crops on {context.paper_step_cost[1]}: bench/results/study_model.json, "
+             f"at these crops on {context.paper_step_cost[1]}: "
+             f"results/ablation/{context.recipe}/paper_step_cost.json, "
              "docs/WHAT-WE-TRIED.md)") + "."), "",
         (f"**First round** (pretraining seeds {', '.join(map(str, PRETRAIN_SEEDS))}). Lambda was "
          "chosen on a tuning split (the 160 training pairs split 128 / 32, "
@@ -318,12 +312,9 @@ def section_verdicts(study: dict, context: Context) -> str:
         checks = expected_directions(study, context.lam, sparse)
         if not checks:
             continue
-        rows = [[v.expectation,
-                 interval_words(v.comparison.by_seed, relative=v.relative,
-                                unit=MEASURES[v.comparison.measure].difference_unit)
-                 + pairs_left_out(v.comparison),
-                 v.verdict, "" if v.by_pair == v.verdict else
-                 f"{v.by_pair} ({v.comparison.by_pair.counted()})"] for v in checks]
+        rows = [[v.expectation, v.measured + pairs_left_out(v.left_out), v.verdict,
+                 "" if v.by_pair_verdict == v.verdict else
+                 f"{v.by_pair_verdict} ({v.by_pair.counted()})"] for v in checks]
         lines += [f"**{'Sparse' if sparse else 'Dense'} ground truth**", "",
                   table(["expected", "measured [95 % interval]", "verdict",
                          "by the pairs' interval"], rows), ""]
@@ -343,7 +334,7 @@ def section_against_disp(study: dict, context: Context) -> str:
         found = [compare(study, name, BASELINE, label) for label in SEMANTIC_MEASURES]
         cells = [change_cell(c.by_seed if c else None) for c in found]
         if any(cell != "-" for cell in cells):
-            left = next((pairs_left_out(c) for c in found if c), "")
+            left = next((pairs_left_out(c.left_out) for c in found if c), "")
             rows.append([label_at(variant, lam) + left.replace(";", ","), *cells])
         elif left_out(study, name, BASELINE):
             apart.append(label_at(variant, lam))

@@ -1,7 +1,7 @@
 """The decisive study's plan: does the fg/bg split help through the masks' semantics, or is it a
 reweighting of pixels? (`python scripts/studies.py run --recipe decisive --parts decisive`)
 
-Unlike the paper's ablations (study.experiments), every loss variant is PRETRAINED with its own
+Unlike the paper's ablations (study.ablations.plan), every loss variant is PRETRAINED with its own
 loss and then finetuned with it, as the paper does, from several pretraining seeds.
 
 The first round (parts tuning, main, controls, sparse; pretraining seeds 0 and 1):
@@ -47,7 +47,7 @@ from pathlib import Path
 
 import yaml
 
-from study.experiments import LAMBDA_GRID, PAPER_LAMBDA, lambda_name, run_name
+from study.layout import LAMBDA_GRID, PAPER_LAMBDA, lambda_name, run_name
 from study.recipes import with_recipe
 
 # the parts, as `python scripts/studies.py --parts` names them
@@ -71,13 +71,6 @@ CONTROL_VARIANTS = tuple(f"fgbg-{source}" for source in MASK_CONTROLS)
 # the second round's comparison: the method's masks, perfect masks, masks without semantics
 SEMANTIC_VARIANTS = ("fgbg", "fgbg-oracle", "fgbg-background-matched")
 SPARSE = {"synth.finetune.sparse": True}
-# Why the study stopped before the end of its plan (None while it goes on): the report says so and
-# lists the planned runs not made; `studies.py run` still makes them for whoever goes on.
-STOPPED = ("its CPU budget, about 12 h of a 2-core CPU (\"Cost\" gives what was spent), ran "
-           "out; it went first to the controls at lambda 0.6, then to the third pretraining "
-           "seed, as the parts are ordered")
-
-
 def loss_of(variant: str, lam: float | None) -> dict[str, object]:
     """A variant's loss as `loss.*` overrides (finetuning), and its mask source."""
     if variant == "disp":

@@ -3,8 +3,11 @@ verdict rule. Every report (docs/RESULTS*.md, docs/PRECISION.md, two single runs
 bench's paired speed ratios) takes its intervals and verdicts from here.
 
 The rule: a direction is shown ("lower" / "higher") only when the 95 % interval excludes zero;
-otherwise it is "not shown", whatever the mean says; with fewer than two units there is no
-interval ("too few runs").
+otherwise it is "not shown", whatever the mean says. A paired difference needs MIN_UNITS
+samples of its unit (comparable pairs only: study.runs.paired_records leaves out pairs across
+compute classes) before it gets a direction; with fewer it is "too few comparable pairs" (with
+two, Student's t has one degree of freedom). An expected size ("-12 % or better") holds only
+where the interval's bound nearest zero reaches it, not the mean.
 
 Runs are keyed by their seeds: a (pretraining seed, finetuning seed) pair, or one seed. Two
 variants' runs of the same key started from the same weights and saw the same crops in the same
@@ -30,6 +33,9 @@ UNIT_PRETRAINING = "pretraining seed"
 UNIT_RUN = "run"
 UNITS = (UNIT_PRETRAINING, UNIT_RUN)
 SHOWN_LOWER, SHOWN_HIGHER, NOT_SHOWN, TOO_FEW = "lower", "higher", "not shown", "too few runs"
+TOO_FEW_PAIRS = "too few comparable pairs"
+# the fewest samples of its unit a paired difference's verdict rests on
+MIN_UNITS = 3
 # two-sided 95 % quantiles of Student's t by degrees of freedom (a statistical table)
 T_QUANTILE_95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365,
                  8: 2.306, 9: 2.262, 10: 2.228, 11: 2.201, 12: 2.179, 13: 2.160, 14: 2.145,
@@ -125,10 +131,11 @@ class Difference:
 
     @property
     def verdict(self) -> str:
-        return verdict(self.interval)
+        """The one rule on the interval, where MIN_UNITS samples or more carry it."""
+        return TOO_FEW_PAIRS if self.n < MIN_UNITS else verdict(self.interval)
 
     def direction(self) -> int:
-        return direction(self.interval)
+        return {SHOWN_LOWER: -1, SHOWN_HIGHER: 1}.get(self.verdict, 0)
 
     @property
     def relative(self) -> float | None:
@@ -186,9 +193,10 @@ HOLDS, FAILS = "holds", "fails"
 
 
 def expect_lower(d: Difference | None, at_least_percent: float | None = None) -> str | None:
-    """'holds' when `d` is shown lower (and its mean change is at least `at_least_percent` %
-    lower, when given), 'fails' when shown higher, 'shown, smaller than N %' when shown lower by
-    less, else the verdict ('not shown', 'too few runs'); None without a difference."""
+    """'holds' when `d` is shown lower (and, when `at_least_percent` is given, the relative
+    interval's bound nearest zero is at least that many % lower), 'fails' when shown higher,
+    'shown; not shown to reach N %' when shown lower but the bound nearest zero does not reach N %,
+    else the verdict ('not shown', 'too few comparable pairs'); None without a difference."""
     if d is None:
         return None
     shown = d.verdict
@@ -196,9 +204,10 @@ def expect_lower(d: Difference | None, at_least_percent: float | None = None) ->
         return FAILS
     if shown != SHOWN_LOWER:
         return shown
-    if at_least_percent is not None and not (d.relative is not None
-                                             and d.relative <= -at_least_percent):
-        return f"shown, smaller than {at_least_percent:g} %"
+    bounds = d.relative_interval
+    if at_least_percent is not None and not (bounds is not None
+                                             and bounds[1] <= -at_least_percent):
+        return f"shown; not shown to reach {at_least_percent:g} %"
     return HOLDS
 
 
@@ -210,8 +219,8 @@ def expect_within(d: Difference | None, below_percent: float,
     if d is None:
         return None
     interval = d.relative_interval
-    if interval is None:
-        return TOO_FEW
+    if interval is None or d.n < MIN_UNITS:
+        return TOO_FEW_PAIRS
     low, high = interval
     if high <= below_percent and (above_percent is None or low >= -above_percent):
         return HOLDS

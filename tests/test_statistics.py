@@ -62,8 +62,28 @@ def test_the_pretraining_seed_is_the_unit_its_finetunings_averaged_first():
     assert by_seed.by_pretraining == pytest.approx({0: -2.99, 1: 0.51})
     assert by_seed.n == 2 and by_pair.n == 6
     assert by_seed.counted() == "2 pretraining seeds" and by_pair.counted() == "6 pairs"
-    assert by_seed.verdict == "not shown"
+    assert by_seed.verdict == "too few comparable pairs"  # two pretraining seeds: no direction
     assert by_pair.interval[1] - by_pair.interval[0] < by_seed.interval[1] - by_seed.interval[0]
+
+
+def test_a_direction_needs_three_units_however_narrow_two_are():
+    base = runs({0: 10.0, 1: 10.0, 2: 10.0})
+    two = paired_difference(runs({0: 8.0, 1: 8.01}), base, value, UNIT_RUN)
+    assert two.interval[1] < 0 and two.verdict == "too few comparable pairs"
+    assert two.direction() == 0 and expect_lower(two) == "too few comparable pairs"
+    assert expect_within(two, 50) == "too few comparable pairs"
+    three = paired_difference(runs({0: 8.0, 1: 8.01, 2: 7.99}), base, value, UNIT_RUN)
+    assert three.verdict == "lower" and three.direction() == -1
+
+
+def test_an_expected_size_is_judged_on_the_bound_nearest_zero():
+    base = runs({0: 10.0, 1: 10.0, 2: 10.0})
+    # -20 % on the mean, but the interval reaches about -8 %: the size is not shown
+    wide = paired_difference(runs({0: 7.5, 1: 8.5, 2: 8.0}), base, value, UNIT_RUN)
+    assert wide.relative == pytest.approx(-20.0) and wide.relative_interval[1] > -15
+    assert expect_lower(wide, 15) == "shown; not shown to reach 15 %"
+    narrow = paired_difference(runs({0: 7.9, 1: 8.1, 2: 8.0}), base, value, UNIT_RUN)
+    assert narrow.relative_interval[1] < -15 and expect_lower(narrow, 15) == "holds"
 
 
 def test_pairs_are_the_keys_both_have_with_the_measure():
@@ -71,7 +91,7 @@ def test_pairs_are_the_keys_both_have_with_the_measure():
     variant = {0: {"x": 9.0}, 1: {"x": None}, 3: {"x": 1.0}}
     d = paired_difference(variant, base, value, UNIT_RUN)
     assert d.keys == [0] and d.diffs == [-1.0] and d.interval is None
-    assert d.verdict == "too few runs"
+    assert d.verdict == "too few comparable pairs"
     assert paired_difference({5: {"x": 1.0}}, base, value) is None
 
 
@@ -91,7 +111,8 @@ def test_expectations_hold_only_where_the_rule_shows_the_direction():
     noise = paired_difference(runs({0: 9.0, 1: 11.0, 2: 10.2}), base, value, UNIT_RUN)
     worse = paired_difference(runs({0: 11.0, 1: 11.2, 2: 10.8}), base, value, UNIT_RUN)
     assert expect_lower(big, 15) == "holds"
-    assert expect_lower(small, 15) == "shown, smaller than 15 %" and expect_lower(small) == "holds"
+    assert expect_lower(small, 15) == "shown; not shown to reach 15 %"
+    assert expect_lower(small) == "holds"
     assert expect_lower(noise, 15) == "not shown"
     assert expect_lower(worse) == "fails"
     assert expect_within(small, 10, 10) == "holds"

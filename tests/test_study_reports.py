@@ -137,7 +137,7 @@ def test_a_far_gain_holds_only_where_its_interval_shows_it_and_is_big_enough():
     depth = checks["L_disp + L_depth: 50-80 m depth EPE -15 % or better"]
     assert depth.verdict == "holds" and depth.measured.startswith("-20.0 % [")
     split = checks["L_disp + lambda fg/bg (lambda 0.6): 50-80 m depth EPE -15 % or better"]
-    assert split.verdict == "shown, smaller than 15 %"
+    assert split.verdict == "shown; not shown to reach 15 %"
 
 
 def test_a_far_gain_whose_interval_reaches_zero_is_not_shown():
@@ -308,43 +308,69 @@ def test_the_expected_directions_use_the_pretraining_seeds():
     assert verdict("the fg/bg split (lambda 0) lowers D1 fg") == "holds"
 
 
-def test_the_answer_follows_the_controls_at_each_lambda():
+def answer_context(lam=0.0):
+    return decisive_page.Context(command="", recipe="decisive", params=None, planned=1, lam=lam,
+                                 fg_lam=None, figures={}, mask_stats=None, estimate=None)
+
+
+def test_the_answer_says_what_each_comparison_shows_on_every_measure():
     study = {}
-    lam = 0.0
-    context = decisive_page.Context(command="", recipe="decisive", params=None, planned=1,
-                                      lam=lam, fg_lam=None, figures={}, mask_stats=None,
-                                      estimate=None)
     # at lambda 0.6 the detector's masks beat the background-matched pixels on D1 fg
     add(study, "fgbg-l06", lambda j, p: far(9.0, d1=(5.0 + j, 9.0 + j, 4.0)))
     add(study, "fgbg-background-matched-l06", lambda j, p: far(9.0, d1=(5.0 - j, 10.0 - j, 4.0)))
     # at lambda 0 they do alike
     add(study, "fgbg", lambda j, p: far(9.0 + j, d1=(5.0 + j, 9.0 + j, 4.0)))
     add(study, "fgbg-background-matched", lambda j, p: far(9.0 - j, d1=(5.0 - j, 9.0 - j, 4.0)))
-    answer = decisive_page.section_answer(study, context)
-    assert "At lambda 0.6 the detector's masks train better than background pixels" in answer
-    assert "on D1 fg (3 pretraining seeds)" in answer
-    assert "At lambda 0 the detector's masks are not shown to train better" in answer
+    answer = decisive_page.section_answer(study, answer_context())
+    assert ("the detector's masks against the control (3 pretraining seeds): lower on D1 fg; "
+            "not shown on D1 all, D1 bg, the vehicles' depth EPE 50-80 m, the vehicles' "
+            "disparity EPE 50-80 m and depth EPE 60-80 m.") in answer
+    assert "the detector's masks against the control (3 pretraining seeds): not shown on any " \
+        "measure." in answer  # lambda 0
     assert "may change" not in answer  # every planned pretraining seed has finished
-    assert "The oracle's runs against the control have not all finished" in answer
-    assert "depends on which pixels the detector's masks mark" in answer
-    # the oracle's masks at lambda 0.6 no better than the control: the gain is not the vehicles'
+    assert "the oracle's masks against the control: not both finished yet." in answer
+    # the oracle's masks at lambda 0.6 no better than the control: it does not replicate it,
+    # and no sentence reads a cause into that
     add(study, "fgbg-oracle-l06", lambda j, p: far(9.0, d1=(5.0 - j, 10.0 - j, 4.0)))
-    answer = decisive_page.section_answer(study, context)
-    assert "The oracle's masks (exactly the vehicles) are not shown to train better" in answer
-    assert "that it is their being vehicles is not shown" in answer
-    # ... and better than it: then it is which pixels are vehicles
+    answer = decisive_page.section_answer(study, answer_context())
+    assert "the oracle's masks do not replicate the detector's gain over the control on D1 fg" \
+        in answer
+    assert "depends on" not in answer and "because" not in answer
+    # ... and as good as the detector's: both are shown lower
     add(study, "fgbg-oracle-l06", lambda j, p: far(9.0, d1=(5.0 + j, 9.0 + j, 4.0)))
-    answer = decisive_page.section_answer(study, context)
-    assert "The oracle's masks (exactly the vehicles) train better than the control on D1 fg" in answer
-    assert "depends on which pixels are vehicles, not only on how many" in answer
-    # the last pretraining seed's runs of the control at lambda 0.6 not yet there
+    answer = decisive_page.section_answer(study, answer_context())
+    assert "both sources that mark vehicles are shown lower than the control on D1 fg" in answer
+    # the last pretraining seed's runs at lambda 0.6 not yet there: too few for a direction
     last = decisive_plan.THIRD_SEED
-    for name in [name for name in study if name.startswith("fgbg-background-matched-l06-")
-                 and f"-p{last}-" in name]:
+    for name in [name for name in study if "-l06-" in name and f"-p{last}-" in name]:
         del study[name]
-    answer = decisive_page.section_answer(study, context)
-    assert "(2 pretraining seeds)" in answer
-    assert "Of the 3 pretraining seeds planned, 2 have finished: this may change" in answer
+    answer = decisive_page.section_answer(study, answer_context())
+    assert ("At lambda 0.6: too few comparable pairs for a direction (2 pretraining seeds), for "
+            "each of the three comparisons; of the 3 pretraining seeds planned, 2 have "
+            "finished: this may change with the rest.") in answer
+
+
+def test_a_page_from_crossing_pairs_or_two_pretraining_seeds_shows_no_direction():
+    study = {}
+    add(study, "fgbg-l06", lambda j, p: far(9.0, d1=(5.0 + j, 8.0 + j, 4.0)))
+    add(study, "fgbg-background-matched-l06", lambda j, p: far(9.0, d1=(5.0 - j, 12.0 - j, 4.0)))
+    add(study, "fgbg-oracle-l06", lambda j, p: far(9.0, d1=(5.0 + j, 8.0 + j, 4.0)))
+    two_seeds = {name: entry for name, entry in study.items()
+                 if f"-p{decisive_plan.THIRD_SEED}-" not in name}
+    # every control run on another CPU class than its partner
+    crossing = {name: {**entry, "run": {"machine": dict(MACHINE, cpu_flags=(
+        ["avx2", "avx512f"] if "background-matched" in name else ["avx2"])),
+        "params": {"runtime": {"precision": "fp32"}}}} for name, entry in study.items()}
+    for runs in (two_seeds, crossing):
+        answer = decisive_page.section_answer(runs, answer_context())
+        found = decisive_page.section_sources(runs, answer_context(), 0.6,
+                                              decisive_findings.WEIGHTED_PAIRS, "sources")
+        for text in (answer, found):
+            assert "lower on" not in text and "higher on" not in text
+            assert "**lower" not in text and "**higher" not in text
+    assert "too few comparable pairs" in decisive_page.section_answer(two_seeds, answer_context())
+    assert "no pairs in one compute class" in decisive_page.section_answer(crossing,
+                                                                          answer_context())
 
 
 def write_tuning(study: dict, d1_fg) -> None:
@@ -365,7 +391,9 @@ def test_the_lambda_curve_rests_on_both_tuning_seeds():
     assert point.seeds == (0, 2) and point.runs == 6 and point.mean == pytest.approx(20.01)
     assert decisive_findings.best_on_curve(curve) == pytest.approx(0.8)
     beaten = decisive_findings.against_best(study, "D1 fg", 0.8)
-    assert beaten[0.0].verdict == "higher"  # +4 points on every seed
+    # +4 points on every seed, but two pretraining seeds give no direction
+    assert beaten[0.0].mean == pytest.approx(4.0)
+    assert beaten[0.0].verdict == "too few comparable pairs"
     assert curve["disp"] is None
 
 
@@ -466,9 +494,10 @@ def test_a_stopped_study_says_why_and_which_runs_it_did_not_make():
             "(oracle masks), lambda 0.8: 1 run; L_disp + fg/bg (background-matched pixels), "
             "lambda 0: 1 run.") in page
     assert "in progress" not in page and " yet" not in page.split("## Design")[0]
-    assert "At lambda 0.8 the detector's masks and the background-matched control were not " \
-           "both run before the study stopped" in page
-    assert "At lambda 0, 1 pretraining seed finished before the study stopped" in page
+    assert "At lambda 0.8: not both run before the study stopped, for each of the three " \
+           "comparisons." in page
+    assert "At lambda 0:\n\n- the detector's masks against the control: too few comparable " \
+           "pairs for a direction (1 pretraining seed)." in page
     assert "## The mask sources at the lambda of lowest D1 fg (0.8)\n\nNo paired runs: the " \
            "study stopped before they were made." in page
 

@@ -1,112 +1,103 @@
-"""The decisive study's answer at one lambda, in words made from its verdicts.
+"""The decisive study's answer at one lambda, in words made from its verdicts only.
 
-The detector's masks and the oracle's (exactly the vehicles) are each held against the
-background-matched control (random background pixels at the detector mask's depths) on D1 fg,
-the vehicles' 50-80 m depth error and D1 all. The vehicles' semantics is claimed only where the
-oracle's masks show a gain too; a gain of the detector's masks alone says which pixels they mark
-matters, not that their being vehicles does.
+Three comparisons, each on every measure of the sources' table (SEMANTIC_MEASURES): the
+detector's masks and the oracle's (exactly the vehicles) each against the background-matched
+control (background pixels at the detector mask's depths), and the oracle's against the
+detector's. Each says where it is shown lower, where higher, and that the rest is not shown; a
+comparison with fewer than MIN_UNITS pretraining seeds of comparable pairs says so and no
+direction. No sentence reads a cause into them: where the oracle does not show what the
+detector shows, the page says that it does not replicate it.
 """
 
 from __future__ import annotations
 
-from study.decisive.findings import compare, left_out, variant_at
+from study.decisive.findings import SEMANTIC_MEASURES, compare, left_out, variant_at
 from study.decisive.runs import DECISIVE_PRETRAIN_SEEDS
-from study.statistics import SHOWN_HIGHER, SHOWN_LOWER
+from study.statistics import SHOWN_HIGHER, SHOWN_LOWER, TOO_FEW_PAIRS
 
-ANSWER_MEASURES = ("D1 fg", "depth EPE 50-80 m, fg", "D1 all")
 CONTROL = "fgbg-background-matched"
+# (variant, baseline, words) of each comparison the answer makes
+COMPARISONS = (("fgbg", CONTROL, "the detector's masks against the control"),
+               ("fgbg-oracle", CONTROL, "the oracle's masks against the control"),
+               ("fgbg-oracle", "fgbg", "the oracle's masks against the detector's"))
 
 
-def _against_control(study: dict, variant: str, lam: float, chosen: float | None) -> dict | None:
-    """{measure label: Comparison} of `variant` minus the background-matched control at `lam`,
-    None until every one of them has paired runs."""
-    found = {label: compare(study, variant_at(variant, lam, chosen),
-                            variant_at(CONTROL, lam, chosen), label)
-             for label in ANSWER_MEASURES}
-    return None if any(c is None for c in found.values()) else found
-
-
-def _shown(found: dict, verdict: str) -> list[str]:
-    return [label for label, c in found.items() if c.verdict == verdict]
-
-
-ANSWER_WORDS = {"depth EPE 50-80 m, fg": "the vehicles' 50-80 m depth error"}
-
-
-def _listed(labels) -> str:
-    """'D1 fg, the vehicles' 50-80 m depth error and D1 all'."""
-    words = [ANSWER_WORDS.get(label, label) for label in labels]
+def listed(labels) -> str:
+    """'D1 fg, D1 all and the vehicles' depth EPE 50-80 m' (a measure of the vehicles' pixels,
+    "..., fg" in the tables, named so that the list's commas stay the list's)."""
+    words = [f"the vehicles' {label.removesuffix(', fg')}" if label.endswith(", fg") else label
+             for label in labels]
     return words[0] if len(words) == 1 else f"{', '.join(words[:-1])} and {words[-1]}"
+
+
+def shown_on(study: dict, variant: str, baseline: str, lam: float,
+             chosen: float | None) -> tuple[dict[str, list[str]], str] | None:
+    """({verdict: the measures with it}, how many samples) of one comparison on every measure;
+    None until its runs have pairs on every one."""
+    found = {label: compare(study, variant_at(variant, lam, chosen),
+                            variant_at(baseline, lam, chosen), label)
+             for label in SEMANTIC_MEASURES}
+    if any(c is None for c in found.values()):
+        return None
+    by_verdict: dict[str, list[str]] = {}
+    for label, c in found.items():
+        by_verdict.setdefault(c.verdict, []).append(label)
+    return by_verdict, next(iter(found.values())).by_seed.counted()
+
+
+def comparison_words(study: dict, variant: str, baseline: str, words: str, lam: float,
+                     chosen: float | None, stopped: bool) -> tuple[str, dict]:
+    """One sentence on a comparison, and its {verdict: measures} ({} where it has none)."""
+    shown = shown_on(study, variant, baseline, lam, chosen)
+    if shown is None:
+        crossed = left_out(study, variant_at(variant, lam, chosen),
+                           variant_at(baseline, lam, chosen))
+        missing = (f"no pairs in one compute class ({len(crossed)} left out, named below)"
+                   if crossed else "not both run before the study stopped" if stopped
+                   else "not both finished yet")
+        return f"{words}: {missing}", {}
+    by_verdict, counted = shown
+    if TOO_FEW_PAIRS in by_verdict:
+        return f"{words}: too few comparable pairs for a direction ({counted})", {}
+    parts = [f"lower on {listed(by_verdict[SHOWN_LOWER])}" if SHOWN_LOWER in by_verdict else "",
+             f"higher on {listed(by_verdict[SHOWN_HIGHER])}" if SHOWN_HIGHER in by_verdict
+             else ""]
+    rest = [label for label in SEMANTIC_MEASURES
+            if label not in by_verdict.get(SHOWN_LOWER, []) + by_verdict.get(SHOWN_HIGHER, [])]
+    if len(rest) == len(SEMANTIC_MEASURES):
+        parts.append("not shown on any measure")
+    elif rest:
+        parts.append(f"not shown on {listed(rest)}")
+    return f"{words} ({counted}): {'; '.join(part for part in parts if part)}", by_verdict
 
 
 def answer_at(study: dict, lam: float, chosen: float | None, stopped: bool = False) -> str:
     """The answer at `lam` (`chosen`: the first round's lambda, whose runs carry no lambda in
-    their names): the detector's masks, then the oracle's, against the control. `stopped`: the
-    study will make no more runs, so what is missing stays missing."""
-    detector = _against_control(study, "fgbg", lam, chosen)
-    crossed = left_out(study, variant_at("fgbg", lam, chosen), variant_at(CONTROL, lam, chosen))
-    if detector is None and crossed:
-        return (f"At lambda {lam:g} the detector's masks and the background-matched control "
-                f"have no pairs in one compute class ({len(crossed)} left out, named below): "
-                "no answer there.")
-    if detector is None:
-        return (f"At lambda {lam:g} the detector's masks and the background-matched control "
-                "were not both run before the study stopped: no answer there." if stopped else
-                f"At lambda {lam:g} the background-matched control has not finished: no "
-                "answer there yet.")
-    first = detector[ANSWER_MEASURES[0]].by_seed
-    n = first.counted()
-    if first.interval is None:
-        return (f"At lambda {lam:g}, {n} finished before the study stopped: too few for an "
-                "interval, no answer there." if stopped else
-                f"At lambda {lam:g}, {n} has finished: too few for an interval, no answer "
-                "there yet.")
-    every = _listed(ANSWER_MEASURES)
-    better, worse = _shown(detector, SHOWN_LOWER), _shown(detector, SHOWN_HIGHER)
-    if better:
-        rest = [label for label in ANSWER_MEASURES if label not in better]
-        words = (f"At lambda {lam:g} the detector's masks train better than background pixels "
-                 f"at the same depths on {_listed(better)} ({n})"
-                 + (f"; on {_listed(rest)} that is not shown." if rest else "."))
-    else:
-        words = (f"At lambda {lam:g} the detector's masks are not shown to train better than "
-                 f"background pixels at the same depths on any of {every} ({n}).")
-    if worse:
-        words += f" The control does better than the detector's masks on {_listed(worse)}."
-    oracle = _against_control(study, "fgbg-oracle", lam, chosen)
-    oracle_better = []
-    if oracle is None and left_out(study, variant_at("fgbg-oracle", lam, chosen),
-                                   variant_at(CONTROL, lam, chosen)):
-        words += (" The oracle's runs and the control's have no pairs in one compute class: "
-                  "no answer for the oracle's masks.")
-    elif oracle is None:
-        words += " The oracle's runs against the control have not all finished."
-    else:
-        oracle_better, oracle_worse = _shown(oracle, SHOWN_LOWER), _shown(oracle, SHOWN_HIGHER)
-        words += (f" The oracle's masks (exactly the vehicles) train better than the control on "
-                  f"{_listed(oracle_better)}." if oracle_better else
-                  " The oracle's masks (exactly the vehicles) are not shown to train better than "
-                  "the control on any of them.")
-        if oracle_worse:
-            words += f" The control does better than the oracle's on {_listed(oracle_worse)}."
-    if better and oracle_better:
-        words += (" So there the split's effect depends on which pixels are vehicles, not only "
-                  "on how many are weighted at which depths.")
-    elif better:
-        words += (" So there the split's effect depends on which pixels the detector's masks "
-                  "mark, not only on how many are weighted at which depths"
-                  + ("." if oracle is None else "; that it is their being vehicles is not "
-                     "shown, as the oracle's masks do not show it."))
-    elif oracle_better:
-        words += (" So there the split's effect depends on which pixels are vehicles, not only "
-                  "on how many are weighted at which depths; the detector's masks do not show "
-                  "it.")
-    else:
-        words += (" What the split does here is not shown to be more than a reweighting of "
-                  "pixels by depth.")
-    if first.n < len(DECISIVE_PRETRAIN_SEEDS):
-        words += (f" Of the {len(DECISIVE_PRETRAIN_SEEDS)} pretraining seeds planned, {first.n} "
-                  + ("finished before the study stopped." if stopped else
-                     f"{'has' if first.n == 1 else 'have'} finished: this may change with the "
-                     "rest."))
-    return words
+    their names) as a Markdown list. `stopped`: the study will make no more runs, so what is
+    missing stays missing."""
+    lines, verdicts = [], []
+    for variant, baseline, words in COMPARISONS:
+        line, by_verdict = comparison_words(study, variant, baseline, words, lam, chosen, stopped)
+        lines.append(line)
+        verdicts.append(by_verdict)
+    seeds = {seed for name in study for seed in DECISIVE_PRETRAIN_SEEDS
+             if name.startswith(variant_at("fgbg", lam, chosen)) and f"-p{seed}-" in name}
+    finished = "" if not 0 < len(seeds) < len(DECISIVE_PRETRAIN_SEEDS) else (
+        f"of the {len(DECISIVE_PRETRAIN_SEEDS)} pretraining seeds planned, {len(seeds)} "
+        + ("finished before the study stopped" if stopped else
+           "have finished: this may change with the rest"))
+    reasons = {line.split(": ", 1)[1] for line in lines}
+    if len(reasons) == 1 and not any(verdicts):  # one reason for all three
+        return (f"At lambda {lam:g}: {reasons.pop()}, for each of the three comparisons"
+                + (f"; {finished}." if finished else "."))
+    detector, oracle = verdicts[0], verdicts[1]
+    gained = detector.get(SHOWN_LOWER, [])
+    if gained and oracle:
+        unreplicated = [label for label in gained if label not in oracle.get(SHOWN_LOWER, [])]
+        lines.append(f"the oracle's masks do not replicate the detector's gain over the control "
+                     f"on {listed(unreplicated)}" if unreplicated else
+                     f"both sources that mark vehicles are shown lower than the control on "
+                     f"{listed(gained)}")
+    if finished:
+        lines.append(finished)
+    return "\n".join([f"At lambda {lam:g}:", "", *(f"- {line}." for line in lines)])

@@ -47,7 +47,7 @@ from study.decisive.runs import DECISIVE_PRETRAIN_SEEDS, by_seed_pair, seed_pair
 from study.layout import LAMBDA_GRID, PAPER_LAMBDA
 from study.measures import MEASURES, group_key
 from study.runs import machine_of, paired_records, records_of, run_class
-from study.statistics import NOT_SHOWN, SHOWN_HIGHER, SHOWN_LOWER, summarize
+from study.statistics import NOT_SHOWN, SHOWN_HIGHER, SHOWN_LOWER, TOO_FEW_PAIRS, summarize
 from study.tables import change_cell, fmt, interval_words, spread, table
 
 # the measures of each variant's summary table
@@ -179,7 +179,13 @@ def section_answer(study: dict, context: Context) -> str:
     if not found:
         return ("## What the controls point to\n\nNo comparison of the detector's masks with "
                 "the background-matched control has finished yet.")
-    return "\n".join(["## What the controls point to", "", *found, "", (
+    control = ("The control is background-matched pixels: random pixels outside every vehicle at "
+               "the depths of the detector's mask, matched only approximately (\"What each mask "
+               "source marks\" gives how far). Each comparison is on every measure of the "
+               "sources' tables below; a direction only where its interval over pretraining "
+               "seeds excludes zero, from 3 or more pretraining seeds of pairs in one compute "
+               "class.")
+    return "\n\n".join(["## What the controls point to", control, *found, (
         "The first round's control, depth-matched pixels of any kind, is not a control without "
         "semantics: most of its pixels are the vehicles themselves (\"What each mask source "
         "marks\"); it is kept under that name for the runs made with it.")])
@@ -219,13 +225,15 @@ def section_design(context: Context) -> str:
         (f"**Second round.** The fg/bg loss with the detector's, the oracle's and "
          "*background-matched* masks (random pixels outside every vehicle, dilated by 3 px, as "
          "many per 0.25 px bin of true disparity as the detector's mask marks, the nearest bins "
-         "filling a short one: the same reweighting by depth without semantics) at lambda "
-         f"{PAPER_LAMBDA:g} (the paper's, where vehicles carry weight) and at the first round's "
+         "filling a short one: a reweighting by depth without semantics, matched "
+         "approximately: \"What each mask source marks\") at lambda "
+         f"{PAPER_LAMBDA:g} (the paper's) and at the first round's "
          f"lambda, from three pretraining seeds; a third pretraining seed ({THIRD_SEED}) for the "
          "first round's variants; the tuning split again from pretraining seed "
          f"{THIRD_SEED}, so that lambda's curves rest on {len(TUNING_SEEDS)} pretraining seeds. "
-         "The criterion for the lambda where vehicles matter is D1 fg (the paper's argument is "
-         f"about vehicles); its lambda: {fg}. The validation images are used for nothing but "
+         "The criterion for the second round's other lambda is the lowest mean D1 fg (the "
+         f"paper's argument is about vehicles), not an identified optimum (\"Lambda on the "
+         f"tuning split\"); its lambda: {fg}. The validation images are used for nothing but "
          "the report."), "",
         ("**Statistics** (study.statistics). Runs are paired by (pretraining seed, finetuning "
          "seed): the same initial weights and crops, only the loss and masks differ. The "
@@ -233,7 +241,10 @@ def section_design(context: Context) -> str:
          "seed's mean difference over its finetunings is one sample, and the 95 % interval is "
          "Student's t over them (2 degrees of freedom for three seeds). A direction counts as "
          "shown (**lower** / **higher**, * in the tables) only when that interval excludes "
-         "zero, otherwise *not shown*, whatever the mean says. The interval over the pairs "
+         "zero, otherwise *not shown*, whatever the mean says; with fewer than 3 pretraining "
+         "seeds of pairs whose two runs lie in one compute class there is no direction (*too "
+         "few comparable pairs*). An expected size holds only where the interval's bound "
+         "nearest zero reaches it. The interval over the pairs "
          "taken as independent (9 pairs for three seeds) is narrower and stands beside it, "
          "labelled; the verdicts never rest on it."), "",
         ("Ground truth: dense (every pixel with depth) unless a section says sparse "
@@ -297,7 +308,7 @@ def section_sources(study: dict, context: Context, lam: float | None, pairs, tit
             lines.append(f"- {SOURCE_LABELS[subject]} against {SOURCE_LABELS[other]}: "
                          + no_runs(context, "no paired runs"))
             continue
-        for label in ("D1 fg", "depth EPE 50-80 m, fg", "D1 all"):
+        for label in SEMANTIC_MEASURES:  # every measure of the table, not a selection
             lines.append("- " + comparison(SOURCE_LABELS[subject], SOURCE_LABELS[other],
                                            found[label], crossed[(subject, other)]))
     return "\n".join(lines)
@@ -389,11 +400,18 @@ def section_lambda(study: dict, context: Context) -> str:
             lines.append(f"- {label}: not every lambda has its runs yet.")
             continue
         others = against_best(study, label, best)
+        counted = next(iter(others.values())).counted() if others else "-"
+        verdicts = {d.verdict for d in others.values()}
         beaten = [f"{lam:g}" for lam, d in others.items() if d.verdict == SHOWN_HIGHER]
-        lines.append(f"- {label}: lowest mean at lambda {best:g}; shown higher than there at "
-                     f"lambda {', '.join(beaten) if beaten else 'none of the others'} "
-                     f"({next(iter(others.values())).counted() if others else '-'}).")
-    lines.append(f"- The second round's criterion is D1 fg, so its lambda is "
+        if verdicts <= {TOO_FEW_PAIRS}:
+            found = f"no lambda is shown higher or lower than it: too few comparable pairs ({counted})"
+        else:
+            found = (f"shown higher than there at lambda {', '.join(beaten)} ({counted})" if beaten
+                     else f"no other lambda is shown higher ({counted})")
+        lines.append(f"- {label}: lowest mean at lambda {best:g}; {found}: the mean's lambda "
+                     f"is {'identified' if len(beaten) == len(others) else 'not identified'}.")
+    lines.append(f"- The second round's criterion is D1 fg, so its lambda (the lowest mean, not "
+                 f"an identified one) is "
                  f"{'not known yet' if context.fg_lam is None else f'{context.fg_lam:g}'}.")
     return "\n".join(lines)
 
@@ -530,7 +548,7 @@ def render(context: Context, study: dict) -> str:
         section_design(context),
         section_mask_stats(context),
         section_sources(study, context, PAPER_LAMBDA, WEIGHTED_PAIRS,
-                        f"Where vehicles carry weight: the mask sources at lambda {PAPER_LAMBDA:g}"),
+                        f"The mask sources at the paper's lambda, {PAPER_LAMBDA:g}"),
         section_sources(study, context, context.fg_lam, WEIGHTED_PAIRS,
                         f"The mask sources at the lambda of lowest D1 fg ({context.fg_lam:g})")
         if context.fg_lam not in (None, lam, PAPER_LAMBDA) else "",

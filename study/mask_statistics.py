@@ -1,9 +1,12 @@
 """What each mask source marks (pipeline.engine.mask_sources), over a dataset's training pairs:
 the pixel share, the true depth of the marked pixels, and whether they are vehicles.
 
-The question a control must answer before a conclusion rests on it: a mask "without semantics"
-must mark vehicles no more often than chance (the vehicles' share of the pixels with ground
-truth), the detector's masks nearly always.
+The questions a control must answer before a conclusion rests on it: a mask "without
+semantics" must mark vehicles no more often than chance (the vehicles' share of the pixels with
+ground truth), the detector's masks nearly always; and a control matched by depth must mark
+pixels at the detector's depths: the total variation distance of its depth histogram (10 m
+bins) from the detector's, its share nearer than 5 m, and its pixels at 50-80 m and beyond
+80 m per detector pixel there.
 """
 
 from __future__ import annotations
@@ -23,6 +26,31 @@ from pipeline.masks.store import MaskStore
 from study.statistics import summarize
 
 FAR_DEPTH_M = 50.0
+NEAR_DEPTH_M = 5.0  # nearer than this the road is not yet visible: no background pixels
+# the histogram's bins (m), the last open, as the depth metrics' bins
+HISTOGRAM_EDGES_M = (0, 10, 20, 30, 40, 50, 60, 70, 80, np.inf)
+FAR_BAND_M = (50.0, 80.0)
+
+
+def depth_match(depth: np.ndarray, detector: np.ndarray) -> dict:
+    """How a source's marked depths (m) compare with the detector mask's: the total variation
+    distance of their 10 m histograms (0: the same shares, 1: disjoint), the share (%) nearer
+    than NEAR_DEPTH_M, and the pixels at 50-80 m and beyond 80 m per detector pixel there."""
+    counts = np.histogram(depth, HISTOGRAM_EDGES_M)[0].astype(float)
+    reference = np.histogram(detector, HISTOGRAM_EDGES_M)[0].astype(float)
+    distance = 0.5 * float(np.abs(counts / max(counts.sum(), 1)
+                                  - reference / max(reference.sum(), 1)).sum())
+
+    def per_detector_pixel(low, high):
+        mine = ((depth >= low) & (depth < high)).sum()
+        theirs = ((detector >= low) & (detector < high)).sum()
+        return float(mine / theirs) if theirs else None
+
+    return {"depth_tv_distance": distance,
+            "depth_near_share": float(100.0 * (depth < NEAR_DEPTH_M).mean()) if depth.size
+            else None,
+            "far_band_per_detector_pixel": per_detector_pixel(*FAR_BAND_M),
+            "beyond_80_per_detector_pixel": per_detector_pixel(HISTOGRAM_EDGES_M[-2], np.inf)}
 
 
 def mask_source_stats(project, data: dict, masks_path, seed: int = 0) -> dict:
@@ -62,6 +90,7 @@ def mask_source_stats(project, data: dict, masks_path, seed: int = 0) -> dict:
             union = (mask | vehicles).sum()
             record["iou"].append(float((mask & vehicles).sum() / union) if union else 1.0)
     sources = {}
+    detector_depth = np.concatenate(tally["detector"]["depth"])
     for source, record in tally.items():
         depth = np.concatenate(record["depth"])
         share = summarize(record["share"])
@@ -73,6 +102,7 @@ def mask_source_stats(project, data: dict, masks_path, seed: int = 0) -> dict:
             "on_vehicles_share": 100.0 * record["on_vehicles"] / max(record["marked"], 1),
             "iou_with_vehicles": summarize(record["iou"]).mean,
             "marked_per_detector_pixel": record["marked"] / max(detector_marked, 1),
+            **depth_match(depth, detector_depth),
         }
     return {"images": len(reader.ids), "random_seed": seed,
             "chance_on_vehicles_share": 100.0 * vehicle_pixels / max(truth_pixels, 1),

@@ -24,7 +24,7 @@ from study.decisive import findings as decisive_findings
 from study.decisive import page as decisive_page
 from study.decisive import plan as decisive_plan
 from study.decisive.runs import by_seed_pair
-from study.mask_statistics import mask_source_stats
+from study.mask_statistics import depth_match, mask_source_stats
 from study.measures import ALL_BINS, FAR, LONG, NEAR, pooled
 from study.precision import page as precision_page
 from study.runs import by_seed, machines_of, read_study
@@ -524,6 +524,27 @@ def test_the_mask_statistics_tell_vehicles_from_background(tmp_path):
     assert 0 < stats["chance_on_vehicles_share"] < 100
     # drawn from all pixels at the vehicles' depths, most of them are the vehicles again
     assert sources["depth-matched-any"]["on_vehicles_share"] > stats["chance_on_vehicles_share"]
+    # the depth match, measured: the detector against itself is exact; the depth-matched
+    # sources sit near it, the shuffled masks (other images' masks) further away
+    assert sources["detector"]["depth_tv_distance"] == 0.0
+    assert sources["detector"]["far_band_per_detector_pixel"] in (1.0, None)
+    for source in ("background-matched", "depth-matched-any", "shuffled"):
+        assert 0.0 <= sources[source]["depth_tv_distance"] <= 1.0
+    assert sources["depth-matched-any"]["depth_tv_distance"] <= \
+        sources["shuffled"]["depth_tv_distance"]
+
+
+def test_the_depth_match_counts_the_near_pixels_and_the_far_band():
+    detector = np.array([2.0, 3.0, 12.0, 55.0, 60.0, 90.0])
+    control = np.array([12.0, 12.0, 15.0, 55.0, 58.0, 70.0, 95.0, 99.0])
+    match = depth_match(control, detector)
+    assert match["depth_near_share"] == 0.0  # none nearer than 5 m
+    assert depth_match(detector, detector)["depth_near_share"] == pytest.approx(100 * 2 / 6)
+    assert match["far_band_per_detector_pixel"] == pytest.approx(3 / 2)
+    assert match["beyond_80_per_detector_pixel"] == pytest.approx(2 / 1)
+    # shares per 10 m bin: detector 0-10 1/2, 10-20 1/6, 50-60 1/6... control 0, 3/8, ...
+    assert 0 < match["depth_tv_distance"] < 1
+    assert depth_match(detector, detector)["depth_tv_distance"] == 0.0
 
 
 # --- the command ---------------------------------------------------------------------------------

@@ -50,6 +50,8 @@ from study.runs import machine_of, paired_records, records_of, run_class
 from study.statistics import NOT_SHOWN, SHOWN_HIGHER, SHOWN_LOWER, TOO_FEW_PAIRS, summarize
 from study.tables import change_cell, fmt, interval_words, spread, table
 
+# the mask source of the control the answer holds the vehicles' masks against
+CONTROL_SOURCE = "background-matched"
 # the measures of each variant's summary table
 SUMMARY_MEASURES = ("D1 all", "D1 fg", "D1 bg", "EPE all", "depth EPE 0-20 m",
                     "depth EPE 60-80 m", "depth EPE 50-80 m, fg", "disparity EPE > 80 m")
@@ -179,9 +181,18 @@ def section_answer(study: dict, context: Context) -> str:
     if not found:
         return ("## What the controls point to\n\nNo comparison of the detector's masks with "
                 "the background-matched control has finished yet.")
+    matched = (context.mask_stats or {}).get("sources", {})
+    how_far = "\"What each mask source marks\" gives how far"
+    if "depth_near_share" in matched.get(CONTROL_SOURCE, {}):
+        mine, theirs = matched[CONTROL_SOURCE], matched["detector"]
+        how_far = (f"it marks {mine['depth_near_share']:.1f} % of its pixels nearer than 5 m, "
+                   f"where {theirs['depth_near_share']:.1f} % of the detector's lie, and "
+                   f"{fmt(mine['far_band_per_detector_pixel'])}x and "
+                   f"{fmt(mine['beyond_80_per_detector_pixel'])}x the detector's pixels at "
+                   "50-80 m and beyond 80 m: \"What each mask source marks\"")
     control = ("The control is background-matched pixels: random pixels outside every vehicle at "
-               "the depths of the detector's mask, matched only approximately (\"What each mask "
-               "source marks\" gives how far). Each comparison is on every measure of the "
+               f"the depths of the detector's mask, matched only approximately ({how_far}). "
+               "Each comparison is on every measure of the "
                "sources' tables below; a direction only where its interval over pretraining "
                "seeds excludes zero, from 3 or more pretraining seeds of pairs in one compute "
                "class.")
@@ -261,7 +272,11 @@ def section_mask_stats(context: Context) -> str:
              fmt(s["depth_far_share"], 1), fmt(s["on_vehicles_share"], 1),
              fmt(s["iou_with_vehicles"]), fmt(s["marked_per_detector_pixel"])]
             for source, s in stats["sources"].items()]
-    return "\n".join([
+    matched = [[source, fmt(s.get("depth_tv_distance")), fmt(s.get("depth_near_share"), 1),
+                fmt(s.get("far_band_per_detector_pixel")),
+                fmt(s.get("beyond_80_per_detector_pixel"))]
+               for source, s in stats["sources"].items()]
+    lines = [
         "## What each mask source marks", "",
         (f"Over the {stats['images']} finetuning training pairs, with the masks the second "
          "round trains with (`python scripts/report.py mask-stats`, from data/synth/kitti and "
@@ -272,7 +287,18 @@ def section_mask_stats(context: Context) -> str:
         table(["masks", "pixel share (%), mean", "sd over images",
                "median true depth of the marked pixels (m)", "marked pixels beyond 50 m (%)",
                "marked pixels on true vehicles (%)", "IoU with the vehicles, mean",
-               "marked pixels per detector pixel"], rows)])
+               "marked pixels per detector pixel"], rows)]
+    if all("depth_tv_distance" in s for s in stats["sources"].values()):
+        lines += ["", ("How closely each source's marked pixels match the detector mask's "
+                       "depths (a control matched by depth should sit near 0, near the "
+                       "detector's near share, and near 1): the total variation distance of "
+                       "the 10 m depth histograms (0: the same shares, 1: disjoint), and the "
+                       "marked pixels at 50-80 m and beyond 80 m per detector pixel there."), "",
+                  table(["masks", "depth histogram's distance from the detector's",
+                         "marked pixels nearer than 5 m (%)",
+                         "pixels at 50-80 m per detector pixel",
+                         "pixels beyond 80 m per detector pixel"], matched)]
+    return "\n".join(lines)
 
 
 def no_runs(context: Context, what: str) -> str:

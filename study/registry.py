@@ -1,6 +1,5 @@
 """Every study: the folders study/<name>/ whose __init__.py holds a STUDY (study.face), found by
-looking, in name order; and any registered by hand (a test's tiny study). scripts/studies.py and
-scripts/report.py loop over these and name none."""
+looking, in name order. scripts/studies.py and scripts/report.py loop over these and name none."""
 
 from __future__ import annotations
 
@@ -10,17 +9,9 @@ from pathlib import Path
 
 from study.face import Study
 
-_REGISTERED: dict[str, Study] = {}
-
-
-def register(study: Study) -> Study:
-    """Add a study that lives outside study/ (as a test's tiny study does)."""
-    _REGISTERED[study.name] = study
-    return study
-
 
 def studies() -> dict[str, Study]:
-    """name -> Study: the folders' in name order, then those registered by hand."""
+    """name -> Study, the folders' in name order."""
     found = {}
     for module in sorted(pkgutil.iter_modules([str(Path(__file__).parent)]),
                          key=lambda module: module.name):
@@ -28,7 +19,7 @@ def studies() -> dict[str, Study]:
             study = getattr(importlib.import_module(f"study.{module.name}"), "STUDY", None)
             if isinstance(study, Study):
                 found[study.name] = study
-    return {**found, **_REGISTERED}
+    return found
 
 
 def study_of_part(part: str) -> Study:

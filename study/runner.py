@@ -24,7 +24,7 @@ second experiment the first one's pretrained model (queue them with -j 1: two at
 train it). Plans that depend on finished runs (the decisive study's lambda) are planned again
 after each export.
 
-The queue costs about 12 s per experiment more than a loop of `dvc exp run` in the workspace
+The queue costs about 8 s per experiment more than a loop of `dvc exp run` in the workspace
 (bench/README.md section 11): nothing beside a study's minutes of training per run. On two
 cores, -j 2 is not faster than -j 1 (two torch processes slow each other more than 2x).
 DVC's worker can stop while runs are still queued (treeverse/dvc#10562; here also kombu's file

@@ -24,7 +24,7 @@ from pathlib import Path
 from study.layout import results_folder
 from study.recipes import RecipeError, recipe_overrides, set_value, with_recipe
 from study.registry import studies, study_of_part, study_of_recipe
-from study.runner import POLL_SECONDS, StudyError, only, run_study
+from study.runner import POLL_SECONDS, WORKERLESS_SECONDS, StudyError, only, run_study
 
 PROJECT = Path(__file__).resolve().parents[1]
 
@@ -48,6 +48,9 @@ def parse() -> argparse.Namespace:
                         help="DVC queue workers (1: runs that share a pretraining train it once)")
     parser.add_argument("--poll-seconds", type=float, default=POLL_SECONDS,
                         help="seconds between looks at DVC's queue (default: %(default)s)")
+    parser.add_argument("--restart-after", type=float, default=WORKERLESS_SECONDS,
+                        help="seconds runs may wait queued with no worker before one is started "
+                             "again (default: %(default)s)")
     return parser.parse_args()
 
 
@@ -116,7 +119,7 @@ def main() -> int:
     try:
         done = run_study(PROJECT, args.recipe, plan, jobs=args.jobs, shared_pretraining=shared,
                          pictured=lambda run: any(registered[name].pictured(run) for name in asked),
-                         poll_seconds=args.poll_seconds)
+                         poll_seconds=args.poll_seconds, restart_after=args.restart_after)
     except StudyError as error:
         raise SystemExit(f"study: {error}") from None
     pages = " ; ".join(f"python scripts/report.py {name} --recipe {args.recipe}" for name in asked)

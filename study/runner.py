@@ -253,11 +253,14 @@ def commit_time(project: Path, rev: str) -> int:
 def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dict]]],
               jobs: int = 1, shared_pretraining: bool = True,
               pictured: Callable[[str], bool] = lambda name: False,
-              poll_seconds: float = POLL_SECONDS) -> int:
+              poll_seconds: float = POLL_SECONDS,
+              restart_after: float = WORKERLESS_SECONDS) -> int:
     """Queue the runs `plan()` gives that have not been exported, start `jobs` workers, export
     each as it finishes and plan again, until every planned run is exported; returns how many
-    were exported. StudyError when an experiment queued by this call fails (the worker goes on
-    with the rest of the queue)."""
+    were exported. DVC's queue is looked at every `poll_seconds`; runs that wait `restart_after`
+    seconds with no worker get one started again, once. StudyError when an experiment queued by
+    this call fails (the worker goes on with the rest of the queue), leaves DVC's list for
+    `restart_after` seconds, or finds no worker again after the restart."""
     edited = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "params.yaml", "dvc.yaml"],
                             cwd=project, check=False).returncode
     if edited:
@@ -265,11 +268,11 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                          "experiment would carry: commit or stash them first")
     folder = results_folder(project, recipe)
     exported, queued_here, worker, upstream_ready = 0, set(), False, False
-    # polls in a row that found runs queued and no worker; whether a worker was started again
-    # and has not started a run since
-    workerless_polls, restarted = 0, False
-    # polls in a row that did not find a run this call queued in DVC's list at all
-    missing_polls: dict[str, int] = {}
+    # since when (time.monotonic) the polls have found runs queued and no worker, None while
+    # they find one; whether a worker was started again and has not started a run since
+    workerless_since, restarted = None, False
+    # since when each run this call queued has been missing from DVC's list
+    missing_since: dict[str, float] = {}
     # wall time of a run: from the previous run's end (or the call's start) to its own, which
     # is the run's own with one worker
     last_end = time.time()
@@ -297,13 +300,13 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                                  "fix it and run the same command again")
             elif state.get("state") in (QUEUED, RUNNING):
                 queued_here.add(name)  # queued by an earlier call, or by this one: wait for it
-                missing_polls.pop(name, None)
+                missing_since.pop(name, None)
                 waiting = True
             elif name in queued_here:
                 # queued here but in no state DVC shows: a worker setting up its workspace hides
                 # it for a moment; a task lost by the queue's broker hides it for good
-                missing_polls[name] = missing_polls.get(name, 0) + 1
-                if missing_polls[name] * poll_seconds > WORKERLESS_SECONDS:
+                missing_since.setdefault(name, time.monotonic())
+                if time.monotonic() - missing_since[name] > restart_after:
                     raise StudyError(f"experiment {name} left DVC's queue without finishing or "
                                      "failing: see `dvc queue status`; run the same command "
                                      "again to queue it again")
@@ -320,12 +323,13 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                 start_workers(project, jobs)
                 worker = True
             elif any(states.get(name, {}).get("state") == RUNNING for name in planned):
-                workerless_polls, restarted = 0, False
+                workerless_since, restarted = None, False
             elif queue_has_worker(project) is not True:  # none, or no answer to read
-                workerless_polls += 1
+                workerless_since = workerless_since or time.monotonic()
             else:
-                workerless_polls = 0
-            if workerless_polls * poll_seconds >= WORKERLESS_SECONDS:
+                workerless_since = None
+            if workerless_since is not None and \
+                    time.monotonic() - workerless_since >= restart_after:
                 if restarted:
                     raise StudyError("DVC's queue worker stopped again before starting a run: "
                                      "see .dvc/tmp/exps/celery/*.out and `dvc queue status`; "
@@ -333,5 +337,5 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                 print("study: runs wait in DVC's queue and it has no worker; starting one again",
                       flush=True)
                 start_workers(project, jobs)
-                workerless_polls, restarted = 0, True
+                workerless_since, restarted = None, True
             time.sleep(poll_seconds)

@@ -271,8 +271,9 @@ def test_the_study_runner_queues_its_runs_trains_shared_stages_once_and_exports(
 
 def test_a_study_whose_queue_loses_its_worker_starts_one_again(repo, tmp_path):
     root, env, _ = repo
-    studies = commit_study_recipe(root, env, "stopped") + ["--only", "disp-seed0",
-                                                           "disp-depth-seed0"]
+    # a worker here answers within seconds of its start: 30 s of waiting tell a stopped one
+    studies = commit_study_recipe(root, env, "stopped") + [
+        "--only", "disp-seed0", "disp-depth-seed0", "--restart-after", "30"]
     log = tmp_path / "study.log"
     with log.open("w") as output:
         study = subprocess.Popen(studies, cwd=root, env=env, stdout=output,

@@ -24,7 +24,7 @@ from pathlib import Path
 from study.layout import results_folder
 from study.recipes import RecipeError, recipe_overrides, set_value, with_recipe
 from study.registry import studies, study_of_part, study_of_recipe
-from study.runner import POLL_SECONDS, WORKERLESS_SECONDS, StudyError, only, run_study
+from study.runner import POLL_SECONDS, STALL_SECONDS, StudyError, only, run_study
 
 PROJECT = Path(__file__).resolve().parents[1]
 
@@ -48,9 +48,9 @@ def parse() -> argparse.Namespace:
                         help="DVC queue workers (1: runs that share a pretraining train it once)")
     parser.add_argument("--poll-seconds", type=float, default=POLL_SECONDS,
                         help="seconds between looks at DVC's queue (default: %(default)s)")
-    parser.add_argument("--restart-after", type=float, default=WORKERLESS_SECONDS,
-                        help="seconds runs may wait queued with no worker before one is started "
-                             "again (default: %(default)s)")
+    parser.add_argument("--restart-after", type=float, default=STALL_SECONDS,
+                        help="seconds runs may wait queued with none running before the queue's "
+                             "worker is started again (default: %(default)s)")
     return parser.parse_args()
 
 

@@ -28,8 +28,8 @@ The queue costs about 8 s per experiment more than a loop of `dvc exp run` in th
 (bench/README.md section 11): nothing beside a study's minutes of training per run. On two
 cores, -j 2 is not faster than -j 1 (two torch processes slow each other more than 2x).
 DVC's worker can stop while runs are still queued (treeverse/dvc#10562; here also kombu's file
-broker failing it with a JSONDecodeError): while runs wait with no worker, the call starts one
-again, and gives up with an error when that one stops too before starting a run.
+broker failing it with a JSONDecodeError): where runs wait and none runs for a minute, the call
+starts the worker again, and gives up with an error when the queue then starts none either.
 To stop: stop this call (Ctrl-C), then `dvc queue stop` (after the running experiment) or
 `dvc queue kill NAME`; calling the same command again goes on with what is left.
 """
@@ -37,7 +37,6 @@ To stop: stop this call (Ctrl-C), then `dvc queue stop` (after the running exper
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 import tempfile
 import time
@@ -55,9 +54,9 @@ from study.recipes import set_flags
 UPSTREAM_STAGES = ("synth", "detector", "masks")
 POLL_SECONDS = 20  # between looks at DVC's queue (a study's run takes minutes to hours)
 SHOW_ATTEMPTS = 5
-# how long runs wait queued with no worker before the call starts one again: a worker just
-# started takes a few seconds to answer
-WORKERLESS_SECONDS = 60
+# how long runs may wait queued with none running before the call starts the worker again: a
+# worker takes a few seconds to start, and to start the next run after one
+STALL_SECONDS = 60
 QUEUED, RUNNING, FAILED, SUCCESS, DONE = "queued", "running", "failed", "success", "done"
 
 
@@ -108,14 +107,6 @@ def start_workers(project: Path, jobs: int) -> None:
     print(words, end="", flush=True)
     if started.returncode != 0:
         raise StudyError(f"dvc queue start failed: {words.strip()}")
-
-
-def queue_has_worker(project: Path) -> bool | None:
-    """Whether DVC's queue has a live worker, busy or idle (`dvc queue status`); None when its
-    answer cannot be read."""
-    status = dvc(project, "queue", "status")
-    found = re.search(r"Worker status: (\d+) active, (\d+) idle", status.stdout)
-    return None if found is None else int(found[1]) + int(found[2]) > 0
 
 
 def only(planned, names) -> list[tuple[str, dict[str, object]]]:
@@ -254,13 +245,13 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
               jobs: int = 1, shared_pretraining: bool = True,
               pictured: Callable[[str], bool] = lambda name: False,
               poll_seconds: float = POLL_SECONDS,
-              restart_after: float = WORKERLESS_SECONDS) -> int:
+              restart_after: float = STALL_SECONDS) -> int:
     """Queue the runs `plan()` gives that have not been exported, start `jobs` workers, export
     each as it finishes and plan again, until every planned run is exported; returns how many
-    were exported. DVC's queue is looked at every `poll_seconds`; runs that wait `restart_after`
-    seconds with no worker get one started again, once. StudyError when an experiment queued by
+    were exported. DVC's queue is looked at every `poll_seconds`; where runs wait `restart_after`
+    seconds with none running, the worker is started again, once. StudyError when an experiment queued by
     this call fails (the worker goes on with the rest of the queue), leaves DVC's list for
-    `restart_after` seconds, or finds no worker again after the restart."""
+    `restart_after` seconds, or waits that long again after the restart."""
     edited = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "params.yaml", "dvc.yaml"],
                             cwd=project, check=False).returncode
     if edited:
@@ -268,9 +259,9 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                          "experiment would carry: commit or stash them first")
     folder = results_folder(project, recipe)
     exported, queued_here, worker, upstream_ready = 0, set(), False, False
-    # since when (time.monotonic) the polls have found runs queued and no worker, None while
-    # they find one; whether a worker was started again and has not started a run since
-    workerless_since, restarted = None, False
+    # since when (time.monotonic) the polls have found runs queued and none running, None
+    # while one runs; whether the worker was started again and has not started a run since
+    stalled_since, restarted = None, False
     # since when each run this call queued has been missing from DVC's list
     missing_since: dict[str, float] = {}
     # wall time of a run: from the previous run's end (or the call's start) to its own, which
@@ -323,19 +314,18 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                 start_workers(project, jobs)
                 worker = True
             elif any(states.get(name, {}).get("state") == RUNNING for name in planned):
-                workerless_since, restarted = None, False
-            elif queue_has_worker(project) is not True:  # none, or no answer to read
-                workerless_since = workerless_since or time.monotonic()
+                stalled_since, restarted = None, False
             else:
-                workerless_since = None
-            if workerless_since is not None and \
-                    time.monotonic() - workerless_since >= restart_after:
+                # runs wait and none runs: the worker is gone, or alive and taking nothing
+                stalled_since = stalled_since or time.monotonic()
+            if stalled_since is not None and time.monotonic() - stalled_since >= restart_after:
                 if restarted:
-                    raise StudyError("DVC's queue worker stopped again before starting a run: "
-                                     "see .dvc/tmp/exps/celery/*.out and `dvc queue status`; "
-                                     "run the same command again to go on")
-                print("study: runs wait in DVC's queue and it has no worker; starting one again",
+                    raise StudyError(f"DVC's queue started no run in {restart_after:.0f} s, "
+                                     "after its worker was started again too: see "
+                                     ".dvc/tmp/exps/celery/*.out and `dvc queue status`; run "
+                                     "the same command again to go on")
+                print("study: runs wait in DVC's queue and none runs; starting its worker again",
                       flush=True)
                 start_workers(project, jobs)
-                workerless_since, restarted = None, True
+                stalled_since, restarted = None, True
             time.sleep(poll_seconds)

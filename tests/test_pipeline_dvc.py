@@ -271,7 +271,7 @@ def test_the_study_runner_queues_its_runs_trains_shared_stages_once_and_exports(
 
 def test_a_study_whose_queue_loses_its_worker_starts_one_again(repo, tmp_path):
     root, env, _ = repo
-    # a worker here answers within seconds of its start: 30 s of waiting tell a stopped one
+    # a worker here starts a run within seconds: 30 s with none running tell a stopped one
     studies = commit_study_recipe(root, env, "stopped") + [
         "--only", "disp-seed0", "disp-depth-seed0", "--restart-after", "30"]
     log = tmp_path / "study.log"
@@ -288,7 +288,7 @@ def test_a_study_whose_queue_loses_its_worker_starts_one_again(repo, tmp_path):
         study.wait(timeout=900)
     text = log.read_text()
     assert study.returncode == 0, text
-    assert "has no worker; starting one again" in text and "2 run(s) exported" in text, text
+    assert "none runs; starting its worker again" in text and "2 run(s) exported" in text, text
     folder = root / "results" / "ablation" / "stopped"
     assert {path.parent.name for path in folder.glob("*/run.json")} == {"disp-seed0",
                                                                        "disp-depth-seed0"}

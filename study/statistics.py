@@ -179,6 +179,20 @@ def paired_difference(variant_runs: Mapping, base_runs: Mapping, measure: Callab
                       interval=t_interval(samples), by_pretraining=by_pretraining)
 
 
+def units_needed(samples, most: int = 30) -> int | None:
+    """The fewest samples (MIN_UNITS or more) whose 95 % t interval would exclude zero if they
+    had the mean and standard deviation of `samples`: a planning figure for how many units
+    (pretraining seeds) a comparison needs; None for fewer than two samples, a zero mean, or
+    more than `most`."""
+    summary = summarize(samples)
+    if summary is None or summary.sd is None or summary.mean == 0:
+        return None
+    for n in range(MIN_UNITS, most + 1):
+        if t_quantile(n - 1) * summary.sd / math.sqrt(n) < abs(summary.mean):
+            return n
+    return None
+
+
 def log_ratio_interval(ratios) -> tuple[float, float] | None:
     """The 95 % interval of a ratio's geometric mean: the t interval of the mean log ratio,
     exponentiated (paired speed ratios: each pair of adjacent steps gives one ratio)."""

@@ -21,6 +21,7 @@ from study.statistics import (
     t_interval,
     t_quantile,
     two_run_interval,
+    units_needed,
     verdict,
 )
 
@@ -84,6 +85,14 @@ def test_an_expected_size_is_judged_on_the_bound_nearest_zero():
     assert expect_lower(wide, 15) == "shown; not shown to reach 15 %"
     narrow = paired_difference(runs({0: 7.9, 1: 8.1, 2: 8.0}), base, value, UNIT_RUN)
     assert narrow.relative_interval[1] < -15 and expect_lower(narrow, 15) == "holds"
+
+
+def test_the_units_needed_are_where_the_interval_would_exclude_zero():
+    # D1 fg per pretraining seed, oracle - control at lambda 0.6 (docs/RESULTS.md): 4 seeds
+    assert units_needed([-1.58, -3.95, -2.34]) == 4
+    assert units_needed([-2.29, -3.95, -2.55]) == 3  # shown already: MIN_UNITS
+    assert units_needed([0.71, 0.00, 0.22]) == 8
+    assert units_needed([1.0, -1.0]) is None and units_needed([2.0]) is None
 
 
 def test_pairs_are_the_keys_both_have_with_the_measure():

@@ -19,6 +19,7 @@ from pipeline.machine import machine_description, machine_label
 from pipeline.masks.store import MaskEntry, cache_attrs, write_mask_store
 from study.ablations import page as ablations_page
 from study.ablations.figures import draw_lambda_curve
+from study.decisive import fg_lambda_retired
 from study.decisive import figures as decisive_figures
 from study.decisive import findings as decisive_findings
 from study.decisive import page as decisive_page
@@ -395,6 +396,17 @@ def test_the_lambda_curve_rests_on_both_tuning_seeds():
     assert beaten[0.0].mean == pytest.approx(4.0)
     assert beaten[0.0].verdict == "too few comparable pairs"
     assert curve["disp"] is None
+
+
+def test_the_fg_lambda_part_is_retired_while_the_curve_does_not_identify_its_lambda():
+    study = {}
+    write_tuning(study, lambda lam, p: 20 + abs(lam - 0.8) * 5)  # lowest at 0.8, two seeds
+    assert not decisive_findings.lambda_identified(study, "D1 fg", 0.8)
+    reason = fg_lambda_retired(study, 0.8)
+    assert reason.startswith("its lambda, 0.8, has the lowest mean D1 fg")
+    assert fg_lambda_retired(study, None) is None  # not known yet: nothing to retire
+    planned = decisive_plan.experiments(decisive_plan.PARTS, 0.0, fg_lam=0.8)
+    assert any("-l08-" in name for name, _ in planned)  # the part the face leaves out
 
 
 def test_the_lambda_section_names_the_pretraining_seeds_its_runs_came_from():

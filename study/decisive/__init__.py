@@ -15,7 +15,7 @@ from pathlib import Path
 import yaml
 
 from pipeline.machine import machine_description, machine_label
-from study.decisive import figures, page, plan
+from study.decisive import figures, findings, page, plan
 from study.face import Study
 from study.layout import results_folder
 from study.mask_statistics import mask_source_stats
@@ -44,6 +44,7 @@ def write(project: Path, recipe: str, out: Path | None = None) -> Path:
     folder = results_folder(project, recipe)
     study = read_study(folder)
     lam, fg_lam = plan.chosen_lambda(folder), plan.fg_lambda(folder)
+    retired = fg_lambda_retired(study, fg_lam)
     drawn = {}
     for name, draw in (("bins", lambda p: figures.draw_bins(study, lam, p)),
                        ("lambda", lambda p: figures.draw_lambda(study, p)),
@@ -54,10 +55,11 @@ def write(project: Path, recipe: str, out: Path | None = None) -> Path:
         if draw(path):
             drawn[name] = path.relative_to(out.parent).as_posix()
     stats, stopped = folder / MASK_STATS, folder / STOPPED_FILE
-    planned = [name for name, _ in plan.experiments(plan.PARTS, lam, fg_lam=fg_lam)]
+    planned = [name for name, _ in plan.experiments(plan.PARTS, lam,
+                                                    fg_lam=None if retired else fg_lam)]
     context = page.Context(
         command="python scripts/report.py decisive", recipe=recipe, params=params_of(study),
-        planned=len(planned), lam=lam, fg_lam=fg_lam, figures=drawn,
+        planned=len(planned), lam=lam, fg_lam=fg_lam, fg_retired=retired, figures=drawn,
         mask_stats=json.loads(stats.read_text()) if stats.is_file() else None,
         estimate=plan.recorded_estimate(project, recipe_overrides(project, recipe),
                                         folder / ESTIMATE_FILE),
@@ -67,10 +69,25 @@ def write(project: Path, recipe: str, out: Path | None = None) -> Path:
     return write_page(project, out, page.render(context, study))
 
 
+def fg_lambda_retired(study: dict, fg_lam: float | None) -> str | None:
+    """Why the fg-lambda part is retired (None: it is not): its lambda, the lowest mean D1 fg
+    on the tuning split, is planned only where the curve identifies it."""
+    if fg_lam is None or findings.lambda_identified(study, plan.FG_LABEL, fg_lam):
+        return None
+    return (f"its lambda, {fg_lam:g}, has the lowest mean {plan.FG_LABEL} on the tuning split, "
+            "but the curve does not identify it: not every other lambda is shown higher "
+            "(\"Lambda on the tuning split\" gives the intervals), so its runs are not made "
+            "until more tuning seeds do")
+
+
 def planned_runs(parts, seeds, folder: Path):
-    """Its runs; the fg/bg runs once the tuning's lambda is known (its finetuning seeds are
-    its own: `seeds` is the ablations')."""
-    return plan.experiments(parts, plan.chosen_lambda(folder), fg_lam=plan.fg_lambda(folder))
+    """Its runs; the fg/bg runs once the tuning's lambda is known, the fg-lambda part's only
+    where the curve identifies its lambda (its finetuning seeds are its own: `seeds` is the
+    ablations')."""
+    fg_lam = plan.fg_lambda(folder)
+    retired = fg_lambda_retired(read_study(folder), fg_lam)
+    return plan.experiments(parts, plan.chosen_lambda(folder),
+                            fg_lam=None if retired else fg_lam)
 
 
 def plan_note(folder: Path) -> str | None:

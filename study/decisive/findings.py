@@ -19,6 +19,7 @@ from study.layout import LAMBDA_GRID
 from study.measures import ALL_BINS, BEYOND, MEASURES, depth_bin_measure
 from study.runs import paired_records
 from study.statistics import (
+    SHOWN_HIGHER,
     UNIT_PRETRAINING,
     UNIT_RUN,
     Difference,
@@ -183,6 +184,16 @@ def against_best(study: dict, label: str, best: float) -> dict[float, Difference
             if d is not None:
                 out[lam] = d
     return out
+
+
+def lambda_identified(study: dict, label: str, best: float | None) -> bool:
+    """Whether the tuning curve identifies `best`: every other lambda of the grid shown higher
+    than it on `label` (pretraining seeds as the unit)."""
+    if best is None:
+        return False
+    others = against_best(study, label, best)
+    return len(others) == len(LAMBDA_GRID) - 1 and all(
+        d.verdict == SHOWN_HIGHER for d in others.values())
 
 
 # --- the expected directions ---------------------------------------------------------------------

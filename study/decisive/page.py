@@ -47,9 +47,18 @@ from study.decisive.runs import DECISIVE_PRETRAIN_SEEDS, by_seed_pair, seed_pair
 from study.layout import LAMBDA_GRID, PAPER_LAMBDA
 from study.measures import MEASURES, group_key
 from study.runs import machine_of, paired_records, records_of, run_class
-from study.statistics import NOT_SHOWN, SHOWN_HIGHER, SHOWN_LOWER, TOO_FEW_PAIRS, summarize
+from study.statistics import (
+    NOT_SHOWN,
+    SHOWN_HIGHER,
+    SHOWN_LOWER,
+    TOO_FEW_PAIRS,
+    summarize,
+    units_needed,
+)
 from study.tables import change_cell, fmt, interval_words, spread, table
 
+# the measure the seeds-needed figure is worked out on (the paper's argument is about vehicles)
+PLANNING_MEASURE = "D1 fg"
 # the mask source of the control the answer holds the vehicles' masks against
 CONTROL_SOURCE = "background-matched"
 # the measures of each variant's summary table
@@ -74,6 +83,7 @@ class Context:
     paper_step_cost: tuple[float, str] | None = None
     stopped: str | None = None  # why the study stopped before its plan's end (None: it goes on)
     not_run: tuple[str, ...] = ()  # the planned runs not finished
+    fg_retired: str | None = None  # why the fg-lambda part is retired (None: it is not)
 
 
 # --- words from numbers ------------------------------------------------------------------------
@@ -175,7 +185,8 @@ def section_title(context: Context, study: dict) -> str:
 
 def section_answer(study: dict, context: Context) -> str:
     """The study's answer, one paragraph a lambda (study.decisive.answer)."""
-    lambdas = [lam for lam in (PAPER_LAMBDA, context.fg_lam, context.lam) if lam is not None]
+    fg_lam = None if context.fg_retired else context.fg_lam
+    lambdas = [lam for lam in (PAPER_LAMBDA, fg_lam, context.lam) if lam is not None]
     found = [answer_at(study, lam, context.lam, stopped=context.stopped is not None)
              for lam in dict.fromkeys(lambdas)]
     if not found:
@@ -337,7 +348,27 @@ def section_sources(study: dict, context: Context, lam: float | None, pairs, tit
         for label in SEMANTIC_MEASURES:  # every measure of the table, not a selection
             lines.append("- " + comparison(SOURCE_LABELS[subject], SOURCE_LABELS[other],
                                            found[label], crossed[(subject, other)]))
-    return "\n".join(lines)
+    needed = seeds_needed_words(comparisons)
+    return "\n".join(lines + ([""] + needed if needed else []))
+
+
+def seeds_needed_words(comparisons: dict) -> list[str]:
+    """How many pretraining seeds each comparison's D1 fg would need for its interval to
+    exclude zero at its mean, from the per-seed spread of its finished pairs (a planning
+    figure, no verdict)."""
+    words = []
+    for (subject, other), found in comparisons.items():
+        c = found.get(PLANNING_MEASURE)
+        if c is None or c.by_seed.n < 2:
+            continue
+        n = units_needed(c.by_seed.samples)
+        words.append(f"{SOURCE_LABELS[subject]} - {SOURCE_LABELS[other]}: "
+                     + (f"{n} pretraining seeds" if n else "more than 30 pretraining seeds"))
+    if not words:
+        return []
+    return [(f"Seeds needed, from the per-seed spread of the finished pairs: the pretraining "
+             f"seeds at which {PLANNING_MEASURE}'s interval would exclude zero if more seeds kept "
+             f"its mean and spread (a planning figure, not a verdict): {'; '.join(words)}.")]
 
 
 def section_verdicts(study: dict, context: Context) -> str:
@@ -575,6 +606,8 @@ def render(context: Context, study: dict) -> str:
         section_mask_stats(context),
         section_sources(study, context, PAPER_LAMBDA, WEIGHTED_PAIRS,
                         f"The mask sources at the paper's lambda, {PAPER_LAMBDA:g}"),
+        (f"## The mask sources at the lambda of lowest mean D1 fg ({context.fg_lam:g}): "
+         f"retired\n\nThis part is retired: {context.fg_retired}.") if context.fg_retired else
         section_sources(study, context, context.fg_lam, WEIGHTED_PAIRS,
                         f"The mask sources at the lambda of lowest D1 fg ({context.fg_lam:g})")
         if context.fg_lam not in (None, lam, PAPER_LAMBDA) else "",

@@ -63,8 +63,9 @@ TUNING_SPLIT = {"data.finetune.train_split": "data/splits/kitti2015_tune_train.t
 TUNING_PRETRAINED = "disp-depth"
 # lambda's criterion on the tuning split: (metric, group) of evaluate.json, lower is better
 SELECTION = ("d1", "all")
-# the second round's criterion for the lambda where vehicles matter: D1 of the foreground
+# the fg-lambda part's criterion: D1 of the foreground (the paper's argument is about vehicles)
 FG_SELECTION = ("d1", "fg")
+FG_LABEL = "D1 fg"  # the same, as study.measures names it
 MASK_CONTROLS = ("oracle", "depth-matched-any")
 MAIN_VARIANTS = ("disp", "disp-depth", "fgbg")
 CONTROL_VARIANTS = tuple(f"fgbg-{source}" for source in MASK_CONTROLS)
@@ -166,7 +167,7 @@ def chosen_lambda(folder: Path, finetune_seeds=FINETUNE_SEEDS) -> float | None:
 
 
 def fg_lambda(folder: Path) -> float | None:
-    """The second round's lambda where vehicles matter: the lowest mean D1 fg over the tuning
+    """The fg-lambda part's lambda: the lowest mean D1 fg over the tuning
     runs of TUNING_SEEDS; None until every one has finished."""
     return best_lambda(tuning_means(folder, FG_SELECTION, TUNING_SEEDS))
 

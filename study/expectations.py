@@ -13,7 +13,7 @@ class Expectation:
     """What was expected (words), the difference it rests on and its verdict under the one rule
     (study.statistics), its measured cell's reading (relative %, or in `unit`); where a study
     has a second unit of replication, the difference and verdict by it (`by_pair`) and the pairs
-    left out (their runs in two compute classes)."""
+    left out (their runs in two compute classes, or in another than the comparison's)."""
 
     expectation: str
     difference: Difference

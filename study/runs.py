@@ -17,6 +17,7 @@ from pathlib import Path
 
 from pipeline.machine import compute_class, machine_label
 from study.layout import seed_of
+from study.statistics import pretraining_seed
 
 # the files of a run's folder read besides evaluate.json and run.json
 RECORDS = ("pretrain.json", "finetune.json", "pretrained_evaluate.json")
@@ -132,12 +133,26 @@ def records_by_key(study: dict, names: dict, record: str = "metrics") -> dict:
 def paired_records(study: dict, names: dict, base_names: dict,
                    record: str = "metrics") -> tuple[dict, dict, list[str]]:
     """The records of two sets of runs (key -> run name each) at the keys where both finished
-    and may be paired (comparable), and one line (crossing_pairs') per pair left out."""
+    and may be paired (comparable), all in one compute class, and one line per pair left out
+    (crossing_pairs', or a pair of another class than the comparison's). Where comparable
+    pairs lie in several classes, the comparison keeps the class with the most pretraining
+    seeds (then the most pairs): one comparison, one class."""
     keys = [key for key in names if key in base_names
             and record in study.get(names[key], {}) and record in study.get(base_names[key], {})]
     kept = [key for key in keys if comparable(study[names[key]], study[base_names[key]])]
     crossed = crossing_pairs(study, [(names[key], base_names[key]) for key in keys
                                      if key not in kept])
+    by_class: dict[str | None, list] = {}
+    for key in kept:
+        by_class.setdefault(run_class(study[names[key]]), []).append(key)
+    if len(by_class) > 1:
+        chosen = max(by_class, key=lambda c: (len({pretraining_seed(k) for k in by_class[c]}),
+                                              len(by_class[c])))
+        crossed += [f"{names[key]} with {base_names[key]} "
+                    f"({run_class(study[names[key]]) or 'class not recorded'}, not the "
+                    f"comparison's {chosen or 'unrecorded class'})"
+                    for key in kept if key not in by_class[chosen]]
+        kept = by_class[chosen]
     return ({key: study[names[key]][record] for key in kept},
             {key: study[base_names[key]][record] for key in kept}, crossed)
 

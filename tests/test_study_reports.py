@@ -253,6 +253,23 @@ def test_a_consistent_gain_is_shown_and_disagreeing_pretrainings_are_not():
     assert "9 pairs: [" in words
 
 
+def test_a_comparison_keeps_the_pairs_of_one_class_the_one_with_most_pretraining_seeds():
+    xeon = {**MACHINE, "cpu_model": "Xeon", "cpu_flags": ["avx2", "avx512f", "amx_tile"]}
+    epyc = {**MACHINE, "cpu_model": "EPYC", "cpu_flags": ["avx2"]}
+    study = {}
+    add(study, "disp", lambda j, p: far(10.0 + j))
+    add(study, "disp-depth", lambda j, p: far(8.0 - j))
+    for name, entry in study.items():  # both variants: seeds 0 and 1 on the EPYC, 2 on the Xeon
+        entry["run"] = {"machine": xeon if "-p2-" in name else epyc}
+        entry["finetune.json"] = {"precision": "fp32"}
+    gain = decisive_findings.compare(study, "disp-depth", "disp", "depth EPE 60-80 m")
+    # every pair is within one class, but the comparison keeps one class: the EPYC's two seeds
+    assert sorted(gain.by_seed.by_pretraining) == [0, 1] and gain.by_pair.n == 6
+    assert gain.verdict == "too few comparable pairs"
+    assert len(gain.left_out) == 3 and all("not the comparison's EPYC (avx2), fp32" in line
+                                           for line in gain.left_out)
+
+
 def test_pairs_are_made_only_within_one_compute_class_and_the_rest_are_named():
     from pipeline.portable import PORTABLE_PINS
 
@@ -272,7 +289,8 @@ def test_pairs_are_made_only_within_one_compute_class_and_the_rest_are_named():
     assert "disp-depth-p1-seed0 (EPYC (avx2), fp32) with disp-p1-seed0 (Xeon (amx_tile), bf16)" \
         in gain.left_out
     words = decisive_page.comparison("L_disp + L_depth", "L_disp", gain)
-    assert "Left out, their runs in different compute classes: disp-depth-p1-seed0" in words
+    assert "Left out, their runs in two compute classes or in another than the comparison's: " \
+        "disp-depth-p1-seed0" in words
     # one precision on one class is not enough: bf16 and fp32 on the Xeon are two classes
     for entry in study.values():
         entry["run"]["machine"] = xeon

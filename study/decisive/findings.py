@@ -82,7 +82,8 @@ def compare(study: dict, variant: str, baseline: str, label: str, sparse: bool =
 
 def left_out(study: dict, variant: str, baseline: str, sparse: bool = False) -> list[str]:
     """The pairs of `variant` against `baseline` left out of its comparison because their two
-    runs lie in different compute classes (study.runs.comparable), one line each."""
+    runs lie in different compute classes, or in another than the comparison's
+    (study.runs.paired_records), one line each."""
     return paired_records(study, seed_pair_names(variant, sparse),
                           seed_pair_names(baseline, sparse))[2]
 

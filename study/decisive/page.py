@@ -89,17 +89,18 @@ class Context:
 # --- words from numbers ------------------------------------------------------------------------
 
 def left_out_words(crossed: list[str]) -> str:
-    """' Left out, their runs in different compute classes: a (class) with b (class).'"""
+    """' Left out, its runs in two compute classes or in another than the comparison's: a
+    (class) with b (class).'"""
     if not crossed:
         return ""
-    return (f" Left out, {'its' if len(crossed) == 1 else 'their'} runs in different compute "
-            f"classes: {'; '.join(crossed)}.")
+    return (f" Left out, {'its' if len(crossed) == 1 else 'their'} runs in two compute classes "
+            f"or in another than the comparison's: {'; '.join(crossed)}.")
 
 
 def pairs_left_out(left_out) -> str:
-    """'; 2 pairs left out (two compute classes)' ('' for none), after a table's figure."""
+    """'; 2 pairs left out (other compute classes)' ('' for none), after a table's figure."""
     n = len(left_out)
-    return f"; {n} pair{'s' if n != 1 else ''} left out (two compute classes)" if n else ""
+    return f"; {n} pair{'s' if n != 1 else ''} left out (other compute classes)" if n else ""
 
 
 def comparison(subject: str, other: str, c: Comparison | None,
@@ -263,9 +264,10 @@ def section_design(context: Context) -> str:
          "seed's mean difference over its finetunings is one sample, and the 95 % interval is "
          "Student's t over them (2 degrees of freedom for three seeds). A direction counts as "
          "shown (**lower** / **higher**, * in the tables) only when that interval excludes "
-         "zero, otherwise *not shown*, whatever the mean says; with fewer than 3 pretraining "
-         "seeds of pairs whose two runs lie in one compute class there is no direction (*too "
-         "few comparable pairs*). An expected size holds only where the interval's bound "
+         "zero, otherwise *not shown*, whatever the mean says. A comparison keeps the pairs of "
+         "one compute class (the class with the most pretraining seeds; pairs across classes, "
+         "or in another class, are left out and named); with fewer than 3 pretraining seeds "
+         "there is no direction (*too few comparable pairs*). An expected size holds only where the interval's bound "
          "nearest zero reaches it. The interval over the pairs "
          "taken as independent (9 pairs for three seeds) is narrower and stands beside it, "
          "labelled; the verdicts never rest on it."), "",

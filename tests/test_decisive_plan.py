@@ -143,3 +143,24 @@ def test_the_fg_lambda_is_the_lowest_mean_d1_fg_over_both_tuning_seeds(tmp_path)
                 (run / "run.json").write_text("{}")
     assert decisive.fg_lambda(tmp_path) == pytest.approx(0.8)
     assert decisive.chosen_lambda(tmp_path) == 0.0  # D1 all ties: the lower lambda
+
+
+def test_the_power_part_pretrains_each_variant_from_six_more_seeds_in_the_portable_mode():
+    planned = decisive.experiments(["power"], lam=0.0)
+    assert len(planned) == len(decisive.POWER_SEEDS) * len(decisive.POWER_VARIANTS) == 24
+    names = [name for name, _ in planned]
+    assert names[:4] == ["fgbg-l06-p3-seed0", "fgbg-oracle-l06-p3-seed0",
+                         "fgbg-background-matched-l06-p3-seed0", "disp-depth-p3-seed0"]
+    for name, overrides in planned:
+        assert overrides["runtime.portable"] is True and overrides["finetune.seed"] == 0
+        assert overrides["pretrain.seed"] == int(name.split("-p")[-1].split("-")[0])
+        if name.startswith("fgbg"):
+            assert overrides["loss.lambda"] == overrides["pretrain.loss.lambda"] == 0.6
+        else:
+            assert overrides["loss.variant"] == overrides["pretrain.loss.variant"] == "disp+depth"
+    # no name of the earlier rounds is planned again
+    earlier = {name for name, _ in decisive.experiments(decisive.PARTS[:-1], lam=0.0,
+                                                         fg_lam=0.8)}
+    assert not earlier & set(names)
+    assert decisive.planned_pretrain_seeds(0.6) == (0, 1, 2, 3, 4, 5, 6, 7, 8)
+    assert decisive.planned_pretrain_seeds(0.0) == (0, 1, 2)

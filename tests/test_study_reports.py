@@ -346,7 +346,8 @@ def test_the_answer_says_what_each_comparison_shows_on_every_measure():
             "disparity EPE 50-80 m and depth EPE 60-80 m.") in answer
     assert "the detector's masks against the control (3 pretraining seeds): not shown on any " \
         "measure." in answer  # lambda 0
-    assert "may change" not in answer  # every planned pretraining seed has finished
+    # at lambda 0.6 the third round plans six more pretraining seeds
+    assert "of the 9 pretraining seeds planned, 3 have finished: this may change" in answer
     assert "the oracle's masks against the control: not both finished yet." in answer
     # the oracle's masks at lambda 0.6 no better than the control: it does not replicate it,
     # and no sentence reads a cause into that
@@ -364,9 +365,9 @@ def test_the_answer_says_what_each_comparison_shows_on_every_measure():
     for name in [name for name in study if "-l06-" in name and f"-p{last}-" in name]:
         del study[name]
     answer = decisive_page.section_answer(study, answer_context())
-    assert ("At lambda 0.6: too few comparable pairs for a direction (2 pretraining seeds), for "
-            "each of the three comparisons; of the 3 pretraining seeds planned, 2 have "
-            "finished: this may change with the rest.") in answer
+    assert ("- the detector's masks against the control: too few comparable pairs for a "
+            "direction (2 pretraining seeds).") in answer
+    assert "- of the 9 pretraining seeds planned, 2 have finished: this may change" in answer
 
 
 def test_a_page_from_crossing_pairs_or_two_pretraining_seeds_shows_no_direction():
@@ -524,7 +525,7 @@ def test_a_stopped_study_says_why_and_which_runs_it_did_not_make():
             "(oracle masks), lambda 0.8: 1 run; L_disp + fg/bg (background-matched pixels), "
             "lambda 0: 1 run.") in page
     assert "in progress" not in page and " yet" not in page.split("## Design")[0]
-    assert "At lambda 0.8: not both run before the study stopped, for each of the three " \
+    assert "At lambda 0.8: not both run before the study stopped, for each of the " \
            "comparisons." in page
     assert "At lambda 0:\n\n- the detector's masks against the control: too few comparable " \
            "pairs for a direction (1 pretraining seed)." in page

@@ -1,9 +1,10 @@
 """The decisive study's answer at one lambda, in words made from its verdicts only.
 
-Three comparisons, each on every measure of the sources' table (SEMANTIC_MEASURES): the
+Four comparisons, each on every measure of the sources' table (SEMANTIC_MEASURES): the
 detector's masks and the oracle's (exactly the vehicles) each against the background-matched
-control (background pixels at the detector mask's depths), and the oracle's against the
-detector's. Each says where it is shown lower, where higher, and that the rest is not shown; a
+control (background pixels at the detector mask's depths), the oracle's against the
+detector's, and the fg/bg loss with the detector's masks against the unsplit depth loss (the
+paper's Table 5 claim). Each says where it is shown lower, where higher, and that the rest is not shown; a
 comparison with fewer than MIN_UNITS pretraining seeds of comparable pairs says so and no
 direction. No sentence reads a cause into them: where the oracle does not show what the
 detector shows, the page says that it does not replicate it.
@@ -12,14 +13,15 @@ detector shows, the page says that it does not replicate it.
 from __future__ import annotations
 
 from study.decisive.findings import SEMANTIC_MEASURES, compare, left_out, variant_at
-from study.decisive.runs import DECISIVE_PRETRAIN_SEEDS
+from study.decisive.plan import planned_pretrain_seeds
 from study.statistics import SHOWN_HIGHER, SHOWN_LOWER, TOO_FEW_PAIRS
 
 CONTROL = "fgbg-background-matched"
 # (variant, baseline, words) of each comparison the answer makes
 COMPARISONS = (("fgbg", CONTROL, "the detector's masks against the control"),
                ("fgbg-oracle", CONTROL, "the oracle's masks against the control"),
-               ("fgbg-oracle", "fgbg", "the oracle's masks against the detector's"))
+               ("fgbg-oracle", "fgbg", "the oracle's masks against the detector's"),
+               ("fgbg", "disp-depth", "the detector's fg/bg loss against L_disp + L_depth"))
 
 
 def listed(labels) -> str:
@@ -80,15 +82,16 @@ def answer_at(study: dict, lam: float, chosen: float | None, stopped: bool = Fal
         line, by_verdict = comparison_words(study, variant, baseline, words, lam, chosen, stopped)
         lines.append(line)
         verdicts.append(by_verdict)
-    seeds = {seed for name in study for seed in DECISIVE_PRETRAIN_SEEDS
+    planned = planned_pretrain_seeds(lam)
+    seeds = {seed for name in study for seed in planned
              if name.startswith(variant_at("fgbg", lam, chosen)) and f"-p{seed}-" in name}
-    finished = "" if not 0 < len(seeds) < len(DECISIVE_PRETRAIN_SEEDS) else (
-        f"of the {len(DECISIVE_PRETRAIN_SEEDS)} pretraining seeds planned, {len(seeds)} "
+    finished = "" if not 0 < len(seeds) < len(planned) else (
+        f"of the {len(planned)} pretraining seeds planned, {len(seeds)} "
         + ("finished before the study stopped" if stopped else
            "have finished: this may change with the rest"))
     reasons = {line.split(": ", 1)[1] for line in lines}
     if len(reasons) == 1 and not any(verdicts):  # one reason for all three
-        return (f"At lambda {lam:g}: {reasons.pop()}, for each of the three comparisons"
+        return (f"At lambda {lam:g}: {reasons.pop()}, for each of the comparisons"
                 + (f"; {finished}." if finished else "."))
     detector, oracle = verdicts[0], verdicts[1]
     gained = detector.get(SHOWN_LOWER, [])

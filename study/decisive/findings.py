@@ -36,6 +36,8 @@ SOURCE_LABELS = {"fgbg": "detector masks", "fgbg-oracle": "oracle masks",
                  "fgbg-depth-matched-any": "depth-matched pixels of any kind"}
 LABELS = {"disp": "L_disp", "disp-depth": "L_disp + L_depth",
           **{variant: f"L_disp + fg/bg ({words})" for variant, words in SOURCE_LABELS.items()}}
+# the sides of the sources' comparisons: the mask sources, and the unsplit depth loss
+SIDE_LABELS = {**SOURCE_LABELS, "disp-depth": "L_disp + L_depth"}
 # the issue's expectations: the depth loss's long-range gain, its near-range band, D1 all's limit
 LONG_RANGE_GAIN = 12.0
 NEAR_RANGE_BAND = 5.0
@@ -44,8 +46,11 @@ D1_ALL_LIMIT = 2.0
 
 def variant_at(variant: str, lam: float, chosen: float | None) -> str:
     """The run-name variant of an fg/bg variant at `lam`: the first round's own name at its
-    chosen lambda, the lambda-tagged name (fgbg-oracle-l06) at any other."""
-    return variant if lam == chosen else lambda_variant(variant, lam)
+    chosen lambda, the lambda-tagged name (fgbg-oracle-l06) at any other; a variant without
+    lambda (disp, disp-depth) is its own name."""
+    if lam == chosen or not variant.startswith("fgbg"):
+        return variant
+    return lambda_variant(variant, lam)
 
 
 def label_at(variant: str, lam: float | None) -> str:
@@ -242,6 +247,6 @@ def source_comparisons(study: dict, lam: float, chosen: float | None, pairs) -> 
 
 
 WEIGHTED_PAIRS = (("fgbg", "fgbg-background-matched"), ("fgbg-oracle", "fgbg-background-matched"),
-                  ("fgbg-oracle", "fgbg"))
+                  ("fgbg-oracle", "fgbg"), ("fgbg", "disp-depth"))
 CHOSEN_PAIRS = WEIGHTED_PAIRS + (("fgbg", "fgbg-depth-matched-any"),)
 VARIANTS = (*MAIN_VARIANTS, "fgbg-oracle", "fgbg-background-matched", "fgbg-depth-matched-any")

@@ -18,7 +18,7 @@ from study.decisive.findings import (
     CHOSEN_PAIRS,
     LABELS,
     SEMANTIC_MEASURES,
-    SOURCE_LABELS,
+    SIDE_LABELS,
     VARIANTS,
     WEIGHTED_PAIRS,
     Comparison,
@@ -36,6 +36,7 @@ from study.decisive.findings import (
 from study.decisive.plan import (
     FINETUNE_SEEDS,
     FIRST_ROUND,
+    POWER_SEEDS,
     PRETRAIN_SEEDS,
     THIRD_SEED,
     TUNING_PRETRAINED,
@@ -258,6 +259,12 @@ def section_design(context: Context) -> str:
          f"paper's argument is about vehicles), not an identified optimum (\"Lambda on the "
          f"tuning split\"); its lambda: {fg}. The validation images are used for nothing but "
          "the report."), "",
+        (f"**Third round** (part power). At lambda {PAPER_LAMBDA:g}, the detector's, the "
+         "oracle's and the background-matched fg/bg loss and L_disp + L_depth, each pretrained "
+         f"with its own loss from {len(POWER_SEEDS)} more pretraining seeds "
+         f"({POWER_SEEDS[0]}-{POWER_SEEDS[-1]}), finetuned once each, in the portable mode "
+         "(runtime.portable: one compute class on every CPU kind): the number of seeds from "
+         "the per-seed spread of the second round's pairs (\"Seeds needed\")."), "",
         ("**Statistics** (study.statistics). Runs are paired by (pretraining seed, finetuning "
          "seed): the same initial weights and crops, only the loss and masks differ. The "
          "finetunings of one pretraining share it, so the unit is the pretraining seed: each "
@@ -332,7 +339,7 @@ def section_sources(study: dict, context: Context, lam: float | None, pairs, tit
         return f"## {title}\n\n{no_runs(context, 'No paired runs')}"
     rows = []
     for (subject, other), found in comparisons.items():
-        rows.append([f"{SOURCE_LABELS[subject]} - {SOURCE_LABELS[other]}"]
+        rows.append([f"{SIDE_LABELS[subject]} - {SIDE_LABELS[other]}"]
                     + [change_cell(c.by_seed if c else None) for c in found.values()])
     lines = [f"## {title}", "",
              ("Change (%, [95 % interval over pretraining seeds], * shown), dense ground truth, "
@@ -340,15 +347,15 @@ def section_sources(study: dict, context: Context, lam: float | None, pairs, tit
              table(["comparison", *SEMANTIC_MEASURES], rows), ""]
     for (subject, other), found in comparisons.items():
         if all(c is None for c in found.values()) and crossed[(subject, other)]:
-            lines.append("- " + comparison(SOURCE_LABELS[subject], SOURCE_LABELS[other], None,
+            lines.append("- " + comparison(SIDE_LABELS[subject], SIDE_LABELS[other], None,
                                            crossed[(subject, other)]))
             continue
         if all(c is None for c in found.values()):
-            lines.append(f"- {SOURCE_LABELS[subject]} against {SOURCE_LABELS[other]}: "
+            lines.append(f"- {SIDE_LABELS[subject]} against {SIDE_LABELS[other]}: "
                          + no_runs(context, "no paired runs"))
             continue
         for label in SEMANTIC_MEASURES:  # every measure of the table, not a selection
-            lines.append("- " + comparison(SOURCE_LABELS[subject], SOURCE_LABELS[other],
+            lines.append("- " + comparison(SIDE_LABELS[subject], SIDE_LABELS[other],
                                            found[label], crossed[(subject, other)]))
     needed = seeds_needed_words(comparisons)
     return "\n".join(lines + ([""] + needed if needed else []))
@@ -364,7 +371,7 @@ def seeds_needed_words(comparisons: dict) -> list[str]:
         if c is None or c.by_seed.n < 2:
             continue
         n = units_needed(c.by_seed.samples)
-        words.append(f"{SOURCE_LABELS[subject]} - {SOURCE_LABELS[other]}: "
+        words.append(f"{SIDE_LABELS[subject]} - {SIDE_LABELS[other]}: "
                      + (f"{n} pretraining seeds" if n else "more than 30 pretraining seeds"))
     if not words:
         return []

@@ -34,6 +34,17 @@ of what it costs and decides:
   over the tuning's pretraining seeds (the paper's argument is about vehicles), when that
   lambda is neither 0 nor 0.6 (then those runs are already planned).
 
+The third round (part power) makes the comparisons at lambda 0.6 decide, in one compute class:
+
+- power: the detector's, the oracle's and the background-matched fg/bg loss and L_disp +
+  L_depth at lambda 0.6, each pretrained with its own loss from POWER_SEEDS and finetuned once
+  (the pretraining seed is the unit: a second finetuning narrows no interval), in the portable
+  mode, so that sessions on different CPU kinds make pairs of one class. Six seeds: from the
+  per-seed spread of the second round's pairs, D1 fg's interval would exclude zero at 3 seeds
+  for detector - control and 4 for oracle - control (the page's "Seeds needed"), and six is the
+  most the study's budget (about 12 h of a 2-core CPU: `studies.py estimate --parts power`
+  gives 11.6 h) buys; oracle - detector (8 by that figure) may stay not shown at six.
+
 Runs that share a pretraining are planned one after another, so that it is trained once (a DVC
 experiment reruns the pretrain stage whenever its params differ from the previous run's).
 """
@@ -53,10 +64,15 @@ from study.recipes import with_recipe
 # the parts, as `python scripts/studies.py --parts` names them
 FIRST_ROUND = ("tuning", "main", "controls", "sparse")
 SECOND_ROUND = ("weighted", "seed2", "fg-lambda")
-PARTS = FIRST_ROUND + SECOND_ROUND
+THIRD_ROUND = ("power",)
+PARTS = FIRST_ROUND + SECOND_ROUND + THIRD_ROUND
 PRETRAIN_SEEDS = (0, 1)  # the first round's
 THIRD_SEED = 2
 FINETUNE_SEEDS = (0, 1, 2)
+# the third round's pretraining seeds, each finetuned once, in the portable mode
+POWER_SEEDS = (3, 4, 5, 6, 7, 8)
+POWER_VARIANTS = ("fgbg", "fgbg-oracle", "fgbg-background-matched", "disp-depth")
+PORTABLE = {"runtime.portable": True}
 TUNING_SPLIT = {"data.finetune.train_split": "data/splits/kitti2015_tune_train.txt",
                 "data.finetune.val_split": "data/splits/kitti2015_tune.txt"}
 # the variant whose pretraining the tuning runs finetune from
@@ -218,6 +234,27 @@ def second_round(parts, lam: float | None, fg_lam: float | None,
     return planned
 
 
+def third_round(parts) -> list[tuple[str, dict[str, object]]]:
+    """(name, overrides) of the power part (see the module's doc): each variant's own
+    pretraining from each of POWER_SEEDS, finetuned once, at lambda 0.6, in the portable mode."""
+    if "power" not in parts:
+        return []
+    planned = []
+    for pretrain_seed in POWER_SEEDS:
+        for variant in POWER_VARIANTS:
+            fgbg = variant.startswith("fgbg")
+            lam = PAPER_LAMBDA if fgbg else None
+            name = lambda_variant(variant, PAPER_LAMBDA) if fgbg else variant
+            planned += [(run, {**overrides, **PORTABLE}) for run, overrides in
+                        _block(variant, lam, pretrain_seed, name, FINETUNE_SEEDS[:1])]
+    return planned
+
+
+def planned_pretrain_seeds(lam: float) -> tuple[int, ...]:
+    """The pretraining seeds the plan has for the mask sources at `lam`."""
+    return (*PRETRAIN_SEEDS, THIRD_SEED, *(POWER_SEEDS if lam == PAPER_LAMBDA else ()))
+
+
 def experiments(parts, lam: float | None, pretrain_seeds=PRETRAIN_SEEDS,
                 finetune_seeds=FINETUNE_SEEDS, fg_lam: float | None = None
                 ) -> list[tuple[str, dict[str, object]]]:
@@ -247,7 +284,7 @@ def experiments(parts, lam: float | None, pretrain_seeds=PRETRAIN_SEEDS,
                             for seed in finetune_seeds]
     if "tuning" in parts and not any(name.startswith("tune-") for name, _ in planned):
         planned = tuning_runs(finetune_seeds) + planned
-    return planned + second_round(parts, lam, fg_lam, finetune_seeds)
+    return planned + second_round(parts, lam, fg_lam, finetune_seeds) + third_round(parts)
 
 
 # --- cost ----------------------------------------------------------------------------------------

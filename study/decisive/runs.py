@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from study.decisive.plan import (
     FINETUNE_SEEDS,
+    POWER_SEEDS,
     PRETRAIN_SEEDS,
     THIRD_SEED,
     TUNING_SEEDS,
@@ -14,8 +15,8 @@ from study.decisive.plan import (
 from study.layout import run_name
 from study.runs import records_by_key
 
-# every pretraining seed of the decisive study, both rounds
-DECISIVE_PRETRAIN_SEEDS = (*PRETRAIN_SEEDS, THIRD_SEED)
+# every pretraining seed of the decisive study, all rounds
+DECISIVE_PRETRAIN_SEEDS = (*PRETRAIN_SEEDS, THIRD_SEED, *POWER_SEEDS)
 
 
 def seed_pair_names(variant: str, sparse: bool = False) -> dict[tuple[int, int], str]:

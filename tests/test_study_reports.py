@@ -253,15 +253,25 @@ def test_a_consistent_gain_is_shown_and_disagreeing_pretrainings_are_not():
     assert "9 pairs: [" in words
 
 
-def test_a_comparison_keeps_the_pairs_of_one_class_the_one_with_most_pretraining_seeds():
-    xeon = {**MACHINE, "cpu_model": "Xeon", "cpu_flags": ["avx2", "avx512f", "amx_tile"]}
-    epyc = {**MACHINE, "cpu_model": "EPYC", "cpu_flags": ["avx2"]}
+XEON = {**MACHINE, "cpu_model": "Xeon", "cpu_flags": ["avx2", "avx512f", "amx_tile"]}
+EPYC = {**MACHINE, "cpu_model": "EPYC", "cpu_flags": ["avx2"]}
+
+
+def depth_loss_study(on_xeon) -> dict:
+    """L_disp and L_disp + L_depth for every seed pair, each run on the Xeon in bf16 where
+    on_xeon(name), else on the EPYC in fp32."""
     study = {}
     add(study, "disp", lambda j, p: far(10.0 + j))
     add(study, "disp-depth", lambda j, p: far(8.0 - j))
-    for name, entry in study.items():  # both variants: seeds 0 and 1 on the EPYC, 2 on the Xeon
-        entry["run"] = {"machine": xeon if "-p2-" in name else epyc}
-        entry["finetune.json"] = {"precision": "fp32"}
+    for name, entry in study.items():
+        entry["run"] = {"machine": XEON if on_xeon(name) else EPYC}
+        entry["finetune.json"] = {"precision": "bf16" if on_xeon(name) else "fp32"}
+    return study
+
+
+def test_a_comparison_keeps_the_pairs_of_one_class_the_one_with_most_pretraining_seeds():
+    # both variants: seeds 0 and 1 on the EPYC, 2 on the Xeon
+    study = depth_loss_study(lambda name: "-p2-" in name)
     gain = decisive_findings.compare(study, "disp-depth", "disp", "depth EPE 60-80 m")
     # every pair is within one class, but the comparison keeps one class: the EPYC's two seeds
     assert sorted(gain.by_seed.by_pretraining) == [0, 1] and gain.by_pair.n == 6
@@ -273,16 +283,9 @@ def test_a_comparison_keeps_the_pairs_of_one_class_the_one_with_most_pretraining
 def test_pairs_are_made_only_within_one_compute_class_and_the_rest_are_named():
     from pipeline.portable import PORTABLE_PINS
 
-    xeon = {**MACHINE, "cpu_model": "Xeon", "cpu_flags": ["avx2", "avx512f", "amx_tile"]}
-    epyc = {**MACHINE, "cpu_model": "EPYC", "cpu_flags": ["avx2"]}
-    study = {}
-    add(study, "disp", lambda j, p: far(10.0 + j))
-    add(study, "disp-depth", lambda j, p: far(8.0 - j))
-    for name, entry in study.items():  # L_disp on the Xeon in bf16; the depth loss: pretraining
-        # seed 0 on the Xeon in bf16, the others on the EPYC in fp32
-        on_xeon = name.startswith("disp-p") or "-p0-" in name
-        entry["run"] = {"machine": xeon if on_xeon else epyc}
-        entry["finetune.json"] = {"precision": "bf16" if on_xeon else "fp32"}
+    # L_disp on the Xeon; the depth loss: pretraining seed 0 on the Xeon, the others on the EPYC
+    study = depth_loss_study(lambda name: name.startswith("disp-p") or "-p0-" in name)
+    xeon, epyc = XEON, EPYC
     gain = decisive_findings.compare(study, "disp-depth", "disp", "depth EPE 60-80 m")
     assert gain.by_seed.n == 1 and gain.by_pair.n == 3  # pretraining seed 0's pairs only
     assert len(gain.left_out) == 6

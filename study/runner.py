@@ -249,9 +249,10 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
     """Queue the runs `plan()` gives that have not been exported, start `jobs` workers, export
     each as it finishes and plan again, until every planned run is exported; returns how many
     were exported. DVC's queue is looked at every `poll_seconds`; where runs wait `restart_after`
-    seconds with none running, the worker is started again, once. StudyError when an experiment queued by
-    this call fails (the worker goes on with the rest of the queue), leaves DVC's list for
-    `restart_after` seconds, or waits that long again after the restart."""
+    seconds with none running, the worker is started again, once. StudyError when an
+    experiment queued by this call fails (the worker goes on with the rest of the queue),
+    leaves DVC's list for `restart_after` seconds, or waits that long again after the
+    restart."""
     edited = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "params.yaml", "dvc.yaml"],
                             cwd=project, check=False).returncode
     if edited:

@@ -32,8 +32,9 @@ def test_starting_the_worker_returns_while_the_worker_lives(tmp_path):
         assert started.returncode == 0, started.stderr
         assert "Started '1' new experiments task queue worker" in started.stdout
         # the call came back through the pipe while its worker is alive: a call that waited
-        # for the pipe's end would come back only once the worker had gone
-        deadline = time.time() + 10
+        # for the pipe's end would come back only once the worker had gone, and no worker
+        # would show however long this looks (a slow CPU takes seconds to start one)
+        deadline = time.time() + 30
         while worker_count(tmp_path, env) == 0:
             assert time.time() < deadline, "no live worker after the call returned"
             time.sleep(0.5)

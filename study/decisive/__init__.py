@@ -55,8 +55,7 @@ def write(project: Path, recipe: str, out: Path | None = None) -> Path:
         if draw(path):
             drawn[name] = path.relative_to(out.parent).as_posix()
     stats, stopped = folder / MASK_STATS, folder / STOPPED_FILE
-    planned = [name for name, _ in plan.experiments(plan.PARTS, lam,
-                                                    fg_lam=None if retired else fg_lam)]
+    planned = [name for name, _ in runs_of(study, folder, plan.PARTS)]
     context = page.Context(
         command="python scripts/report.py decisive", recipe=recipe, params=params_of(study),
         planned=len(planned), lam=lam, fg_lam=fg_lam, fg_retired=retired, figures=drawn,
@@ -80,14 +79,18 @@ def fg_lambda_retired(study: dict, fg_lam: float | None) -> str | None:
             "until more tuning seeds do")
 
 
-def planned_runs(parts, seeds, folder: Path):
-    """Its runs; the fg/bg runs once the tuning's lambda is known, the fg-lambda part's only
-    where the curve identifies its lambda (its finetuning seeds are its own: `seeds` is the
-    ablations')."""
+def runs_of(study: dict, folder: Path, parts):
+    """The runs of `parts`: the fg/bg runs once the tuning's lambda is known, the fg-lambda
+    part's only where the curve identifies its lambda."""
     fg_lam = plan.fg_lambda(folder)
-    retired = fg_lambda_retired(read_study(folder), fg_lam)
     return plan.experiments(parts, plan.chosen_lambda(folder),
-                            fg_lam=None if retired else fg_lam)
+                            fg_lam=None if fg_lambda_retired(study, fg_lam) else fg_lam)
+
+
+def planned_runs(parts, seeds, folder: Path):
+    """The face's plan: runs_of the folder's finished runs (its finetuning seeds are its own:
+    `seeds` is the ablations')."""
+    return runs_of(read_study(folder), folder, parts)
 
 
 def plan_note(folder: Path) -> str | None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from study.decisive.findings import SEMANTIC_MEASURES, compare, left_out, variant_at
 from study.decisive.plan import planned_pretrain_seeds
+from study.decisive.runs import by_seed_pair
 from study.statistics import SHOWN_HIGHER, SHOWN_LOWER, TOO_FEW_PAIRS
 
 CONTROL = "fgbg-background-matched"
@@ -83,14 +84,13 @@ def answer_at(study: dict, lam: float, chosen: float | None, stopped: bool = Fal
         lines.append(line)
         verdicts.append(by_verdict)
     planned = planned_pretrain_seeds(lam)
-    seeds = {seed for name in study for seed in planned
-             if name.startswith(variant_at("fgbg", lam, chosen)) and f"-p{seed}-" in name}
+    seeds = {seed for seed, _ in by_seed_pair(study, variant_at("fgbg", lam, chosen))}
     finished = "" if not 0 < len(seeds) < len(planned) else (
         f"of the {len(planned)} pretraining seeds planned, {len(seeds)} "
         + ("finished before the study stopped" if stopped else
            "have finished: this may change with the rest"))
     reasons = {line.split(": ", 1)[1] for line in lines}
-    if len(reasons) == 1 and not any(verdicts):  # one reason for all three
+    if len(reasons) == 1 and not any(verdicts):  # one reason for every comparison
         return (f"At lambda {lam:g}: {reasons.pop()}, for each of the comparisons"
                 + (f"; {finished}." if finished else "."))
     detector, oracle = verdicts[0], verdicts[1]

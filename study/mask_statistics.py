@@ -34,11 +34,12 @@ FAR_BAND_M = (50.0, 80.0)
 
 def depth_match(depth: np.ndarray, detector: np.ndarray) -> dict:
     """How a source's marked depths (m) compare with the detector mask's: the total variation
-    distance of their 10 m histograms (0: the same shares, 1: disjoint), the share (%) nearer
-    than NEAR_DEPTH_M, and the pixels at 50-80 m and beyond 80 m per detector pixel there."""
-    counts = np.histogram(depth, HISTOGRAM_EDGES_M)[0].astype(float)
-    reference = np.histogram(detector, HISTOGRAM_EDGES_M)[0].astype(float)
-    distance = 0.5 * float(np.abs(counts / max(counts.sum(), 1)
+    distance of their 10 m histograms (0: the same shares, 1: disjoint), over all depths and
+    from NEAR_DEPTH_M on (where background exists), the share (%) nearer than NEAR_DEPTH_M, and the pixels at 50-80 m and beyond 80 m per detector pixel there."""
+    def distance(mine, theirs):
+        counts = np.histogram(mine, HISTOGRAM_EDGES_M)[0].astype(float)
+        reference = np.histogram(theirs, HISTOGRAM_EDGES_M)[0].astype(float)
+        return 0.5 * float(np.abs(counts / max(counts.sum(), 1)
                                   - reference / max(reference.sum(), 1)).sum())
 
     def per_detector_pixel(low, high):
@@ -46,7 +47,9 @@ def depth_match(depth: np.ndarray, detector: np.ndarray) -> dict:
         theirs = ((detector >= low) & (detector < high)).sum()
         return float(mine / theirs) if theirs else None
 
-    return {"depth_tv_distance": distance,
+    return {"depth_tv_distance": distance(depth, detector),
+            "depth_tv_distance_beyond_near": distance(depth[depth >= NEAR_DEPTH_M],
+                                                      detector[detector >= NEAR_DEPTH_M]),
             "depth_near_share": float(100.0 * (depth < NEAR_DEPTH_M).mean()) if depth.size
             else None,
             "far_band_per_detector_pixel": per_detector_pixel(*FAR_BAND_M),
@@ -54,13 +57,13 @@ def depth_match(depth: np.ndarray, detector: np.ndarray) -> dict:
 
 
 def mask_source_stats(project, data: dict, masks_path, seed: int = 0) -> dict:
-    """Per mask source, over the training pairs of `data` (params.yaml's data.finetune, paths
-    relative to `project`) with the cache at `masks_path`: the share (%) of pixels each image's
+    """Per mask source, over the training pairs of `data` (params.yaml's data.finetune or
+    data.pretrain, paths relative to `project`) with the cache at `masks_path`: the share (%) of pixels each image's
     mask marks (mean, sd over images); of the marked pixels with ground truth, the true depth
     (median, share beyond 50 m); the share of them on true vehicles (obj_map) against chance;
     the mean per-image IoU with the vehicles; the marked pixels with ground truth per such
     pixel of the detector's mask (1.0: as many, as the depth-matched sources aim for)."""
-    ids = read_split(project / data["train_split"])
+    ids = None if data["train_split"] is None else read_split(project / data["train_split"])
     reader = make_reader(data["kind"], project / data["root"], ids=ids, **data["options"])
     store = MaskStore(masks_path)
     random_sources = {source: DepthMatchedMasks(store, reader, seed, source)

@@ -154,8 +154,10 @@ def export(project: Path, rev: str, out: Path, error_map: bool, shared_pretraini
 
 def run_record(project: Path, name: str, recipe: str, overrides: dict, rev: str,
                seconds: float | None) -> dict:
-    """run.json: what the experiment ran (overrides, commit, params), its wall time and where."""
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=project, check=True, text=True,
+    """run.json: what the experiment ran (overrides, commit, params), its wall time and where.
+    The commit is the experiment's baseline (its commit's parent), which the workspace's HEAD
+    may have left while it ran."""
+    commit = subprocess.run(["git", "rev-parse", f"{rev}^"], cwd=project, check=True, text=True,
                             capture_output=True).stdout.strip()
     files = read_at(project, rev)
     device = json.loads(files.read_bytes(EXPORTS["finetune.json"]))["device"]

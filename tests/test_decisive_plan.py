@@ -150,7 +150,10 @@ def test_the_power_part_pretrains_each_variant_from_six_more_seeds_in_the_portab
     assert len(planned) == len(decisive.POWER_SEEDS) * len(decisive.POWER_VARIANTS) == 24
     names = [name for name, _ in planned]
     assert names[:4] == ["fgbg-l06-p3-seed0", "fgbg-oracle-l06-p3-seed0",
-                         "fgbg-background-matched-l06-p3-seed0", "disp-depth-p3-seed0"]
+                         "fgbg-background-matched-pooled-l06-p3-seed0", "disp-depth-p3-seed0"]
+    # the control of this round is the one matched over the set
+    assert planned[2][1]["pretrain.masks"] == planned[2][1]["finetune.masks"] == (
+        "background-matched-pooled")
     for name, overrides in planned:
         assert overrides["runtime.portable"] is True and overrides["finetune.seed"] == 0
         assert overrides["pretrain.seed"] == int(name.split("-p")[-1].split("-")[0])

@@ -21,12 +21,15 @@ from pipeline.datasets.training import StereoTrainingDataset
 from pipeline.engine.mask_sources import (
     BACKGROUND_MARGIN_PX,
     DEPTH_MATCH_BIN_PX,
+    MATCH_BANDS_M,
     DepthMatchedMasks,
     ShuffledMasks,
     background_matched_mask,
+    depth_bands,
     depth_matched_mask,
     grown,
     matched_counts,
+    pooled_counts,
 )
 from pipeline.engine.training_config import TrainConfig
 from pipeline.masks.store import MaskEntry, MaskStore, cache_attrs, write_mask_store
@@ -86,6 +89,14 @@ def per_bin(selected, disparity, valid):
                        minlength=200)
 
 
+def per_band(selected, sample, has_truth):
+    """Pixels of `selected` with ground truth per MATCH_BANDS_M depth band (by each bin's
+    middle, as the pooled source bands them)."""
+    bins = np.floor(sample.disparity[selected & has_truth] / DEPTH_MATCH_BIN_PX).astype(int)
+    band_of_bin = depth_bands(bins.max(initial=0) + 1, sample.focal_baseline)
+    return np.bincount(band_of_bin[bins], minlength=len(MATCH_BANDS_M) - 1)
+
+
 def test_depth_matched_any_marks_as_many_pixels_per_depth_bin_elsewhere():
     rng = np.random.default_rng(0)
     disparity = rng.uniform(1, 40, (30, 50)).astype(np.float32)
@@ -143,6 +154,54 @@ def test_a_bin_short_of_background_takes_the_nearest_bins_pixels():
     assert matched_counts(np.array([4, 4]), np.array([1, 2])).tolist() == [1, 2]
 
 
+def test_pooled_counts_fill_a_shortfall_within_its_depth_band_only():
+    wanted = np.array([[4, 0, 2],
+                       [0, 3, 0],
+                       [0, 1, 0]])
+    available = np.array([[1, 9, 9],
+                          [5, 1, 0],
+                          [0, 0, 0]])
+    bands = np.array([[0, 0, 1]] * 3)  # bins 0 and 1 are one depth band, bin 2 another
+    take = pooled_counts(wanted, available, bands, np.random.default_rng(0))
+    assert (take <= available).all()
+    # image 0 takes its own bin-0 pixel, then 3 of the nearest bin in its band; image 1 the
+    # same; image 2 has no background, so its 1 comes from the others' spare in band 0
+    assert take[0, 0] == 1 and take[0, 1] >= 3 and take[1].sum() >= 3
+    assert not take[2].any()
+    assert [take[bands == band].sum() for band in (0, 1)] == [8, 2]
+    # a band with no background anywhere stays short: no other band's surplus fills it
+    short = pooled_counts(np.array([[3, 0]]), np.array([[0, 50]]), np.array([[0, 1]]),
+                          np.random.default_rng(0))
+    assert short.tolist() == [[0, 0]]
+    again = pooled_counts(wanted, available, bands, np.random.default_rng(0))
+    assert np.array_equal(take, again)
+
+
+def test_background_matched_pooled_matches_the_sets_depths_off_every_vehicle(tmp_path):
+    render_dataset(tmp_path / "data", SynthConfig(num_images=6, seed=3, height=48, width=128),
+                   progress=False)
+    reader = make_reader("kitti2015", tmp_path / "data")
+    samples = {image_id: reader.load(image_id) for image_id in reader.ids}
+    truth = {image_id: sample.foreground for image_id, sample in samples.items()}
+    store = write_store(tmp_path / "m.h5", truth)  # the cache marks exactly the vehicles
+    pooled = DepthMatchedMasks(store, reader, seed=1, source="background-matched-pooled")
+    marked, wanted, background = (np.zeros(len(MATCH_BANDS_M) - 1, int) for _ in range(3))
+    for image_id, sample in samples.items():
+        mask = pooled.mask(image_id)
+        has_truth = sample.valid & (sample.disparity > 0)
+        assert not (mask & grown(truth[image_id], BACKGROUND_MARGIN_PX)).any()
+        assert not (mask & ~has_truth).any()
+        marked += per_band(mask, sample, has_truth)
+        wanted += per_band(truth[image_id], sample, has_truth)
+        background += per_band(~grown(truth[image_id], BACKGROUND_MARGIN_PX), sample, has_truth)
+    # over the set, every depth band gets what the masks mark there, or all the background it has
+    assert np.array_equal(marked, np.minimum(wanted, background))
+    # the nearest band with vehicles has no road in view in these small images: left short
+    assert ((marked < wanted) & (background == 0)).any()
+    again = DepthMatchedMasks(store, reader, seed=1, source="background-matched-pooled")
+    assert all(np.array_equal(pooled.mask(i), again.mask(i)) for i in reader.ids)
+
+
 def test_training_items_carry_the_chosen_source(tmp_path):
     render_dataset(tmp_path / "data", SynthConfig(num_images=4, seed=5, height=48, width=128),
                    progress=False)
@@ -157,17 +216,20 @@ def test_training_items_carry_the_chosen_source(tmp_path):
                                         **mask_source(recipe, store, reader))
         return {item["image_id"]: item["foreground"].numpy() for item in dataset}
 
-    detector, oracle, shuffled, matched, background = (
+    detector, oracle, shuffled, matched, background, pooled = (
         foregrounds(s) for s in ("detector", "oracle", "shuffled", "depth-matched-any",
-                                 "background-matched"))
+                                 "background-matched", "background-matched-pooled"))
     expected = DepthMatchedMasks(store, reader, TINY_TRAIN.seed, "depth-matched-any")
     expected_background = DepthMatchedMasks(store, reader, TINY_TRAIN.seed, "background-matched")
+    expected_pooled = DepthMatchedMasks(store, reader, TINY_TRAIN.seed,
+                                        "background-matched-pooled")
     for image_id in reader.ids:
         assert np.array_equal(detector[image_id], ~truth[image_id])
         assert np.array_equal(oracle[image_id], truth[image_id])
         assert not np.array_equal(shuffled[image_id], ~truth[image_id])
         assert np.array_equal(matched[image_id], expected.mask(image_id))
         assert np.array_equal(background[image_id], expected_background.mask(image_id))
+        assert np.array_equal(pooled[image_id], expected_pooled.mask(image_id))
         has_truth = reader.load(image_id).valid
         assert matched[image_id].sum() == (~truth[image_id] & has_truth).sum()
     cached = sorted(int((~m).sum()) for m in truth.values())
@@ -176,5 +238,5 @@ def test_training_items_carry_the_chosen_source(tmp_path):
 
 def test_an_unknown_source_is_refused_naming_the_choices():
     with pytest.raises(ValueError, match="masks 'gt'.*detector.*oracle.*background-matched.*"
-                                         "depth-matched-any.*shuffled"):
+                                         "background-matched-pooled.*depth-matched-any.*shuffled"):
         TrainConfig(masks="gt")

@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from study.runner import run_record
 from study.tiny_project import COMMAND_TIMEOUT_S, make_tiny_project, project_environment, run
 
 PROJECT = Path(__file__).resolve().parents[1]
@@ -267,6 +268,13 @@ def test_the_study_runner_queues_its_runs_trains_shared_stages_once_and_exports(
 
     again = run(studies, root, env)
     assert "study: queued" not in again and "0 run(s) exported" in again
+
+    # work committed while a run trains does not become the run's commit: its baseline does
+    baseline = run(["git", "rev-parse", "HEAD"], root, env).strip()
+    run(["git", "commit", "--allow-empty", "-qm", "later work"], root, env)
+    late = run_record(root, "fgbg-l06-seed0", "shared", {}, record["experiment"], None)
+    run(["git", "reset", "-q", "--soft", "HEAD~1"], root, env)
+    assert late["commit"] == baseline == record["commit"]
 
 
 def test_a_study_whose_queue_loses_its_worker_starts_one_again(repo, tmp_path):

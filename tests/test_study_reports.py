@@ -344,31 +344,40 @@ def test_the_answer_says_what_each_comparison_shows_on_every_measure():
     add(study, "fgbg", lambda j, p: far(9.0 + j, d1=(5.0 + j, 9.0 + j, 4.0)))
     add(study, "fgbg-background-matched", lambda j, p: far(9.0 - j, d1=(5.0 - j, 9.0 - j, 4.0)))
     answer = decisive_page.section_answer(study, answer_context())
-    assert ("the detector's masks against the control (3 pretraining seeds): lower on D1 fg; "
+    assert ("the detector's masks against the per-image control (3 pretraining seeds): lower on D1 fg; "
             "not shown on D1 all, D1 bg, the vehicles' depth EPE 50-80 m, the vehicles' "
             "disparity EPE 50-80 m and depth EPE 60-80 m.") in answer
-    assert "the detector's masks against the control (3 pretraining seeds): not shown on any " \
+    assert "the detector's masks against the per-image control (3 pretraining seeds): not shown on any " \
         "measure." in answer  # lambda 0
     # at lambda 0.6 the third round plans six more pretraining seeds
     assert "of the 9 pretraining seeds planned, 3 have finished: this may change" in answer
-    assert "the oracle's masks against the control: not both finished yet." in answer
+    assert "the oracle's masks against the per-image control: not both finished yet." in answer
     # the oracle's masks at lambda 0.6 no better than the control: it does not replicate it,
     # and no sentence reads a cause into that
     add(study, "fgbg-oracle-l06", lambda j, p: far(9.0, d1=(5.0 - j, 10.0 - j, 4.0)))
     answer = decisive_page.section_answer(study, answer_context())
-    assert "the oracle's masks do not replicate the detector's gain over the control on D1 fg" \
+    assert "the oracle's masks do not replicate the detector's gain over the per-image control on D1 fg" \
         in answer
     assert "depends on" not in answer and "because" not in answer
     # ... and as good as the detector's: both are shown lower
     add(study, "fgbg-oracle-l06", lambda j, p: far(9.0, d1=(5.0 + j, 9.0 + j, 4.0)))
     answer = decisive_page.section_answer(study, answer_context())
-    assert "both sources that mark vehicles are shown lower than the control on D1 fg" in answer
+    assert "both sources that mark vehicles are shown lower than the per-image control on D1 fg" in answer
+    # the pooled control is the third round's, at lambda 0.6 only
+    assert "the detector's masks against the pooled control: not both finished yet." in answer
+    assert answer.split("At lambda 0:")[1].count("pooled") == 0
+    add(study, "fgbg-background-matched-pooled-l06",
+        lambda j, p: far(9.0, d1=(5.0 - j, 10.0 - j, 4.0)))
+    answer = decisive_page.section_answer(study, answer_context())
+    assert ("the detector's masks against the pooled control (3 pretraining seeds): lower on "
+            "D1 fg;") in answer
+    assert "both sources that mark vehicles are shown lower than the pooled control" in answer
     # the last pretraining seed's runs at lambda 0.6 not yet there: too few for a direction
     last = decisive_plan.THIRD_SEED
     for name in [name for name in study if "-l06-" in name and f"-p{last}-" in name]:
         del study[name]
     answer = decisive_page.section_answer(study, answer_context())
-    assert ("- the detector's masks against the control: too few comparable pairs for a "
+    assert ("- the detector's masks against the per-image control: too few comparable pairs for a "
             "direction (2 pretraining seeds).") in answer
     assert "- of the 9 pretraining seeds planned, 2 have finished: this may change" in answer
 
@@ -530,7 +539,7 @@ def test_a_stopped_study_says_why_and_which_runs_it_did_not_make():
     assert "in progress" not in page and " yet" not in page.split("## Design")[0]
     assert "At lambda 0.8: not both run before the study stopped, for each of the " \
            "comparisons." in page
-    assert "At lambda 0:\n\n- the detector's masks against the control: too few comparable " \
+    assert "At lambda 0:\n\n- the detector's masks against the per-image control: too few comparable " \
            "pairs for a direction (1 pretraining seed)." in page
     assert "## The mask sources at the lambda of lowest D1 fg (0.8)\n\nNo paired runs: the " \
            "study stopped before they were made." in page

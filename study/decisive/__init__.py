@@ -104,11 +104,14 @@ def estimate(project: Path, recipe: dict, parts, names) -> str:
 
 
 def mask_stats(project: Path, recipe: str) -> Path:
-    """What each mask source marks over the finetuning training pairs of the workspace's data
-    (`dvc repro` makes data/synth/kitti and data/masks/finetune.h5), for its page."""
+    """What each mask source marks over the finetuning training pairs of the workspace's data,
+    and over its pretraining pairs under "pretraining" (`dvc repro` makes data/synth and
+    data/masks), for its page."""
     params = yaml.safe_load((project / "params.yaml").read_text())
-    stats = mask_source_stats(project, params["data"]["finetune"],
-                              project / "data" / "masks" / "finetune.h5")
+    masks = project / "data" / "masks"
+    stats = mask_source_stats(project, params["data"]["finetune"], masks / "finetune.h5")
+    stats["pretraining"] = mask_source_stats(project, params["data"]["pretrain"],
+                                             masks / "pretrain.h5")
     stats["machine"] = machine_label(machine_description())
     return write_page(project, results_folder(project, recipe) / MASK_STATS,
                       json.dumps(stats, indent=2) + "\n")

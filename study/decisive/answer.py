@@ -1,8 +1,9 @@
 """The decisive study's answer at one lambda, in words made from its verdicts only.
 
 Four comparisons, each on every measure of the sources' table (SEMANTIC_MEASURES): the
-detector's masks and the oracle's (exactly the vehicles) each against the background-matched
-control (background pixels at the detector mask's depths), the oracle's against the
+detector's masks and the oracle's (exactly the vehicles) each against the pooled
+background-matched control (background pixels at the detector mask's depths, matched over the
+set), the oracle's against the
 detector's, and the fg/bg loss with the detector's masks against the unsplit depth loss (the
 paper's Table 5 claim). Each says where it is shown lower, where higher, and that the rest is not shown; a
 comparison with fewer than MIN_UNITS pretraining seeds of comparable pairs says so and no
@@ -15,12 +16,20 @@ from __future__ import annotations
 from study.decisive.findings import SEMANTIC_MEASURES, compare, left_out, variant_at
 from study.decisive.plan import planned_pretrain_seeds
 from study.decisive.runs import by_seed_pair
+from study.layout import PAPER_LAMBDA
 from study.statistics import SHOWN_HIGHER, SHOWN_LOWER, TOO_FEW_PAIRS
 
-CONTROL = "fgbg-background-matched"
+# the controls: background pixels at the detector mask's depths, matched image by image (the
+# second round's, approximately) and over the set in every depth band (the third round's, at
+# the paper's lambda only)
+PER_IMAGE_CONTROL = "fgbg-background-matched"
+POOLED_CONTROL = "fgbg-background-matched-pooled"
 # (variant, baseline, words) of each comparison the answer makes
-COMPARISONS = (("fgbg", CONTROL, "the detector's masks against the control"),
-               ("fgbg-oracle", CONTROL, "the oracle's masks against the control"),
+COMPARISONS = (("fgbg", PER_IMAGE_CONTROL, "the detector's masks against the per-image control"),
+               ("fgbg-oracle", PER_IMAGE_CONTROL,
+                "the oracle's masks against the per-image control"),
+               ("fgbg", POOLED_CONTROL, "the detector's masks against the pooled control"),
+               ("fgbg-oracle", POOLED_CONTROL, "the oracle's masks against the pooled control"),
                ("fgbg-oracle", "fgbg", "the oracle's masks against the detector's"),
                ("fgbg", "disp-depth", "the detector's fg/bg loss against L_disp + L_depth"))
 
@@ -78,11 +87,13 @@ def answer_at(study: dict, lam: float, chosen: float | None, stopped: bool = Fal
     """The answer at `lam` (`chosen`: the first round's lambda, whose runs carry no lambda in
     their names) as a Markdown list. `stopped`: the study will make no more runs, so what is
     missing stays missing."""
-    lines, verdicts = [], []
+    lines, verdicts = [], {}
     for variant, baseline, words in COMPARISONS:
+        if baseline == POOLED_CONTROL and lam != PAPER_LAMBDA:
+            continue
         line, by_verdict = comparison_words(study, variant, baseline, words, lam, chosen, stopped)
         lines.append(line)
-        verdicts.append(by_verdict)
+        verdicts[(variant, baseline)] = by_verdict
     planned = planned_pretrain_seeds(lam)
     seeds = {seed for seed, _ in by_seed_pair(study, variant_at("fgbg", lam, chosen))}
     finished = "" if not 0 < len(seeds) < len(planned) else (
@@ -90,17 +101,19 @@ def answer_at(study: dict, lam: float, chosen: float | None, stopped: bool = Fal
         + ("finished before the study stopped" if stopped else
            "have finished: this may change with the rest"))
     reasons = {line.split(": ", 1)[1] for line in lines}
-    if len(reasons) == 1 and not any(verdicts):  # one reason for every comparison
+    if len(reasons) == 1 and not any(verdicts.values()):  # one reason for every comparison
         return (f"At lambda {lam:g}: {reasons.pop()}, for each of the comparisons"
                 + (f"; {finished}." if finished else "."))
-    detector, oracle = verdicts[0], verdicts[1]
-    gained = detector.get(SHOWN_LOWER, [])
-    if gained and oracle:
-        unreplicated = [label for label in gained if label not in oracle.get(SHOWN_LOWER, [])]
-        lines.append(f"the oracle's masks do not replicate the detector's gain over the control "
-                     f"on {listed(unreplicated)}" if unreplicated else
-                     f"both sources that mark vehicles are shown lower than the control on "
-                     f"{listed(gained)}")
+    for control, name in ((PER_IMAGE_CONTROL, "per-image"), (POOLED_CONTROL, "pooled")):
+        detector = verdicts.get(("fgbg", control), {})
+        oracle = verdicts.get(("fgbg-oracle", control), {})
+        gained = detector.get(SHOWN_LOWER, [])
+        if gained and oracle:
+            unreplicated = [label for label in gained if label not in oracle.get(SHOWN_LOWER, [])]
+            lines.append(f"the oracle's masks do not replicate the detector's gain over the "
+                         f"{name} control on {listed(unreplicated)}" if unreplicated else
+                         f"both sources that mark vehicles are shown lower than the {name} "
+                         f"control on {listed(gained)}")
     if finished:
         lines.append(finished)
     return "\n".join([f"At lambda {lam:g}:", "", *(f"- {line}." for line in lines)])

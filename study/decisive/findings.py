@@ -33,6 +33,7 @@ BASELINE = "disp"
 # the mask sources compared, as the variants' names spell them, and their labels
 SOURCE_LABELS = {"fgbg": "detector masks", "fgbg-oracle": "oracle masks",
                  "fgbg-background-matched": "background-matched pixels",
+                 "fgbg-background-matched-pooled": "background pixels matched over the set",
                  "fgbg-depth-matched-any": "depth-matched pixels of any kind"}
 LABELS = {"disp": "L_disp", "disp-depth": "L_disp + L_depth",
           **{variant: f"L_disp + fg/bg ({words})" for variant, words in SOURCE_LABELS.items()}}
@@ -248,5 +249,10 @@ def source_comparisons(study: dict, lam: float, chosen: float | None, pairs) -> 
 
 WEIGHTED_PAIRS = (("fgbg", "fgbg-background-matched"), ("fgbg-oracle", "fgbg-background-matched"),
                   ("fgbg-oracle", "fgbg"), ("fgbg", "disp-depth"))
+# the paper's lambda adds the third round's pooled control
+PAPER_LAMBDA_PAIRS = WEIGHTED_PAIRS[:2] + (
+    ("fgbg", "fgbg-background-matched-pooled"),
+    ("fgbg-oracle", "fgbg-background-matched-pooled")) + WEIGHTED_PAIRS[2:]
 CHOSEN_PAIRS = WEIGHTED_PAIRS + (("fgbg", "fgbg-depth-matched-any"),)
-VARIANTS = (*MAIN_VARIANTS, "fgbg-oracle", "fgbg-background-matched", "fgbg-depth-matched-any")
+VARIANTS = (*MAIN_VARIANTS, "fgbg-oracle", "fgbg-background-matched",
+            "fgbg-background-matched-pooled", "fgbg-depth-matched-any")

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from study.decisive.answer import answer_at
+from study.decisive.answer import POOLED_CONTROL, answer_at
 from study.decisive.findings import (
     BASELINE,
     CHOSEN_PAIRS,
     LABELS,
+    PAPER_LAMBDA_PAIRS,
     SEMANTIC_MEASURES,
     SIDE_LABELS,
     VARIANTS,
@@ -61,7 +62,7 @@ from study.tables import change_cell, fmt, interval_words, spread, table
 # the measure the seeds-needed figure is worked out on (the paper's argument is about vehicles)
 PLANNING_MEASURE = "D1 fg"
 # the mask source of the control the answer holds the vehicles' masks against
-CONTROL_SOURCE = "background-matched"
+CONTROL_SOURCE = POOLED_CONTROL.removeprefix("fgbg-")
 # the measures of each variant's summary table
 SUMMARY_MEASURES = ("D1 all", "D1 fg", "D1 bg", "EPE all", "depth EPE 0-20 m",
                     "depth EPE 60-80 m", "depth EPE 50-80 m, fg", "disparity EPE > 80 m")
@@ -195,17 +196,24 @@ def section_answer(study: dict, context: Context) -> str:
         return ("## What the controls point to\n\nNo comparison of the detector's masks with "
                 "the background-matched control has finished yet.")
     matched = (context.mask_stats or {}).get("sources", {})
-    how_far = "\"What each mask source marks\" gives how far"
-    if "depth_near_share" in matched.get(CONTROL_SOURCE, {}):
+    how_far = "\"What each mask source marks\" gives how closely"
+    if "depth_tv_distance_beyond_near" in matched.get(CONTROL_SOURCE, {}):
         mine, theirs = matched[CONTROL_SOURCE], matched["detector"]
-        how_far = (f"it marks {mine['depth_near_share']:.1f} % of its pixels nearer than 5 m, "
-                   f"where {theirs['depth_near_share']:.1f} % of the detector's lie, and "
+        how_far = (f"from 5 m on, its depth histogram is {fmt(mine['depth_tv_distance_beyond_near'])} "
+                   "from the detector's, with "
                    f"{fmt(mine['far_band_per_detector_pixel'])}x and "
                    f"{fmt(mine['beyond_80_per_detector_pixel'])}x the detector's pixels at "
-                   "50-80 m and beyond 80 m: \"What each mask source marks\"")
-    control = ("The control is background-matched pixels: random pixels outside every vehicle at "
-               f"the depths of the detector's mask, matched only approximately ({how_far}). "
-               "Each comparison is on every measure of the "
+                   "50-80 m and beyond 80 m; nearer than 5 m, where "
+                   f"{theirs['depth_near_share']:.1f} % of the detector's pixels lie, the set has "
+                   "no background and it marks none, so against it the detector's masks differ "
+                   "in their semantics and in those nearest pixels (\"What each mask source "
+                   "marks\")")
+    control = ("Two controls without semantics, each of random pixels outside every vehicle at "
+               "the depths of the detector's mask. The per-image control (second round) matches "
+               "each image alone and moves a depth's shortfall to the image's nearest depths: "
+               "it matches only approximately. The pooled control (third round, lambda 0.6 "
+               "only) matches over the training set in every depth band where background "
+               f"exists: {how_far}. Each comparison is on every measure of the "
                "sources' tables below; a direction only where its interval over pretraining "
                "seeds excludes zero, from 3 or more pretraining seeds of pairs in one compute "
                "class.")
@@ -260,7 +268,10 @@ def section_design(context: Context) -> str:
          f"tuning split\"); its lambda: {fg}. The validation images are used for nothing but "
          "the report."), "",
         (f"**Third round** (part power). At lambda {PAPER_LAMBDA:g}, the detector's, the "
-         "oracle's and the background-matched fg/bg loss and L_disp + L_depth, each pretrained "
+         "oracle's and the pooled background-matched fg/bg loss (as many background pixels "
+         "per depth band over the whole training set as the detector's masks mark, a band's "
+         "shortfall in one image drawn from the others' background in that band; none where "
+         "the set has no background) and L_disp + L_depth, each pretrained "
          f"with its own loss from {len(POWER_SEEDS)} more pretraining seeds "
          f"({POWER_SEEDS[0]}-{POWER_SEEDS[-1]}), finetuned once each, in the portable mode "
          "(runtime.portable: one compute class on every CPU kind): the number of seeds from "
@@ -292,10 +303,13 @@ def section_mask_stats(context: Context) -> str:
              fmt(s["depth_far_share"], 1), fmt(s["on_vehicles_share"], 1),
              fmt(s["iou_with_vehicles"]), fmt(s["marked_per_detector_pixel"])]
             for source, s in stats["sources"].items()]
-    matched = [[source, fmt(s.get("depth_tv_distance")), fmt(s.get("depth_near_share"), 1),
-                fmt(s.get("far_band_per_detector_pixel")),
-                fmt(s.get("beyond_80_per_detector_pixel"))]
-               for source, s in stats["sources"].items()]
+
+    def matched(sources):
+        return [[source, fmt(s.get("depth_tv_distance")),
+                 fmt(s.get("depth_tv_distance_beyond_near")), fmt(s.get("depth_near_share"), 1),
+                 fmt(s.get("far_band_per_detector_pixel")),
+                 fmt(s.get("beyond_80_per_detector_pixel"))] for source, s in sources.items()]
+
     lines = [
         "## What each mask source marks", "",
         (f"Over the {stats['images']} finetuning training pairs, with the masks the second "
@@ -308,16 +322,24 @@ def section_mask_stats(context: Context) -> str:
                "median true depth of the marked pixels (m)", "marked pixels beyond 50 m (%)",
                "marked pixels on true vehicles (%)", "IoU with the vehicles, mean",
                "marked pixels per detector pixel"], rows)]
-    if all("depth_tv_distance" in s for s in stats["sources"].values()):
-        lines += ["", ("How closely each source's marked pixels match the detector mask's "
-                       "depths (a control matched by depth should sit near 0, near the "
-                       "detector's near share, and near 1): the total variation distance of "
-                       "the 10 m depth histograms (0: the same shares, 1: disjoint), and the "
-                       "marked pixels at 50-80 m and beyond 80 m per detector pixel there."), "",
+    pretraining = stats.get("pretraining")
+    sets = [(f"the {stats['images']} finetuning training pairs", stats["sources"])]
+    if pretraining:
+        sets.append((f"the {pretraining['images']} pretraining pairs", pretraining["sources"]))
+    for where, sources in sets:
+        if not all("depth_tv_distance_beyond_near" in s for s in sources.values()):
+            continue
+        lines += ["", (f"Over {where}: how closely each source's marked pixels match the "
+                       "detector mask's depths (a control matched by depth should sit near 0, "
+                       "near the detector's near share, and near 1): the total variation "
+                       "distance of the 10 m depth histograms (0: the same shares, 1: disjoint), "
+                       "over all depths and from 5 m on (nearer, the road is not in view and "
+                       "there is no background), and the marked pixels at 50-80 m and beyond "
+                       "80 m per detector pixel there."), "",
                   table(["masks", "depth histogram's distance from the detector's",
-                         "marked pixels nearer than 5 m (%)",
+                         "the same from 5 m on", "marked pixels nearer than 5 m (%)",
                          "pixels at 50-80 m per detector pixel",
-                         "pixels beyond 80 m per detector pixel"], matched)]
+                         "pixels beyond 80 m per detector pixel"], matched(sources))]
     return "\n".join(lines)
 
 
@@ -613,7 +635,7 @@ def render(context: Context, study: dict) -> str:
         section_answer(study, context),
         section_design(context),
         section_mask_stats(context),
-        section_sources(study, context, PAPER_LAMBDA, WEIGHTED_PAIRS,
+        section_sources(study, context, PAPER_LAMBDA, PAPER_LAMBDA_PAIRS,
                         f"The mask sources at the paper's lambda, {PAPER_LAMBDA:g}"),
         (f"## The mask sources at the lambda of lowest mean D1 fg ({context.fg_lam:g}): "
          f"retired\n\nThis part is retired: {context.fg_retired}.") if context.fg_retired else

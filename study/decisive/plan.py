@@ -36,8 +36,9 @@ of what it costs and decides:
 
 The third round (part power) makes the comparisons at lambda 0.6 decide, in one compute class:
 
-- power: the detector's, the oracle's and the background-matched fg/bg loss and L_disp +
-  L_depth at lambda 0.6, each pretrained with its own loss from POWER_SEEDS and finetuned once
+- power: the detector's, the oracle's and the pooled background-matched fg/bg loss and L_disp
+  + L_depth at lambda 0.6 (the pooled control matches the detector mask's depths over the set
+  in every band where background exists, pipeline.engine.mask_sources), each pretrained with its own loss from POWER_SEEDS and finetuned once
   (the pretraining seed is the unit: a second finetuning narrows no interval), in the portable
   mode, so that sessions on different CPU kinds make pairs of one class. Six seeds: from the
   per-seed spread of the second round's pairs, D1 fg's interval would exclude zero at 3 seeds
@@ -71,7 +72,7 @@ THIRD_SEED = 2
 FINETUNE_SEEDS = (0, 1, 2)
 # the third round's pretraining seeds, each finetuned once, in the portable mode
 POWER_SEEDS = (3, 4, 5, 6, 7, 8)
-POWER_VARIANTS = ("fgbg", "fgbg-oracle", "fgbg-background-matched", "disp-depth")
+POWER_VARIANTS = ("fgbg", "fgbg-oracle", "fgbg-background-matched-pooled", "disp-depth")
 PORTABLE = {"runtime.portable": True}
 TUNING_SPLIT = {"data.finetune.train_split": "data/splits/kitti2015_tune_train.txt",
                 "data.finetune.val_split": "data/splits/kitti2015_tune.txt"}

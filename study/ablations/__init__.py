@@ -28,9 +28,10 @@ SUPERSEDED = {"benchmark-long": ("benchmark", "a240f19")}
 def write(project: Path, recipe: str, out: Path | None = None) -> Path:
     docs = project / "docs"
     out = (out or docs / f"RESULTS-{recipe}.md").resolve()
-    study = read_study(results_folder(project, recipe))
+    folder = results_folder(project, recipe)
+    study = read_study(folder)
     if not study:
-        raise SystemExit(f"report: no run in {relative(project, results_folder(project, recipe))}; "
+        raise SystemExit(f"report: no run in {relative(project, folder)}; "
                          f"run `python scripts/studies.py run --recipe {recipe}` first")
     params = params_of(study) or yaml.safe_load((project / "params.yaml").read_text())
     figure = out.parent / "figures" / f"{recipe}_lambda_curve.png"

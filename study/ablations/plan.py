@@ -49,7 +49,8 @@ def experiments(parts, seeds, folder=None) -> list[tuple[str, dict[str, object]]
             for variant, loss in PAIRED_VARIANTS.items():
                 planned.append((run_name(variant, seed), {**loss, "finetune.seed": seed}))
     if "depth" in parts:
-        planned.append((run_name("depth", first), {"loss.variant": "depth", "finetune.seed": first}))
+        planned.append((run_name("depth", first),
+                        {"loss.variant": "depth", "finetune.seed": first}))
     if "lambda" in parts:
         for lam in LAMBDA_GRID:
             # lambda 0.6 is the variants part's run when that part is planned too

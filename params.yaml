@@ -76,8 +76,9 @@ pretrain:
   init_weights: null           # null: from scratch; or a checkpoint, ours or the original PSMNet's .tar
   # the fg/bg split's vehicle masks: detector (the masks stage's cache) | oracle (the dataset's
   # own annotation, obj_map) | background-matched (random non-vehicle pixels at the cached
-  # mask's depths) | depth-matched-any (random pixels of any kind at those depths: mostly the
-  # vehicles) | shuffled (another image's cached mask); the last three are the study's controls
+  # mask's depths, image by image) | background-matched-pooled (the same, matched over the
+  # set) | depth-matched-any (random pixels of any kind at those depths: mostly the vehicles)
+  # | shuffled (another image's cached mask); the last four are the study's controls
   masks: detector
   epochs: 3                    # 0 with init_weights: no pretraining, finetune from those weights
   lr: 0.001

@@ -49,8 +49,7 @@ def write(project: Path, recipe: str, out: Path | None = None) -> Path:
     for name, draw in (("bins", lambda p: figures.draw_bins(study, lam, p)),
                        ("lambda", lambda p: figures.draw_lambda(study, p)),
                        ("controls", lambda p: figures.draw_controls(study, lam, p)),
-                       ("error_maps", lambda p: figures.draw_error_maps(
-                           folder, page.pictured_variants(lam), p))):
+                       ("error_maps", lambda p: figures.draw_error_maps(folder, lam, p))):
         path = out.parent / "figures" / f"decisive_{name}.png"
         if draw(path):
             drawn[name] = path.relative_to(out.parent).as_posix()

@@ -1,19 +1,22 @@
 """The decisive study's answer at one lambda, in words made from its verdicts only.
 
-Four comparisons, each on every measure of the sources' table (SEMANTIC_MEASURES): the
-detector's masks and the oracle's (exactly the vehicles) each against the pooled
-background-matched control (background pixels at the detector mask's depths, matched over the
-set), the oracle's against the
-detector's, and the fg/bg loss with the detector's masks against the unsplit depth loss (the
-paper's Table 5 claim). Each says where it is shown lower, where higher, and that the rest is not shown; a
-comparison with fewer than MIN_UNITS pretraining seeds of comparable pairs says so and no
-direction. No sentence reads a cause into them: where the oracle does not show what the
-detector shows, the page says that it does not replicate it.
+Each comparison of findings.PAPER_LAMBDA_PAIRS (WEIGHTED_PAIRS away from lambda 0.6) on every
+measure of the sources' tables: where it is shown lower, where higher, and that the rest is not
+shown; too few pretraining seeds of comparable pairs give no direction. No sentence reads a
+cause into them: where the oracle does not show what the detector shows, the page says that it
+does not replicate it.
 """
 
 from __future__ import annotations
 
-from study.decisive.findings import SEMANTIC_MEASURES, compare, left_out, variant_at
+from study.decisive.findings import (
+    PAPER_LAMBDA_PAIRS,
+    SEMANTIC_MEASURES,
+    WEIGHTED_PAIRS,
+    compare,
+    left_out,
+    variant_at,
+)
 from study.decisive.plan import planned_pretrain_seeds
 from study.decisive.runs import by_seed_pair
 from study.layout import PAPER_LAMBDA
@@ -24,14 +27,14 @@ from study.statistics import SHOWN_HIGHER, SHOWN_LOWER, TOO_FEW_PAIRS
 # the paper's lambda only)
 PER_IMAGE_CONTROL = "fgbg-background-matched"
 POOLED_CONTROL = "fgbg-background-matched-pooled"
-# (variant, baseline, words) of each comparison the answer makes
-COMPARISONS = (("fgbg", PER_IMAGE_CONTROL, "the detector's masks against the per-image control"),
-               ("fgbg-oracle", PER_IMAGE_CONTROL,
-                "the oracle's masks against the per-image control"),
-               ("fgbg", POOLED_CONTROL, "the detector's masks against the pooled control"),
-               ("fgbg-oracle", POOLED_CONTROL, "the oracle's masks against the pooled control"),
-               ("fgbg-oracle", "fgbg", "the oracle's masks against the detector's"),
-               ("fgbg", "disp-depth", "the detector's fg/bg loss against L_disp + L_depth"))
+# the words for each comparison the answer makes, (variant, baseline) -> words
+COMPARISON_WORDS = {
+    ("fgbg", PER_IMAGE_CONTROL): "the detector's masks against the per-image control",
+    ("fgbg-oracle", PER_IMAGE_CONTROL): "the oracle's masks against the per-image control",
+    ("fgbg", POOLED_CONTROL): "the detector's masks against the pooled control",
+    ("fgbg-oracle", POOLED_CONTROL): "the oracle's masks against the pooled control",
+    ("fgbg-oracle", "fgbg"): "the oracle's masks against the detector's",
+    ("fgbg", "disp-depth"): "the detector's fg/bg loss against L_disp + L_depth"}
 
 
 def listed(labels) -> str:
@@ -42,45 +45,32 @@ def listed(labels) -> str:
     return words[0] if len(words) == 1 else f"{', '.join(words[:-1])} and {words[-1]}"
 
 
-def shown_on(study: dict, variant: str, baseline: str, lam: float,
-             chosen: float | None) -> tuple[dict[str, list[str]], str] | None:
-    """({verdict: the measures with it}, how many samples) of one comparison on every measure;
-    None until its runs have pairs on every one."""
-    found = {label: compare(study, variant_at(variant, lam, chosen),
-                            variant_at(baseline, lam, chosen), label)
-             for label in SEMANTIC_MEASURES}
-    if any(c is None for c in found.values()):
-        return None
-    by_verdict: dict[str, list[str]] = {}
-    for label, c in found.items():
-        by_verdict.setdefault(c.verdict, []).append(label)
-    return by_verdict, next(iter(found.values())).by_seed.counted()
-
-
-def comparison_words(study: dict, variant: str, baseline: str, words: str, lam: float,
+def comparison_words(study: dict, variant: str, baseline: str, lam: float,
                      chosen: float | None, stopped: bool) -> tuple[str, dict]:
     """One sentence on a comparison, and its {verdict: measures} ({} where it has none)."""
-    shown = shown_on(study, variant, baseline, lam, chosen)
-    if shown is None:
-        crossed = left_out(study, variant_at(variant, lam, chosen),
-                           variant_at(baseline, lam, chosen))
+    words = COMPARISON_WORDS[(variant, baseline)]
+    names = variant_at(variant, lam, chosen), variant_at(baseline, lam, chosen)
+    found = {label: compare(study, *names, label) for label in SEMANTIC_MEASURES}
+    if any(c is None for c in found.values()):
+        crossed = left_out(study, *names)
         missing = (f"no pairs in one compute class ({len(crossed)} left out, named below)"
                    if crossed else "not both run before the study stopped" if stopped
                    else "not both finished yet")
         return f"{words}: {missing}", {}
-    by_verdict, counted = shown
+    by_verdict: dict[str, list[str]] = {}
+    for label, c in found.items():
+        by_verdict.setdefault(c.verdict, []).append(label)
+    counted = found[SEMANTIC_MEASURES[0]].by_seed.counted()
     if TOO_FEW_PAIRS in by_verdict:
         return f"{words}: too few comparable pairs for a direction ({counted})", {}
-    parts = [f"lower on {listed(by_verdict[SHOWN_LOWER])}" if SHOWN_LOWER in by_verdict else "",
-             f"higher on {listed(by_verdict[SHOWN_HIGHER])}" if SHOWN_HIGHER in by_verdict
-             else ""]
-    rest = [label for label in SEMANTIC_MEASURES
-            if label not in by_verdict.get(SHOWN_LOWER, []) + by_verdict.get(SHOWN_HIGHER, [])]
-    if len(rest) == len(SEMANTIC_MEASURES):
-        parts.append("not shown on any measure")
-    elif rest:
-        parts.append(f"not shown on {listed(rest)}")
-    return f"{words} ({counted}): {'; '.join(part for part in parts if part)}", by_verdict
+    parts = [f"{direction} on {listed(by_verdict[verdict])}"
+             for verdict, direction in ((SHOWN_LOWER, "lower"), (SHOWN_HIGHER, "higher"))
+             if verdict in by_verdict]
+    rest = [label for label, c in found.items() if c.verdict not in (SHOWN_LOWER, SHOWN_HIGHER)]
+    if rest:
+        parts.append("not shown on any measure" if len(rest) == len(SEMANTIC_MEASURES)
+                     else f"not shown on {listed(rest)}")
+    return f"{words} ({counted}): {'; '.join(parts)}", by_verdict
 
 
 def answer_at(study: dict, lam: float, chosen: float | None, stopped: bool = False) -> str:
@@ -88,10 +78,8 @@ def answer_at(study: dict, lam: float, chosen: float | None, stopped: bool = Fal
     their names) as a Markdown list. `stopped`: the study will make no more runs, so what is
     missing stays missing."""
     lines, verdicts = [], {}
-    for variant, baseline, words in COMPARISONS:
-        if baseline == POOLED_CONTROL and lam != PAPER_LAMBDA:
-            continue
-        line, by_verdict = comparison_words(study, variant, baseline, words, lam, chosen, stopped)
+    for variant, baseline in PAPER_LAMBDA_PAIRS if lam == PAPER_LAMBDA else WEIGHTED_PAIRS:
+        line, by_verdict = comparison_words(study, variant, baseline, lam, chosen, stopped)
         lines.append(line)
         verdicts[(variant, baseline)] = by_verdict
     planned = planned_pretrain_seeds(lam)

@@ -18,30 +18,26 @@ from study.decisive.findings import (
     lambda_curve,
     variant_at,
 )
-from study.decisive.plan import main_name
+from study.decisive.plan import SEMANTIC_VARIANTS, main_name
 from study.figures import COLOURS, errorbars, interval_bars, plt, save_figure
 from study.layout import LAMBDA_GRID, PAPER_LAMBDA
 from study.measures import ALL_BINS
 
 
-def drawn_pairs(lam: float | None) -> list[tuple[str, str, str]]:
-    """(variant, baseline, label) of the per-bin figure: the mask sources at lambda 0.6 against
-    the background-matched control, and the depth loss against L_disp."""
-    control = variant_at("fgbg-background-matched", PAPER_LAMBDA, lam)
-    return [(variant_at("fgbg", PAPER_LAMBDA, lam), control,
-             f"detector - background-matched, lambda {PAPER_LAMBDA:g}"),
-            (variant_at("fgbg-oracle", PAPER_LAMBDA, lam), control,
-             f"oracle - background-matched, lambda {PAPER_LAMBDA:g}"),
-            ("disp-depth", BASELINE, "L_disp + L_depth - L_disp")]
-
-
 def draw_bins(study: dict, lam: float | None, path: Path) -> bool:
-    """Per-bin paired changes: depth and disparity error, all pixels and vehicles."""
+    """Per-bin paired changes of depth and disparity error, all pixels and vehicles: the mask
+    sources at lambda 0.6 against the background-matched control, and the depth loss against
+    L_disp."""
     panels = (("depth", "depth EPE, all pixels"), ("depth_fg", "depth EPE, vehicles"),
               ("disparity", "disparity EPE, all pixels"),
               ("disparity_fg", "disparity EPE, vehicles"))
-    drawn = [(label, bin_rows(study, variant, baseline))
-             for variant, baseline, label in drawn_pairs(lam)]
+    control = variant_at("fgbg-background-matched", PAPER_LAMBDA, lam)
+    pairs = [(variant_at("fgbg", PAPER_LAMBDA, lam), control,
+              f"detector - background-matched, lambda {PAPER_LAMBDA:g}"),
+             (variant_at("fgbg-oracle", PAPER_LAMBDA, lam), control,
+              f"oracle - background-matched, lambda {PAPER_LAMBDA:g}"),
+             ("disp-depth", BASELINE, "L_disp + L_depth - L_disp")]
+    drawn = [(label, bin_rows(study, variant, baseline)) for variant, baseline, label in pairs]
     if not any(rows for _, rows in drawn):
         return False
     fig, axes = plt.subplots(2, 2, figsize=(12, 7), sharex=True)
@@ -87,16 +83,13 @@ def draw_lambda(study: dict, path: Path) -> bool:
 
 
 def draw_controls(study: dict, lam: float | None, path: Path) -> bool:
-    """The fg/bg loss with each mask source at lambda 0.6 and the first round's lambda, and the
-    unsplit depth loss, against L_disp."""
-    variants = [(v, PAPER_LAMBDA) for v in ("fgbg", "fgbg-oracle", "fgbg-background-matched")]
-    variants += [("disp-depth", None)]
+    """The fg/bg loss with each mask source at lambda 0.6, and the unsplit depth loss, against
+    L_disp."""
     changes = {}
-    for variant, at in variants:
-        name = variant if at is None else variant_at(variant, at, lam)
-        changes[label_at(variant, at)] = [
-            c.by_seed if (c := compare(study, name, BASELINE, label)) else None
-            for label in SEMANTIC_MEASURES]
+    for variant, at in [(v, PAPER_LAMBDA) for v in SEMANTIC_VARIANTS] + [("disp-depth", None)]:
+        found = [compare(study, variant_at(variant, at, lam), BASELINE, label)
+                 for label in SEMANTIC_MEASURES]
+        changes[label_at(variant, at)] = [c.by_seed if c else None for c in found]
     if all(d is None for ds in changes.values() for d in ds):
         return False
     fig, axis = plt.subplots(figsize=(12, 4))
@@ -110,8 +103,11 @@ def draw_controls(study: dict, lam: float | None, path: Path) -> bool:
     return save_figure(fig, path)
 
 
-def draw_error_maps(folder: Path, rows: list[tuple[str, str]], path: Path) -> bool:
-    """Each (variant, label)'s error map of the first validation image (seeds 0, 0)."""
+def draw_error_maps(folder: Path, lam: float | None, path: Path) -> bool:
+    """The error maps of the first validation image (seeds 0, 0): L_disp, L_disp + L_depth and
+    the mask sources at lambda 0.6."""
+    rows = [("disp", LABELS["disp"]), ("disp-depth", LABELS["disp-depth"])] + [
+        (variant_at(v, PAPER_LAMBDA, lam), label_at(v, PAPER_LAMBDA)) for v in SEMANTIC_VARIANTS]
     maps = []
     for variant, label in rows:
         found = sorted((folder / main_name(variant, 0, 0)).glob("error_*.png"))

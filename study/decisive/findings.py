@@ -1,18 +1,17 @@
 """The decisive study's numbers: comparisons of variants with their intervals, the tuning
 split's lambda curves, the expected directions, per-bin changes.
 
-Runs are keyed (pretraining seed, finetuning seed); a variant's run is compared with another's
-of the same key (the same initial weights and crops). Every comparison carries two intervals
-(study.statistics): the one its verdict rests on, over the pretraining seeds (each the mean of
-its finetunings: they share it), and beside it, labelled, the narrower one over the pairs
-taken as independent. A study is read by study.runs.read_study.
+A variant's run is compared with another's of the same (pretraining seed, finetuning seed):
+the same initial weights and crops. Every comparison carries two intervals (study.statistics):
+the one its verdict rests on, over the pretraining seeds (each the mean of its finetunings: they
+share it), and beside it the narrower one over the pairs taken as independent.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from study.decisive.plan import MAIN_VARIANTS, lambda_variant
+from study.decisive.plan import best_lambda, lambda_variant
 from study.decisive.runs import seed_pair_names, tuning_by_seed_pair, tuning_names
 from study.expectations import Expectation
 from study.layout import LAMBDA_GRID
@@ -38,18 +37,18 @@ SOURCE_LABELS = {"fgbg": "detector masks", "fgbg-oracle": "oracle masks",
 LABELS = {"disp": "L_disp", "disp-depth": "L_disp + L_depth",
           **{variant: f"L_disp + fg/bg ({words})" for variant, words in SOURCE_LABELS.items()}}
 # the sides of the sources' comparisons: the mask sources, and the unsplit depth loss
-SIDE_LABELS = {**SOURCE_LABELS, "disp-depth": "L_disp + L_depth"}
+SIDE_LABELS = {**SOURCE_LABELS, "disp-depth": LABELS["disp-depth"]}
 # the issue's expectations: the depth loss's long-range gain, its near-range band, D1 all's limit
 LONG_RANGE_GAIN = 12.0
 NEAR_RANGE_BAND = 5.0
 D1_ALL_LIMIT = 2.0
 
 
-def variant_at(variant: str, lam: float, chosen: float | None) -> str:
+def variant_at(variant: str, lam: float | None, chosen: float | None) -> str:
     """The run-name variant of an fg/bg variant at `lam`: the first round's own name at its
     chosen lambda, the lambda-tagged name (fgbg-oracle-l06) at any other; a variant without
-    lambda (disp, disp-depth) is its own name."""
-    if lam == chosen or not variant.startswith("fgbg"):
+    lambda (disp, disp-depth, or `lam` None) is its own name."""
+    if lam is None or lam == chosen or not variant.startswith("fgbg"):
         return variant
     return lambda_variant(variant, lam)
 
@@ -74,11 +73,11 @@ class Comparison:
         return self.by_seed.verdict
 
 
-def compare(study: dict, variant: str, baseline: str, label: str, sparse: bool = False,
-            record: str = "metrics") -> Comparison | None:
+def compare(study: dict, variant: str, baseline: str, label: str,
+            sparse: bool = False) -> Comparison | None:
     """`variant` minus `baseline` on MEASURES[label] over their paired finished runs."""
     a, b, crossed = paired_records(study, seed_pair_names(variant, sparse),
-                                   seed_pair_names(baseline, sparse), record)
+                                   seed_pair_names(baseline, sparse))
     measure = MEASURES[label].of
     by_seed = paired_difference(a, b, measure, UNIT_PRETRAINING)
     if by_seed is None:
@@ -177,7 +176,7 @@ def best_on_curve(curve: dict[str, CurvePoint | None]) -> float | None:
     points = {lam: curve[f"{lam:g}"] for lam in LAMBDA_GRID}
     if any(p is None for p in points.values()):
         return None
-    return min(LAMBDA_GRID, key=lambda lam: (points[lam].mean, lam))
+    return best_lambda({lam: p.mean for lam, p in points.items()})
 
 
 def against_best(study: dict, label: str, best: float) -> dict[float, Difference]:
@@ -232,19 +231,11 @@ def expected_directions(study: dict, lam: float | None,
     return checks
 
 
-# --- mask sources compared at one lambda -----------------------------------------------------------
+# --- mask sources compared at one lambda --------------------------------------------------------
 
+# the measures and the (variant, baseline) pairs of the sources' tables and the answer
 SEMANTIC_MEASURES = ("D1 fg", "D1 all", "D1 bg", "depth EPE 50-80 m, fg",
                      "disparity EPE 50-80 m, fg", "depth EPE 60-80 m")
-
-
-def source_comparisons(study: dict, lam: float, chosen: float | None, pairs) -> dict:
-    """(subject, other) variant pairs -> {measure: Comparison}, at lambda `lam`."""
-    out = {}
-    for subject, other in pairs:
-        a, b = variant_at(subject, lam, chosen), variant_at(other, lam, chosen)
-        out[(subject, other)] = {label: compare(study, a, b, label) for label in SEMANTIC_MEASURES}
-    return out
 
 
 WEIGHTED_PAIRS = (("fgbg", "fgbg-background-matched"), ("fgbg-oracle", "fgbg-background-matched"),
@@ -254,5 +245,4 @@ PAPER_LAMBDA_PAIRS = WEIGHTED_PAIRS[:2] + (
     ("fgbg", "fgbg-background-matched-pooled"),
     ("fgbg-oracle", "fgbg-background-matched-pooled")) + WEIGHTED_PAIRS[2:]
 CHOSEN_PAIRS = WEIGHTED_PAIRS + (("fgbg", "fgbg-depth-matched-any"),)
-VARIANTS = (*MAIN_VARIANTS, "fgbg-oracle", "fgbg-background-matched",
-            "fgbg-background-matched-pooled", "fgbg-depth-matched-any")
+VARIANTS = tuple(LABELS)  # every variant the study runs, in the tables' order

@@ -1,15 +1,14 @@
 """docs/RESULTS.md of the decisive study, in words made from its numbers.
 
-Every sentence that compares two things is written by `comparison` from a
-study.decisive.findings.Comparison, so its words ("lower", "higher", "not shown to differ") are
-the verdict of the interval over pretraining seeds, never the mean's alone; the interval over
-the pairs stands beside it, labelled. The design is read from the plan (study.decisive.plan) and the
-runs' params. Nothing here reads a file or draws: the report command does, and hands the
-figures' paths in.
+Every sentence that compares two things is written by `comparison` from a findings.Comparison,
+so its words ("lower", "higher", "not shown to differ") are the verdict of the interval over
+pretraining seeds, never the mean's alone. Nothing here reads a file or draws: `write` in
+study.decisive does, and hands the figures' paths in.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 
 from study.decisive.answer import POOLED_CONTROL, answer_at
@@ -31,7 +30,6 @@ from study.decisive.findings import (
     label_at,
     lambda_curve,
     left_out,
-    source_comparisons,
     variant_at,
 )
 from study.decisive.plan import (
@@ -39,11 +37,11 @@ from study.decisive.plan import (
     FIRST_ROUND,
     POWER_SEEDS,
     PRETRAIN_SEEDS,
+    SEMANTIC_VARIANTS,
     THIRD_SEED,
     TUNING_PRETRAINED,
     TUNING_SEEDS,
     experiments,
-    main_name,
 )
 from study.decisive.runs import DECISIVE_PRETRAIN_SEEDS, by_seed_pair, seed_pair_names
 from study.layout import LAMBDA_GRID, PAPER_LAMBDA
@@ -63,9 +61,10 @@ from study.tables import change_cell, fmt, interval_words, spread, table
 PLANNING_MEASURE = "D1 fg"
 # the mask source of the control the answer holds the vehicles' masks against
 CONTROL_SOURCE = POOLED_CONTROL.removeprefix("fgbg-")
-# the measures of each variant's summary table
+# the measures of each variant's summary table, and their columns
 SUMMARY_MEASURES = ("D1 all", "D1 fg", "D1 bg", "EPE all", "depth EPE 0-20 m",
                     "depth EPE 60-80 m", "depth EPE 50-80 m, fg", "disparity EPE > 80 m")
+SUMMARY_COLUMNS = [f"{m} ({MEASURES[m].unit})" for m in SUMMARY_MEASURES]
 
 
 @dataclass(frozen=True)
@@ -132,11 +131,6 @@ def image(alt: str, path: str) -> str:
     return f"![{alt}]({path})" if path else f"*({alt}: no figure yet, its runs have not finished)*"
 
 
-def _mean(values) -> str:
-    summary = summarize(values)
-    return "-" if summary is None else fmt(summary.mean)
-
-
 # --- sections ----------------------------------------------------------------------------------
 
 def variants_at(context: Context, lambdas) -> list[tuple[str, str]]:
@@ -148,7 +142,7 @@ def variants_at(context: Context, lambdas) -> list[tuple[str, str]]:
             unsplit = variant in ("disp", "disp-depth")
             if lam is None or (unsplit and lam != context.lam):
                 continue
-            found.append((variant if unsplit else variant_at(variant, lam, context.lam),
+            found.append((variant_at(variant, lam, context.lam),
                           label_at(variant, None if unsplit else lam)))
     return found
 
@@ -159,8 +153,8 @@ def not_run_words(context: Context) -> str:
     missing = set(context.not_run)
     groups = []
     for name, label in variants_at(context, (context.lam, PAPER_LAMBDA, context.fg_lam)):
-        runs = {main_name(name, p, f, sparse) for p in DECISIVE_PRETRAIN_SEEDS
-                for f in FINETUNE_SEEDS for sparse in (False, True)} & missing
+        runs = {run for sparse in (False, True)
+                for run in seed_pair_names(name, sparse).values()} & missing
         missing -= runs
         if runs:
             groups.append(f"{label}: {len(runs)} run{'s' if len(runs) > 1 else ''}")
@@ -192,20 +186,17 @@ def section_answer(study: dict, context: Context) -> str:
     lambdas = [lam for lam in (PAPER_LAMBDA, fg_lam, context.lam) if lam is not None]
     found = [answer_at(study, lam, context.lam, stopped=context.stopped is not None)
              for lam in dict.fromkeys(lambdas)]
-    if not found:
-        return ("## What the controls point to\n\nNo comparison of the detector's masks with "
-                "the background-matched control has finished yet.")
-    matched = (context.mask_stats or {}).get("sources", {})
+    sources = (context.mask_stats or {}).get("sources", {})
     how_far = "\"What each mask source marks\" gives how closely"
-    if "depth_tv_distance_beyond_near" in matched.get(CONTROL_SOURCE, {}):
-        mine, theirs = matched[CONTROL_SOURCE], matched["detector"]
-        how_far = (f"from 5 m on, its depth histogram is {fmt(mine['depth_tv_distance_beyond_near'])} "
-                   "from the detector's, with "
-                   f"{fmt(mine['far_band_per_detector_pixel'])}x and "
-                   f"{fmt(mine['beyond_80_per_detector_pixel'])}x the detector's pixels at "
+    if "depth_tv_distance_beyond_near" in sources.get(CONTROL_SOURCE, {}):
+        pooled, detector = sources[CONTROL_SOURCE], sources["detector"]
+        how_far = ("from 5 m on, its depth histogram is "
+                   f"{fmt(pooled['depth_tv_distance_beyond_near'])} from the detector's, with "
+                   f"{fmt(pooled['far_band_per_detector_pixel'])}x and "
+                   f"{fmt(pooled['beyond_80_per_detector_pixel'])}x the detector's pixels at "
                    "50-80 m and beyond 80 m; nearer than 5 m, where "
-                   f"{theirs['depth_near_share']:.1f} % of the detector's pixels lie, the set has "
-                   "no background and it marks none, so against it the detector's masks differ "
+                   f"{detector['depth_near_share']:.1f} % of the detector's pixels lie, the set "
+                   "has no background and it marks none, so against it the detector's masks differ "
                    "in their semantics and in those nearest pixels (\"What each mask source "
                    "marks\")")
     control = ("Two controls without semantics, each of random pixels outside every vehicle at "
@@ -285,10 +276,10 @@ def section_design(context: Context) -> str:
          "zero, otherwise *not shown*, whatever the mean says. A comparison keeps the pairs of "
          "one compute class (the class with the most pretraining seeds; pairs across classes, "
          "or in another class, are left out and named); with fewer than 3 pretraining seeds "
-         "there is no direction (*too few comparable pairs*). An expected size holds only where the interval's bound "
-         "nearest zero reaches it. The interval over the pairs "
-         "taken as independent (9 pairs for three seeds) is narrower and stands beside it, "
-         "labelled; the verdicts never rest on it."), "",
+         "there is no direction (*too few comparable pairs*). An expected size holds only where "
+         "the interval's bound nearest zero reaches it. The interval over the pairs taken as "
+         "independent (9 pairs for three seeds) is narrower and stands beside it, labelled; the "
+         "verdicts never rest on it."), "",
         ("Ground truth: dense (every pixel with depth) unless a section says sparse "
          "(`synth.finetune.sparse`: LiDAR-like scan lines, 30 % of the rows, for finetuning and "
          "evaluation). Foreground: the dataset's vehicles."),
@@ -303,13 +294,6 @@ def section_mask_stats(context: Context) -> str:
              fmt(s["depth_far_share"], 1), fmt(s["on_vehicles_share"], 1),
              fmt(s["iou_with_vehicles"]), fmt(s["marked_per_detector_pixel"])]
             for source, s in stats["sources"].items()]
-
-    def matched(sources):
-        return [[source, fmt(s.get("depth_tv_distance")),
-                 fmt(s.get("depth_tv_distance_beyond_near")), fmt(s.get("depth_near_share"), 1),
-                 fmt(s.get("far_band_per_detector_pixel")),
-                 fmt(s.get("beyond_80_per_detector_pixel"))] for source, s in sources.items()]
-
     lines = [
         "## What each mask source marks", "",
         (f"Over the {stats['images']} finetuning training pairs, with the masks the second "
@@ -329,6 +313,10 @@ def section_mask_stats(context: Context) -> str:
     for where, sources in sets:
         if not all("depth_tv_distance_beyond_near" in s for s in sources.values()):
             continue
+        matched = [[source, fmt(s.get("depth_tv_distance")),
+                    fmt(s.get("depth_tv_distance_beyond_near")), fmt(s.get("depth_near_share"), 1),
+                    fmt(s.get("far_band_per_detector_pixel")),
+                    fmt(s.get("beyond_80_per_detector_pixel"))] for source, s in sources.items()]
         lines += ["", (f"Over {where}: how closely each source's marked pixels match the "
                        "detector mask's depths (a control matched by depth should sit near 0, "
                        "near the detector's near share, and near 1): the total variation "
@@ -339,7 +327,7 @@ def section_mask_stats(context: Context) -> str:
                   table(["masks", "depth histogram's distance from the detector's",
                          "the same from 5 m on", "marked pixels nearer than 5 m (%)",
                          "pixels at 50-80 m per detector pixel",
-                         "pixels beyond 80 m per detector pixel"], matched(sources))]
+                         "pixels beyond 80 m per detector pixel"], matched)]
     return "\n".join(lines)
 
 
@@ -352,48 +340,58 @@ def no_runs(context: Context, what: str) -> str:
 def section_sources(study: dict, context: Context, lam: float | None, pairs, title: str) -> str:
     if lam is None:
         return ""
-    comparisons = source_comparisons(study, lam, context.lam, pairs)
-    crossed = {(subject, other): left_out(study, variant_at(subject, lam, context.lam),
-                                          variant_at(other, lam, context.lam))
-               for subject, other in pairs}
-    if all(c is None for found in comparisons.values() for c in found.values()) \
-            and not any(crossed.values()):
+    compared = []  # (the sides' labels, {measure: Comparison or None}, the pairs left out)
+    for subject, other in pairs:
+        names = variant_at(subject, lam, context.lam), variant_at(other, lam, context.lam)
+        compared.append(((SIDE_LABELS[subject], SIDE_LABELS[other]),
+                         {label: compare(study, *names, label) for label in SEMANTIC_MEASURES},
+                         left_out(study, *names)))
+    if not any(crossed or any(found.values()) for _, found, crossed in compared):
         return f"## {title}\n\n{no_runs(context, 'No paired runs')}"
     rows = []
-    for (subject, other), found in comparisons.items():
-        rows.append([f"{SIDE_LABELS[subject]} - {SIDE_LABELS[other]}"]
-                    + [change_cell(c.by_seed if c else None) for c in found.values()])
+    for sides, found, _ in compared:
+        rows.append([f"{sides[0]} - {sides[1]}",
+                     *(change_cell(c.by_seed if c else None) for c in found.values())])
     lines = [f"## {title}", "",
              ("Change (%, [95 % interval over pretraining seeds], * shown), dense ground truth, "
               f"lambda {lam:g}:"), "",
              table(["comparison", *SEMANTIC_MEASURES], rows), ""]
-    for (subject, other), found in comparisons.items():
-        if all(c is None for c in found.values()) and crossed[(subject, other)]:
-            lines.append("- " + comparison(SIDE_LABELS[subject], SIDE_LABELS[other], None,
-                                           crossed[(subject, other)]))
-            continue
+    for sides, found, crossed in compared:
         if all(c is None for c in found.values()):
-            lines.append(f"- {SIDE_LABELS[subject]} against {SIDE_LABELS[other]}: "
-                         + no_runs(context, "no paired runs"))
-            continue
-        for label in SEMANTIC_MEASURES:  # every measure of the table, not a selection
-            lines.append("- " + comparison(SIDE_LABELS[subject], SIDE_LABELS[other],
-                                           found[label], crossed[(subject, other)]))
-    needed = seeds_needed_words(comparisons)
+            lines.append("- " + (comparison(*sides, None, crossed) if crossed else
+                                 f"{sides[0]} against {sides[1]}: "
+                                 + no_runs(context, "no paired runs")))
+        else:  # every measure of the table, not a selection
+            lines += ["- " + comparison(*sides, found[label], crossed)
+                      for label in SEMANTIC_MEASURES]
+    needed = seeds_needed_words(compared)
     return "\n".join(lines + ([""] + needed if needed else []))
 
 
-def seeds_needed_words(comparisons: dict) -> list[str]:
+def section_fg_lambda(study: dict, context: Context) -> str:
+    """The mask sources at the lambda of lowest mean D1 fg, where it is neither lambda 0.6 nor
+    the first round's, or why that part is retired."""
+    fg_lam = context.fg_lam
+    if context.fg_retired:
+        return (f"## The mask sources at the lambda of lowest mean D1 fg ({fg_lam:g}): "
+                f"retired\n\nThis part is retired: {context.fg_retired}.")
+    if fg_lam in (None, context.lam, PAPER_LAMBDA):
+        return ""
+    return section_sources(study, context, fg_lam, WEIGHTED_PAIRS,
+                           f"The mask sources at the lambda of lowest D1 fg ({fg_lam:g})")
+
+
+def seeds_needed_words(compared) -> list[str]:
     """How many pretraining seeds each comparison's D1 fg would need for its interval to
     exclude zero at its mean, from the per-seed spread of its finished pairs (a planning
     figure, no verdict)."""
     words = []
-    for (subject, other), found in comparisons.items():
-        c = found.get(PLANNING_MEASURE)
+    for sides, found, _ in compared:
+        c = found[PLANNING_MEASURE]
         if c is None or c.by_seed.n < 2:
             continue
         n = units_needed(c.by_seed.samples)
-        words.append(f"{SIDE_LABELS[subject]} - {SIDE_LABELS[other]}: "
+        words.append(f"{sides[0]} - {sides[1]}: "
                      + (f"{n} pretraining seeds" if n else "more than 30 pretraining seeds"))
     if not words:
         return []
@@ -403,33 +401,30 @@ def seeds_needed_words(comparisons: dict) -> list[str]:
 
 
 def section_verdicts(study: dict, context: Context) -> str:
-    lines = ["## The first round's expected directions", "",
-             ("What the first round expected if the paper holds here, on the finished runs "
-              "(all pretraining seeds). The verdict rests on the pretraining seeds; the pairs' "
-              "verdict is given where it says otherwise (the first round's report used it)."), ""]
+    tables = []
     for sparse in (False, True):
         checks = expected_directions(study, context.lam, sparse)
-        if not checks:
-            continue
-        rows = [[v.expectation, v.measured + pairs_left_out(v.left_out), v.verdict,
-                 "" if v.by_pair_verdict == v.verdict else
-                 f"{v.by_pair_verdict} ({v.by_pair.counted()})"] for v in checks]
-        lines += [f"**{'Sparse' if sparse else 'Dense'} ground truth**", "",
-                  table(["expected", "measured [95 % interval]", "verdict",
-                         "by the pairs' interval"], rows), ""]
-    if len(lines) == 4:
-        lines.append("No variant and its baseline have finished yet.")
-    return "\n".join(lines).rstrip()
+        if checks:
+            rows = [[v.expectation, v.measured + pairs_left_out(v.left_out), v.verdict,
+                     "" if v.by_pair_verdict == v.verdict else
+                     f"{v.by_pair_verdict} ({v.by_pair.counted()})"] for v in checks]
+            tables += [f"**{'Sparse' if sparse else 'Dense'} ground truth**",
+                       table(["expected", "measured [95 % interval]", "verdict",
+                              "by the pairs' interval"], rows)]
+    return "\n\n".join([
+        "## The first round's expected directions",
+        ("What the first round expected if the paper holds here, on the finished runs "
+         "(all pretraining seeds). The verdict rests on the pretraining seeds; the pairs' "
+         "verdict is given where it says otherwise (the first round's report used it)."),
+        *(tables or ["No variant and its baseline have finished yet."])])
 
 
 def section_against_disp(study: dict, context: Context) -> str:
-    variants = [(v, context.lam) for v in ("fgbg", "fgbg-oracle", "fgbg-background-matched",
-                                          "fgbg-depth-matched-any")]
-    variants += [(v, PAPER_LAMBDA) for v in ("fgbg", "fgbg-oracle", "fgbg-background-matched")]
-    variants.append(("disp-depth", None))
+    variants = [(v, context.lam) for v in (*SEMANTIC_VARIANTS, "fgbg-depth-matched-any")]
+    variants += [(v, PAPER_LAMBDA) for v in SEMANTIC_VARIANTS] + [("disp-depth", None)]
     rows, apart = [], []
     for variant, lam in variants:
-        name = variant if lam is None else variant_at(variant, lam, context.lam)
+        name = variant_at(variant, lam, context.lam)
         found = [compare(study, name, BASELINE, label) for label in SEMANTIC_MEASURES]
         cells = [change_cell(c.by_seed if c else None) for c in found]
         if any(cell != "-" for cell in cells):
@@ -440,8 +435,8 @@ def section_against_disp(study: dict, context: Context) -> str:
     apart_words = ("Not in the table, as none of their pairs with L_disp lies in one compute "
                    f"class: {'; '.join(apart)}.") if apart else ""
     return "\n".join(["## Every variant against L_disp", "",
-                      ("Change against L_disp (%, [95 % interval over pretraining seeds], * shown), "
-                      "dense ground truth:"), "",
+                      ("Change against L_disp (%, [95 % interval over pretraining seeds], * "
+                       "shown), dense ground truth:"), "",
                       table(["variant", *SEMANTIC_MEASURES], rows) if rows else "No run yet.", "",
                       *([apart_words, ""] if apart else []),
                       image("controls", context.figures.get("controls", ""))])
@@ -492,7 +487,8 @@ def section_lambda(study: dict, context: Context) -> str:
         verdicts = {d.verdict for d in others.values()}
         beaten = [f"{lam:g}" for lam, d in others.items() if d.verdict == SHOWN_HIGHER]
         if verdicts <= {TOO_FEW_PAIRS}:
-            found = f"no lambda is shown higher or lower than it: too few comparable pairs ({counted})"
+            found = ("no lambda is shown higher or lower than it: too few comparable pairs "
+                     f"({counted})")
         else:
             found = (f"shown higher than there at lambda {', '.join(beaten)} ({counted})" if beaten
                      else f"no other lambda is shown higher ({counted})")
@@ -504,19 +500,23 @@ def section_lambda(study: dict, context: Context) -> str:
     return "\n".join(lines)
 
 
+def summary_spreads(records) -> list[str]:
+    """Mean +- sd of `records` on each of SUMMARY_MEASURES."""
+    return [spread(MEASURES[m].of(r) for r in records) for m in SUMMARY_MEASURES]
+
+
 def section_summary(study: dict, context: Context, sparse: bool = False) -> str:
     rows = []
     for name, label in variants_at(context, (context.lam, PAPER_LAMBDA, context.fg_lam)):
         runs = by_seed_pair(study, name, sparse)
         if runs:
-            rows.append([label, str(len({p for p, _ in runs})), str(len(runs))] + [
-                spread(MEASURES[m].of(r) for r in runs.values()) for m in SUMMARY_MEASURES])
-    header = ["variant", "pretrainings", "runs",
-              *(f"{m} ({MEASURES[m].unit})" for m in SUMMARY_MEASURES)]
+            rows.append([label, str(len({p for p, _ in runs})), str(len(runs)),
+                         *summary_spreads(runs.values())])
     what = "sparse" if sparse else "dense"
     return "\n".join([f"## Every variant, {what} ground truth", "",
                       f"Mean +- sd over the runs (validation images, {what} ground truth):", "",
-                      table(header, rows) if rows else "No run has finished yet."])
+                      table(["variant", "pretrainings", "runs", *SUMMARY_COLUMNS], rows)
+                      if rows else "No run has finished yet."])
 
 
 def section_bins(study: dict, variant: str, baseline: str = BASELINE, sparse: bool = False,
@@ -531,8 +531,9 @@ def section_bins(study: dict, variant: str, baseline: str = BASELINE, sparse: bo
                                 seed_pair_names(baseline, sparse))
 
     def base_mean(figure, group, b):
-        return _mean(m[group_key(figure, group)][b] for m in base.values()
-                     if m[group_key(figure, group)][b] is not None)
+        key = group_key(figure, group)
+        summary = summarize(m[key][b] for m in base.values() if m[key][b] is not None)
+        return "-" if summary is None else fmt(summary.mean)
 
     body = [[r.bin, f"{r.pixels:.0f}", f"{r.pixels_fg:.0f}",
              base_mean("depth_epe", "all", r.bin) if r.depth else "-", change_cell(r.depth),
@@ -552,27 +553,22 @@ def section_bins(study: dict, variant: str, baseline: str = BASELINE, sparse: bo
 def section_pretrained(study: dict, context: Context) -> str:
     rows = []
     for name, label in variants_at(context, (context.lam, PAPER_LAMBDA)):
+        # one pretrained model per pretraining seed, whichever finetuning recorded it
         models = {p: m for (p, _), m in
                   by_seed_pair(study, name, record="pretrained_evaluate.json").items()}
         if models:
-            rows.append([label, str(len(models))]
-                        + [spread(MEASURES[m].of(r) for r in models.values())
-                           for m in SUMMARY_MEASURES])
+            rows.append([label, str(len(models)), *summary_spreads(models.values())])
     return "\n".join(["### Before finetuning: each variant's pretrained models", "",
                       ("Mean +- sd over the pretraining seeds (validation images, dense ground "
                       "truth); too few models for an interval."), "",
-                      table(["pretrained with", "models",
-                             *(f"{m} ({MEASURES[m].unit})" for m in SUMMARY_MEASURES)], rows)
+                      table(["pretrained with", "models", *SUMMARY_COLUMNS], rows)
                       if rows else "No run has finished yet."])
 
 
 def section_classes(study: dict) -> str:
     """How many runs each compute class holds, and the rule that pairs only within one."""
-    classes: dict[str, int] = {}
-    for entry in study.values():
-        if "run" in entry:
-            label = run_class(entry) or "not recorded"
-            classes[label] = classes.get(label, 0) + 1
+    classes = Counter(run_class(entry) or "not recorded" for entry in study.values()
+                      if "run" in entry)
     rows = [[label, str(count)] for label, count in sorted(classes.items())]
     return "\n".join([
         "## Compute classes", "",
@@ -637,11 +633,7 @@ def render(context: Context, study: dict) -> str:
         section_mask_stats(context),
         section_sources(study, context, PAPER_LAMBDA, PAPER_LAMBDA_PAIRS,
                         f"The mask sources at the paper's lambda, {PAPER_LAMBDA:g}"),
-        (f"## The mask sources at the lambda of lowest mean D1 fg ({context.fg_lam:g}): "
-         f"retired\n\nThis part is retired: {context.fg_retired}.") if context.fg_retired else
-        section_sources(study, context, context.fg_lam, WEIGHTED_PAIRS,
-                        f"The mask sources at the lambda of lowest D1 fg ({context.fg_lam:g})")
-        if context.fg_lam not in (None, lam, PAPER_LAMBDA) else "",
+        section_fg_lambda(study, context),
         section_sources(study, context, lam, CHOSEN_PAIRS,
                         f"The mask sources at the first round's lambda ({lam:g})"
                         if lam is not None else ""),
@@ -668,10 +660,3 @@ def render(context: Context, study: dict) -> str:
     ]
     return "\n\n".join(part for part in parts if part) + "\n"
 
-
-
-def pictured_variants(lam: float | None) -> list[tuple[str, str]]:
-    """(run-name variant, label) of the error-map figure's rows."""
-    return [("disp", LABELS["disp"]), ("disp-depth", LABELS["disp-depth"])] + [
-        (variant_at(v, PAPER_LAMBDA, lam), label_at(v, PAPER_LAMBDA))
-        for v in ("fgbg", "fgbg-oracle", "fgbg-background-matched")]

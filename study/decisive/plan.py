@@ -1,50 +1,20 @@
-"""The decisive study's plan: does the fg/bg split help through the masks' semantics, or is it a
-reweighting of pixels? (`python scripts/studies.py run --recipe decisive --parts decisive`)
+"""The decisive study's plan: which runs, with which overrides, in which order
+(`python scripts/studies.py run --recipe decisive --parts decisive`).
 
-Unlike the paper's ablations (study.ablations.plan), every loss variant is PRETRAINED with its own
-loss and then finetuned with it, as the paper does, from several pretraining seeds.
+Unlike the paper's ablations (study.ablations.plan), every loss variant is pretrained with its
+own loss and masks and then finetuned with them, from several pretraining seeds. The page's
+"Design" says what each round asks; its parts:
 
-The first round (parts tuning, main, controls, sparse; pretraining seeds 0 and 1):
-
-- tuning: lambda is picked on a held-out part of the 160 training pairs (train on
-  data/splits/kitti2015_tune_train.txt, score on kitti2015_tune.txt), never on the validation
-  images. Each lambda of the grid, and L_disp and L_disp + L_depth for reference, finetunes from
-  one pretraining with the unsplit depth loss (neutral between the lambdas), 3 finetuning seeds.
-  The chosen lambda is the grid's lowest mean D1 (all pixels) on the tuning split.
-- main: L_disp, L_disp + L_depth, and L_disp + fg/bg at the chosen lambda, each pretrained from
-  the pretraining seeds and finetuned from FINETUNE_SEEDS on the 160 training pairs, scored on
-  the 40 validation pairs.
-- controls: the fg/bg loss at the chosen lambda with the oracle's masks (the dataset's own
-  vehicles) and with depth-matched-any masks (pipeline.engine.mask_sources), pretrained and
-  finetuned like the main variants.
-- sparse: the main variants' pretrained models finetuned and scored on LiDAR-like sparse ground
-  truth (synth.finetune.sparse), beside the dense one.
-
-The chosen lambda was 0, where vehicles get no depth loss at all, and the depth-matched-any
-masks turned out to be mostly vehicles. The second round asks the question again, in the order
-of what it costs and decides:
-
-- weighted: the detector's, the oracle's and the background-matched masks (random non-vehicle
-  pixels at the detector mask's depths: the reweighting without semantics) at lambda 0.6, the
-  paper's, where vehicles carry weight; pretraining seeds 0, 1 and 2.
-- seed2: a third pretraining seed (THIRD_SEED) for the first round's main, sparse and oracle
-  runs and its tuning curve (the tuning runs again from the third seed's L_disp + L_depth
-  pretraining), and the background-matched masks at the chosen lambda for all three seeds.
-- fg-lambda: the three mask sources at the lambda of lowest mean D1 fg on the tuning split
-  over the tuning's pretraining seeds (the paper's argument is about vehicles), when that
-  lambda is neither 0 nor 0.6 (then those runs are already planned).
-
-The third round (part power) makes the comparisons at lambda 0.6 decide, in one compute class:
-
-- power: the detector's, the oracle's and the pooled background-matched fg/bg loss and L_disp
-  + L_depth at lambda 0.6 (the pooled control matches the detector mask's depths over the set
-  in every band where background exists, pipeline.engine.mask_sources), each pretrained with its own loss from POWER_SEEDS and finetuned once
-  (the pretraining seed is the unit: a second finetuning narrows no interval), in the portable
-  mode, so that sessions on different CPU kinds make pairs of one class. Six seeds: from the
-  per-seed spread of the second round's pairs, D1 fg's interval would exclude zero at 3 seeds
-  for detector - control and 4 for oracle - control (the page's "Seeds needed"), and six is the
-  most the study's budget (about 12 h of a 2-core CPU: `studies.py estimate --parts power`
-  gives 11.6 h) buys; oracle - detector (8 by that figure) may stay not shown at six.
+- first round: tuning (lambda chosen on a held-out part of the training pairs, never on the
+  validation images), main (the main variants at that lambda), controls (the oracle's and the
+  depth-matched-any masks), sparse (the main variants on LiDAR-like sparse ground truth).
+- second round: weighted (the mask sources at lambda 0.6), seed2 (a third pretraining seed),
+  fg-lambda (the mask sources at the tuning's lambda of lowest mean D1 fg, where it is new).
+- third round: power (the mask sources and L_disp + L_depth at lambda 0.6 from POWER_SEEDS,
+  finetuned once, in the portable mode: one compute class on every CPU kind). Six seeds: the
+  most the budget buys (`studies.py estimate --parts power`: 11.6 h of a 2-core CPU), against
+  3 and 4 that D1 fg's detector - control and oracle - control would need (the page's "Seeds
+  needed"); oracle - detector (8) may stay not shown.
 
 Runs that share a pretraining are planned one after another, so that it is trained once (a DVC
 experiment reruns the pretrain stage whenever its params differ from the previous run's).
@@ -70,13 +40,14 @@ PARTS = FIRST_ROUND + SECOND_ROUND + THIRD_ROUND
 PRETRAIN_SEEDS = (0, 1)  # the first round's
 THIRD_SEED = 2
 FINETUNE_SEEDS = (0, 1, 2)
+TUNING_SEEDS = (PRETRAIN_SEEDS[0], THIRD_SEED)  # the pretrainings the tuning runs from
 # the third round's pretraining seeds, each finetuned once, in the portable mode
 POWER_SEEDS = (3, 4, 5, 6, 7, 8)
 POWER_VARIANTS = ("fgbg", "fgbg-oracle", "fgbg-background-matched-pooled", "disp-depth")
 PORTABLE = {"runtime.portable": True}
 TUNING_SPLIT = {"data.finetune.train_split": "data/splits/kitti2015_tune_train.txt",
                 "data.finetune.val_split": "data/splits/kitti2015_tune.txt"}
-# the variant whose pretraining the tuning runs finetune from
+# the variant whose pretraining the tuning runs finetune from (neutral between the lambdas)
 TUNING_PRETRAINED = "disp-depth"
 # lambda's criterion on the tuning split: (metric, group) of evaluate.json, lower is better
 SELECTION = ("d1", "all")
@@ -89,28 +60,28 @@ CONTROL_VARIANTS = tuple(f"fgbg-{source}" for source in MASK_CONTROLS)
 # the second round's comparison: the method's masks, perfect masks, masks without semantics
 SEMANTIC_VARIANTS = ("fgbg", "fgbg-oracle", "fgbg-background-matched")
 SPARSE = {"synth.finetune.sparse": True}
-def loss_of(variant: str, lam: float | None) -> dict[str, object]:
-    """A variant's loss as `loss.*` overrides (finetuning), and its mask source."""
+
+
+def loss_of(variant: str, lam: float | None) -> tuple[dict[str, object], str]:
+    """A variant's loss as `loss.*` settings, and its mask source."""
     if variant == "disp":
-        return {"variant": "disp"}
+        return {"variant": "disp"}, "detector"
     if variant == "disp-depth":
-        return {"variant": "disp+depth"}
+        return {"variant": "disp+depth"}, "detector"
     source = variant.removeprefix("fgbg").removeprefix("-") or "detector"
-    return {"variant": "disp+fgbg", "lambda": lam, "masks": source}
+    return {"variant": "disp+fgbg", "lambda": lam}, source
 
 
 def pretraining(variant: str, lam: float | None, seed: int) -> dict[str, object]:
     """The overrides of `variant`'s own pretraining from `seed`."""
-    loss = loss_of(variant, lam)
-    masks = loss.pop("masks", "detector")
-    overrides = {f"pretrain.loss.{key}": value for key, value in loss.items()}
-    return {**overrides, "pretrain.masks": masks, "pretrain.seed": seed}
+    loss, masks = loss_of(variant, lam)
+    return {**{f"pretrain.loss.{key}": value for key, value in loss.items()},
+            "pretrain.masks": masks, "pretrain.seed": seed}
 
 
 def finetuning(variant: str, lam: float | None, seed: int) -> dict[str, object]:
     """The overrides of finetuning `variant` from `seed`."""
-    loss = loss_of(variant, lam)
-    masks = loss.pop("masks", "detector")
+    loss, masks = loss_of(variant, lam)
     return {**{f"loss.{key}": value for key, value in loss.items()}, "finetune.masks": masks,
             "finetune.seed": seed}
 
@@ -135,13 +106,13 @@ def tuning_variant(lam: float | None, reference: str | None = None,
     return f"tune-{tag}{reference}" if reference else f"tune-{tag}{lambda_name(lam)}"
 
 
-def tuning_runs(finetune_seeds=FINETUNE_SEEDS,
-                pretrain_seed: int = PRETRAIN_SEEDS[0]) -> list[tuple[str, dict[str, object]]]:
-    """(name, overrides) of the tuning runs, all from TUNING_PRETRAINED's pretraining of
+def tuning_runs(pretrain_seed: int = PRETRAIN_SEEDS[0]) -> list[tuple[str, dict[str, object]]]:
+    """(name, overrides) of the tuning runs: L_disp, L_disp + L_depth and each lambda of the
+    grid, finetuned on the tuning split from TUNING_PRETRAINED's pretraining of
     `pretrain_seed`."""
     base = {**pretraining(TUNING_PRETRAINED, None, pretrain_seed), **TUNING_SPLIT}
     runs = []
-    for seed in finetune_seeds:
+    for seed in FINETUNE_SEEDS:
         for reference in ("disp", "disp-depth"):
             runs.append((run_name(tuning_variant(None, reference, pretrain_seed), seed),
                          {**base, **finetuning(reference, None, seed)}))
@@ -151,11 +122,7 @@ def tuning_runs(finetune_seeds=FINETUNE_SEEDS,
     return runs
 
 
-TUNING_SEEDS = (PRETRAIN_SEEDS[0], THIRD_SEED)  # the pretrainings the tuning runs from
-
-
-def tuning_means(folder: Path, criterion=SELECTION, pretrain_seeds=(PRETRAIN_SEEDS[0],),
-                 finetune_seeds=FINETUNE_SEEDS) -> dict[float, float] | None:
+def tuning_means(folder: Path, criterion, pretrain_seeds) -> dict[float, float] | None:
     """Per lambda of the grid, the mean `criterion` (metric, group of evaluate.json) over the
     tuning runs in `folder` from `pretrain_seeds`; None until each of them has finished."""
     metric, group = criterion
@@ -163,11 +130,11 @@ def tuning_means(folder: Path, criterion=SELECTION, pretrain_seeds=(PRETRAIN_SEE
     for lam in LAMBDA_GRID:
         values = []
         for pretrain_seed in pretrain_seeds:
-            for seed in finetune_seeds:
-                name = run_name(tuning_variant(lam, pretrain_seed=pretrain_seed), seed)
-                if not (folder / name / "run.json").is_file():
+            for seed in FINETUNE_SEEDS:
+                run = folder / run_name(tuning_variant(lam, pretrain_seed=pretrain_seed), seed)
+                if not (run / "run.json").is_file():
                     return None
-                values.append(json.loads((folder / name / "evaluate.json").read_text())[metric][group])
+                values.append(json.loads((run / "evaluate.json").read_text())[metric][group])
         means[lam] = sum(values) / len(values)
     return means
 
@@ -177,15 +144,15 @@ def best_lambda(means: dict[float, float] | None) -> float | None:
     return None if means is None else min(LAMBDA_GRID, key=lambda lam: (means[lam], lam))
 
 
-def chosen_lambda(folder: Path, finetune_seeds=FINETUNE_SEEDS) -> float | None:
-    """The first round's lambda: the grid's lowest mean SELECTION (D1 all) over the tuning runs
-    of the first pretraining seed; None until every one has finished."""
-    return best_lambda(tuning_means(folder, SELECTION, (PRETRAIN_SEEDS[0],), finetune_seeds))
+def chosen_lambda(folder: Path) -> float | None:
+    """The first round's lambda: the grid's lowest mean D1 all over the tuning runs of the
+    first pretraining seed; None until every one has finished."""
+    return best_lambda(tuning_means(folder, SELECTION, PRETRAIN_SEEDS[:1]))
 
 
 def fg_lambda(folder: Path) -> float | None:
-    """The fg-lambda part's lambda: the lowest mean D1 fg over the tuning
-    runs of TUNING_SEEDS; None until every one has finished."""
+    """The fg-lambda part's lambda: the lowest mean D1 fg over the tuning runs of TUNING_SEEDS;
+    None until every one has finished."""
     return best_lambda(tuning_means(folder, FG_SELECTION, TUNING_SEEDS))
 
 
@@ -194,60 +161,55 @@ def lambda_variant(variant: str, lam: float) -> str:
     return f"{variant}-{lambda_name(lam).removeprefix('fgbg-')}"
 
 
-def _block(variant: str, lam: float | None, pretrain_seed: int, name: str | None = None,
-           finetune_seeds=FINETUNE_SEEDS, sparse: bool = False) -> list[tuple[str, dict]]:
-    """The finetunings of one pretraining of `variant` (named after `name`, default the
-    variant itself)."""
+def pretraining_block(variant: str, lam: float | None, pretrain_seed: int,
+                      finetune_seeds=FINETUNE_SEEDS, name: str | None = None,
+                      sparse: bool = False, portable: bool = False) -> list[tuple[str, dict]]:
+    """The finetunings of one pretraining of `variant`, its runs named after `name` (default
+    the variant itself)."""
     base = pretraining(variant, lam, pretrain_seed)
-    extra = SPARSE if sparse else {}
+    extra = {**(SPARSE if sparse else {}), **(PORTABLE if portable else {})}
     return [(main_name(name or variant, pretrain_seed, seed, sparse=sparse),
              {**base, **finetuning(variant, lam, seed), **extra}) for seed in finetune_seeds]
 
 
-def second_round(parts, lam: float | None, fg_lam: float | None,
-                 finetune_seeds=FINETUNE_SEEDS) -> list[tuple[str, dict[str, object]]]:
-    """(name, overrides) of the second round's `parts` in running order (see the module's doc):
-    `lam` the first round's chosen lambda, `fg_lam` the fg-lambda part's (None: not yet known,
-    that part waits)."""
+def second_round(parts, lam: float | None, fg_lam: float | None
+                 ) -> list[tuple[str, dict[str, object]]]:
+    """(name, overrides) of the second round's `parts` in running order: `lam` the first
+    round's chosen lambda, `fg_lam` the fg-lambda part's (None: not yet known, that part
+    waits)."""
     seeds = (*PRETRAIN_SEEDS, THIRD_SEED)
-    planned = []
-    if "weighted" in parts:
-        for pretrain_seed in seeds:
-            for variant in SEMANTIC_VARIANTS:
-                planned += _block(variant, PAPER_LAMBDA, pretrain_seed,
-                                  lambda_variant(variant, PAPER_LAMBDA), finetune_seeds)
+
+    def mask_sources_at(at: float) -> list[tuple[str, dict[str, object]]]:
+        return [run for pretrain_seed in seeds for variant in SEMANTIC_VARIANTS
+                for run in pretraining_block(variant, at, pretrain_seed,
+                                             name=lambda_variant(variant, at))]
+
+    planned = mask_sources_at(PAPER_LAMBDA) if "weighted" in parts else []
     if "seed2" in parts and lam is not None:
         # the tuning's pretraining first, its finetunings next to it
-        planned += tuning_runs(finetune_seeds, THIRD_SEED)
+        planned += tuning_runs(THIRD_SEED)
         for variant in sorted(MAIN_VARIANTS, key=lambda v: v != TUNING_PRETRAINED):
-            planned += _block(variant, lam, THIRD_SEED, finetune_seeds=finetune_seeds)
-            planned += _block(variant, lam, THIRD_SEED, finetune_seeds=finetune_seeds,
-                              sparse=True)
-        planned += _block("fgbg-oracle", lam, THIRD_SEED, finetune_seeds=finetune_seeds)
+            planned += pretraining_block(variant, lam, THIRD_SEED)
+            planned += pretraining_block(variant, lam, THIRD_SEED, sparse=True)
+        planned += pretraining_block("fgbg-oracle", lam, THIRD_SEED)
         for pretrain_seed in seeds:
-            planned += _block("fgbg-background-matched", lam, pretrain_seed,
-                              finetune_seeds=finetune_seeds)
+            planned += pretraining_block("fgbg-background-matched", lam, pretrain_seed)
     if "fg-lambda" in parts and fg_lam is not None and fg_lam not in (lam, PAPER_LAMBDA):
-        for pretrain_seed in seeds:
-            for variant in SEMANTIC_VARIANTS:
-                planned += _block(variant, fg_lam, pretrain_seed,
-                                  lambda_variant(variant, fg_lam), finetune_seeds)
+        planned += mask_sources_at(fg_lam)
     return planned
 
 
 def third_round(parts) -> list[tuple[str, dict[str, object]]]:
-    """(name, overrides) of the power part (see the module's doc): each variant's own
-    pretraining from each of POWER_SEEDS, finetuned once, at lambda 0.6, in the portable mode."""
+    """(name, overrides) of the power part: each variant's own pretraining from each of
+    POWER_SEEDS, finetuned once, at lambda 0.6, in the portable mode."""
     if "power" not in parts:
         return []
     planned = []
     for pretrain_seed in POWER_SEEDS:
-        for variant in POWER_VARIANTS:
-            fgbg = variant.startswith("fgbg")
-            lam = PAPER_LAMBDA if fgbg else None
-            name = lambda_variant(variant, PAPER_LAMBDA) if fgbg else variant
-            planned += [(run, {**overrides, **PORTABLE}) for run, overrides in
-                        _block(variant, lam, pretrain_seed, name, FINETUNE_SEEDS[:1])]
+        for variant in POWER_VARIANTS:  # L_disp + L_depth's loss has no lambda
+            name = lambda_variant(variant, PAPER_LAMBDA) if variant.startswith("fgbg") else None
+            planned += pretraining_block(variant, PAPER_LAMBDA, pretrain_seed,
+                                         FINETUNE_SEEDS[:1], name, portable=True)
     return planned
 
 
@@ -256,45 +218,38 @@ def planned_pretrain_seeds(lam: float) -> tuple[int, ...]:
     return (*PRETRAIN_SEEDS, THIRD_SEED, *(POWER_SEEDS if lam == PAPER_LAMBDA else ()))
 
 
-def experiments(parts, lam: float | None, pretrain_seeds=PRETRAIN_SEEDS,
-                finetune_seeds=FINETUNE_SEEDS, fg_lam: float | None = None
+def experiments(parts, lam: float | None, fg_lam: float | None = None
                 ) -> list[tuple[str, dict[str, object]]]:
     """(name, overrides) of the study's runs in running order, grouped by pretraining: the
-    first round's parts, then the second's (second_round). Runs of the fg/bg variants need the
-    chosen lambda: they are planned only once `lam` is known."""
+    first round's parts, then the second's and the third's. Runs of the fg/bg variants need
+    the chosen lambda: they are planned only once `lam` is known."""
     planned = []
     variants = [v for v in MAIN_VARIANTS if "main" in parts or "sparse" in parts]
     variants += list(CONTROL_VARIANTS) if "controls" in parts else []
     # the tuning's pretraining first, its finetunings next to it
     variants.sort(key=lambda v: v != TUNING_PRETRAINED)
-    for pretrain_seed in pretrain_seeds:
+    for pretrain_seed in PRETRAIN_SEEDS:
         for variant in variants:
             if variant.startswith("fgbg") and lam is None:
                 continue
-            base = pretraining(variant, lam, pretrain_seed)
             if "tuning" in parts and variant == TUNING_PRETRAINED and \
                     pretrain_seed == PRETRAIN_SEEDS[0]:
-                planned += tuning_runs(finetune_seeds)
+                planned += tuning_runs()
             if "main" in parts or variant in CONTROL_VARIANTS:
-                planned += [(main_name(variant, pretrain_seed, seed),
-                             {**base, **finetuning(variant, lam, seed)})
-                            for seed in finetune_seeds]
+                planned += pretraining_block(variant, lam, pretrain_seed)
             if "sparse" in parts and variant in MAIN_VARIANTS:
-                planned += [(main_name(variant, pretrain_seed, seed, sparse=True),
-                             {**base, **finetuning(variant, lam, seed), **SPARSE})
-                            for seed in finetune_seeds]
+                planned += pretraining_block(variant, lam, pretrain_seed, sparse=True)
     if "tuning" in parts and not any(name.startswith("tune-") for name, _ in planned):
-        planned = tuning_runs(finetune_seeds) + planned
-    return planned + second_round(parts, lam, fg_lam, finetune_seeds) + third_round(parts)
+        planned = tuning_runs() + planned
+    return planned + second_round(parts, lam, fg_lam) + third_round(parts)
 
 
 # --- cost ----------------------------------------------------------------------------------------
 
 def training_steps(planned, params: dict, pairs_of) -> tuple[int, int]:
-    """(pretraining steps, finetuning steps) that `planned` trains, each pretraining counted
-    once per block of runs that share it (as they run). Settings are read from `planned`'s
-    overrides (the recipe's among them) over `params`; pairs_of(split or None) -> the number
-    of training pairs it lists (None: the whole pretraining set)."""
+    """(pretraining steps, finetuning steps) that `planned` trains, a pretraining counted once
+    per block of runs that share it (as they run). Settings are `planned`'s overrides over
+    `params`; pairs_of(split or None: the whole pretraining set) -> its training pairs."""
     def value(overrides, key):
         section, *rest = key.split(".")
         found = params[section]
@@ -302,18 +257,18 @@ def training_steps(planned, params: dict, pairs_of) -> tuple[int, int]:
             found = found[part]
         return overrides.get(key, found)
 
+    def steps(overrides, phase, split):
+        return value(overrides, f"{phase}.epochs") * math.ceil(
+            pairs_of(value(overrides, split)) / value(overrides, f"{phase}.batch_size"))
+
     pretrain_steps = finetune_steps = 0
     previous = None
     for _, overrides in planned:
         pretraining = sorted((k, str(v)) for k, v in overrides.items() if k.startswith("pretrain."))
         if pretraining != previous:
-            pretrain_steps += value(overrides, "pretrain.epochs") * math.ceil(
-                pairs_of(value(overrides, "data.pretrain.train_split"))
-                / value(overrides, "pretrain.batch_size"))
+            pretrain_steps += steps(overrides, "pretrain", "data.pretrain.train_split")
             previous = pretraining
-        finetune_steps += value(overrides, "finetune.epochs") * math.ceil(
-            pairs_of(value(overrides, "data.finetune.train_split"))
-            / value(overrides, "finetune.batch_size"))
+        finetune_steps += steps(overrides, "finetune", "data.finetune.train_split")
     return pretrain_steps, finetune_steps
 
 
@@ -340,8 +295,8 @@ class Estimate:
 
 def seconds_per_step(project: Path, phase: str) -> float:
     """A phase's wall seconds per step on this machine: from the last run's timing beside its
-    checkpoint (models/<phase>/timing.json: wall times are kept out of the metrics), else from
-    a metrics file of before that change; ValueError naming the fix where neither has one."""
+    checkpoint (wall times are kept out of the metrics), else from a metrics file of before
+    that change; ValueError naming the fix where neither has one."""
     for path in (project / "models" / phase / "timing.json",
                  project / "results" / phase / "metrics.json"):
         record = json.loads(path.read_text()) if path.is_file() else {}
@@ -352,9 +307,9 @@ def seconds_per_step(project: Path, phase: str) -> float:
 
 
 def recorded_estimate(project: Path, recipe: dict[str, object], record: Path) -> Estimate | None:
-    """The second round's estimate as made before it ran: its plan's steps at the seconds per
-    step recorded then (`record`, a JSON of pretrain_rate_s and finetune_rate_s), so that the
-    page says what was estimated, whichever machine regenerates it. None without the record."""
+    """The second round's estimate as made before it ran: its steps at the seconds per step
+    recorded then (`record`: pretrain_rate_s, finetune_rate_s), whichever machine writes the
+    page. None without the record."""
     if not record.is_file():
         return None
     rates = json.loads(record.read_text())
@@ -364,21 +319,21 @@ def recorded_estimate(project: Path, recipe: dict[str, object], record: Path) ->
 
 def estimate(project: Path, recipe: dict[str, object], parts=PARTS, names=None,
              rates: tuple[float, float] | None = None) -> Estimate:
-    """The training cost of the study's runs (`parts`, or the runs called `names`) on
-    project's params.yaml with a recipe's (flattened) overrides, at the seconds per step of
-    the project's default run on this machine (seconds_per_step; or `rates`, pretraining and
-    finetuning s per step, where given). The
-    fg/bg runs count at the paper's lambda while the tuning has chosen none (only their number
-    matters). Not counted: the detector, the masks, evaluation and DVC's own time."""
+    """The training cost of the runs of `parts` (or those called `names`) under a recipe's
+    (flattened) overrides, at the default run's seconds per step on this machine, or at
+    `rates` (pretraining, finetuning). The fg/bg runs count at the paper's lambda while the
+    tuning has chosen none (only their number matters). Not counted: the detector, the masks,
+    evaluation and DVC's own time."""
     from pipeline.datasets.splits import read_split
 
     params = yaml.safe_load((project / "params.yaml").read_text())
     planned = with_recipe(experiments(parts, PAPER_LAMBDA), recipe)
     if names:
         planned = [(name, overrides) for name, overrides in planned if name in names]
-    images = params["synth"]["pretrain"]["images"]
+    images = params["synth"]["pretrain"]["images"]  # the pretraining set has no split file
     pretrain_steps, finetune_steps = training_steps(
-        planned, params, lambda split: images if split is None else len(read_split(project / split)))
+        planned, params,
+        lambda split: images if split is None else len(read_split(project / split)))
     pretrain_rate, finetune_rate = rates or (seconds_per_step(project, "pretrain"),
                                              seconds_per_step(project, "finetune"))
     return Estimate(len(planned), pretrain_steps, finetune_steps, pretrain_rate, finetune_rate)

@@ -5,18 +5,16 @@ from __future__ import annotations
 
 from study.decisive.plan import (
     FINETUNE_SEEDS,
-    POWER_SEEDS,
-    PRETRAIN_SEEDS,
-    THIRD_SEED,
     TUNING_SEEDS,
     main_name,
+    planned_pretrain_seeds,
     tuning_variant,
 )
-from study.layout import run_name
+from study.layout import PAPER_LAMBDA, run_name
 from study.runs import records_by_key
 
-# every pretraining seed of the decisive study, all rounds
-DECISIVE_PRETRAIN_SEEDS = (*PRETRAIN_SEEDS, THIRD_SEED, *POWER_SEEDS)
+# every pretraining seed of the decisive study, all rounds (lambda 0.6 runs from each)
+DECISIVE_PRETRAIN_SEEDS = planned_pretrain_seeds(PAPER_LAMBDA)
 
 
 def seed_pair_names(variant: str, sparse: bool = False) -> dict[tuple[int, int], str]:

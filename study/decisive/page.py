@@ -38,6 +38,7 @@ from study.decisive.plan import (
     POWER_SEEDS,
     PRETRAIN_SEEDS,
     SEMANTIC_VARIANTS,
+    THIRD_ROUND,
     THIRD_SEED,
     TUNING_PRETRAINED,
     TUNING_SEEDS,
@@ -586,8 +587,10 @@ def section_cost(study: dict, context: Context) -> str:
     lines = ["## Cost", ""]
     finished = {name for name in study if "run" in study[name]}
     first = {name for name, _ in experiments(FIRST_ROUND, context.lam)} & finished
+    third = {name for name, _ in experiments(THIRD_ROUND, context.lam)} & finished
     undated = False  # a record from before machine_description named the CPU's generation
-    for round_name, names in {"first": first, "second": finished - first}.items():
+    rounds = {"first": first, "second": finished - first - third, "third": third}
+    for round_name, names in rounds.items():
         by_machine: dict[str, list[dict]] = {}
         for name in sorted(names):
             record = study[name]["run"]

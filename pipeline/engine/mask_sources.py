@@ -17,10 +17,10 @@
   drawn from the other images' background in that band. So the set's marked pixels have the
   cached masks' share in every band where the set has background pixels; in a band where it
   has none (nearer than the road is visible) the control marks nothing there, and so fewer
-  pixels (study.mask_statistics measures both). The per-image match moves a shortfall to the
-  nearest bins whatever their depth, which over a set lifts the far shares (1.2x the
-  detector's pixels beyond 80 m on the embedded benchmark); it is kept for the runs made with
-  it.
+  pixels (study.mask_statistics measures both). The per-image match, which fills a bin's
+  shortfall from the image's nearest bins whatever their depth, matches the set's depths only
+  approximately (docs/RESULTS.md, "What each mask source marks"); it is kept for the runs made
+  with it.
 - depth-matched-any: the same draw from ALL pixels with ground truth, vehicles included. A
   vehicle's face lies at nearly one depth and fills its thin bin, so most of these pixels are
   the vehicles themselves (docs/RESULTS.md, "What each mask source marks"): it re-marks the

@@ -277,6 +277,9 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
     # wall time of a run: from the previous run's end (or the call's start) to its own, which
     # is the run's own with one worker
     last_end = time.time()
+    # runs already running when this call began: their start is not known here, so no wall time
+    running_before = {name for name, state in experiments_state(project).items()
+                      if state.get("state") == RUNNING}
     while True:
         planned = {name: overrides for name, overrides in plan() if not is_done(folder, name)}
         if not planned:
@@ -287,7 +290,8 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
             state = states.get(name, {})
             if state.get("state") == DONE:
                 end = commit_time(project, state["rev"])
-                seconds = end - last_end if name in queued_here and end > last_end else None
+                timed = name in queued_here and name not in running_before and end > last_end
+                seconds = end - last_end if timed else None
                 last_end = max(last_end, end)
                 export(project, state["rev"], folder / name, pictured(name), shared_pretraining)
                 record = run_record(project, name, recipe, overrides, state["rev"], seconds)

@@ -479,6 +479,15 @@ def test_the_cost_section_times_each_machine_of_a_round_apart():
     assert any("name the CPU by its model name only" in line for line in lines)
     del study["fgbg-p2-seed0"]
     assert "model name only" not in decisive_page.section_cost(study, context)
+    # a third-round run in the portable mode: no phase times; one exported by a runner that
+    # began while it ran: no wall time either, and the round's sum says so
+    machine = {**MACHINE, "cpu_generation": "family 25 model 17"}
+    study["fgbg-l06-p3-seed0"] = {"run": {"seconds": None, "machine": machine}}
+    study["fgbg-l06-p4-seed0"] = {"run": {"seconds": 1800, "machine": machine}}
+    third = next(line for line in decisive_page.section_cost(study, context).splitlines()
+                 if line.startswith("- The third round"))
+    assert ("no phase times in the metrics; its 2 exported runs (1 of them not timed, and not "
+            "in that) took 0.5 h of wall time") in third
 
 
 def test_bin_rows_give_disparity_beyond_80_m_and_depth_inside():

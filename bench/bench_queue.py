@@ -23,7 +23,7 @@ from pathlib import Path
 from bench_common import PROJECT, machine_description, write_report
 
 from study.recipes import set_flags
-from study.runner import DONE, experiments_state, start_workers, state_of
+from study.runner import DONE, experiments_state, start_workers
 from study.tiny_project import make_tiny_project, project_environment, run
 
 
@@ -55,11 +55,9 @@ def queue(root: Path, env: dict, lambdas: list[float], tag: str) -> float:
     start_workers(root, 1)
     while True:
         states = experiments_state(root)
-        found = [state_of(states, name, {"loss.lambda": lam}).get("state")
-                 for name, lam in zip(names, lambdas)]
-        if all(state == DONE for state in found):
+        if all(states.get(name, {}).get("state") == DONE for name in names):
             return time.perf_counter() - started
-        if "failed" in found:
+        if any(states.get(name, {}).get("state") == "failed" for name in names):
             raise SystemExit("bench_queue: a queued experiment failed (dvc queue logs NAME)")
         time.sleep(1)
 

@@ -72,13 +72,12 @@ def dvc(project: Path, *args: str, capture: bool = True) -> subprocess.Completed
                           capture_output=capture)
 
 
-def experiments_state(project: Path) -> dict[str, list[dict]]:
-    """name -> [{"state": queued | running | failed | done, "rev": the experiment's commit,
-    "log", "params": its params.yaml}, newest commit first] of the experiments DVC knows in this
-    clone, queued from HEAD or from one of the BASELINE_COMMITS - 1 commits before it (`dvc exp
-    show` alone shows HEAD's only, so a run queued before the workspace's last commit would be
-    queued again). One name may be another recipe's run at another commit: state_of picks by
-    params."""
+def experiments_state(project: Path) -> dict[str, dict]:
+    """name -> {"state": queued | running | failed | done, "rev": the experiment's commit} of
+    the experiments DVC knows in this clone, queued from HEAD or from one of the
+    BASELINE_COMMITS - 1 commits before it (`dvc exp show` alone shows HEAD's only, so a run
+    queued before the workspace's last commit would be queued again); where a name has runs
+    from several commits, the newest commit's."""
     for attempt in range(SHOW_ATTEMPTS):
         shown = dvc(project, "exp", "show", "--json", "-n", str(BASELINE_COMMITS))
         if shown.returncode == 0:
@@ -87,39 +86,19 @@ def experiments_state(project: Path) -> dict[str, list[dict]]:
         time.sleep(POLL_SECONDS)
     else:
         raise StudyError(f"dvc exp show failed: {shown.stderr.strip()}")
-    states: dict[str, list[dict]] = {}
+    states = {}
     for commit in json.loads(shown.stdout or "[]"):
         for experiment in commit.get("experiments") or []:
+            name = experiment.get("name")
             executor = experiment.get("executor") or {}
-            revs = experiment.get("revs") or [{}]
-            params = (revs[0].get("data") or {}).get("params", {}).get("params.yaml", {})
+            rev = experiment["revs"][0]["rev"] if experiment.get("revs") else None
             # a finished experiment shows "success" while the queue remembers its task, and no
             # executor after
             state = executor.get("state") or DONE
-            states.setdefault(experiment.get("name"), []).append(
-                {"state": DONE if state == SUCCESS else state, "rev": revs[0].get("rev"),
-                 "log": (executor.get("local") or {}).get("log"),
-                 "params": params.get("data") or {}})
+            # `dvc exp show` lists the newest commit first
+            states.setdefault(name, {"state": DONE if state == SUCCESS else state, "rev": rev,
+                                     "log": (executor.get("local") or {}).get("log")})
     return states
-
-
-def agrees(params: dict, overrides: dict) -> bool:
-    """Whether params.yaml's tree `params` holds every (dotted) override of a planned run."""
-    for key, value in overrides.items():
-        node = params
-        for part in key.split("."):
-            if not isinstance(node, dict) or part not in node:
-                return False
-            node = node[part]
-        if node != value:
-            return False
-    return True
-
-
-def state_of(states: dict[str, list[dict]], name: str, overrides: dict) -> dict:
-    """The newest experiment called `name` whose params are the planned run's, {} if none."""
-    return next((state for state in states.get(name, []) if agrees(state["params"], overrides)),
-                {})
 
 
 def start_workers(project: Path, jobs: int) -> None:
@@ -299,8 +278,8 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
     # is the run's own with one worker
     last_end = time.time()
     # runs already running when this call began: their start is not known here, so no wall time
-    running_before = {name for name, found in experiments_state(project).items()
-                      if any(state["state"] == RUNNING for state in found)}
+    running_before = {name for name, state in experiments_state(project).items()
+                      if state.get("state") == RUNNING}
     while True:
         planned = {name: overrides for name, overrides in plan() if not is_done(folder, name)}
         if not planned:
@@ -308,7 +287,7 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
         states = experiments_state(project)
         waiting = False
         for name, overrides in planned.items():
-            state = state_of(states, name, overrides)
+            state = states.get(name, {})
             if state.get("state") == DONE:
                 end = commit_time(project, state["rev"])
                 timed = name in queued_here and name not in running_before and end > last_end
@@ -348,7 +327,7 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
             if not worker:
                 start_workers(project, jobs)
                 worker = True
-            elif any(state["state"] == RUNNING for found in states.values() for state in found):
+            elif any(states.get(name, {}).get("state") == RUNNING for name in planned):
                 stalled_since, restarted = None, False
             else:
                 # runs wait and none runs: the worker is gone, or alive and taking nothing

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from study.runner import experiments_state, run_record, state_of
+from study.runner import experiments_state, run_record
 from study.tiny_project import COMMAND_TIMEOUT_S, make_tiny_project, project_environment, run
 
 PROJECT = Path(__file__).resolve().parents[1]
@@ -214,12 +214,10 @@ def test_a_run_on_other_data_with_a_given_detector_renders_no_synthetic_set(repo
     run(["dvc", "checkout", "-q"], root, env)
 
 
-def commit_study_recipe(root, env, name, finetune_lr=None):
-    """Commit recipes/<name>.yaml, whose variants share one pretraining (L_disp) and finetune at
-    `finetune_lr` (None: params.yaml's), on a clean workspace; return the studies.py command
-    that runs its variants at finetuning seed 0."""
-    lr = "" if finetune_lr is None else f"finetune:\n  lr: {finetune_lr}\n"
-    (root / "recipes" / f"{name}.yaml").write_text(f"pretrain:\n  loss: {{variant: disp}}\n{lr}")
+def commit_study_recipe(root, env, name):
+    """Commit recipes/<name>.yaml, whose variants share one pretraining (L_disp), on a clean
+    workspace; return the studies.py command that runs its variants at finetuning seed 0."""
+    (root / "recipes" / f"{name}.yaml").write_text("pretrain:\n  loss: {variant: disp}\n")
     run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
     run(["git", "add", "-A"], root, env)
     run(["git", "commit", "-qm", f"the {name} recipe"], root, env)
@@ -286,10 +284,7 @@ def test_a_run_queued_before_a_commit_is_found_after_it(repo, monkeypatch):
         root, env)
     run(["git", "commit", "--allow-empty", "-qm", "later work"], root, env)
     try:
-        states = experiments_state(root)
-        assert state_of(states, "queued-before", {"finetune.seed": 5})["state"] == "queued"
-        # a run of that name with other params is another run
-        assert state_of(states, "queued-before", {"finetune.seed": 6}) == {}
+        assert experiments_state(root)["queued-before"]["state"] == "queued"
     finally:
         run(["git", "reset", "-q", "--soft", "HEAD~1"], root, env)
         run(["dvc", "queue", "remove", "queued-before"], root, env)
@@ -298,9 +293,7 @@ def test_a_run_queued_before_a_commit_is_found_after_it(repo, monkeypatch):
 def test_a_study_whose_queue_loses_its_worker_starts_one_again(repo, tmp_path):
     root, env, _ = repo
     # a worker here starts a run within seconds: 30 s with none running tell a stopped one
-    # runs of their own: the shared recipe's runs of the same names, at an earlier commit,
-    # have other params (the runner tells them apart by their params)
-    studies = commit_study_recipe(root, env, "stopped", finetune_lr=0.0005) + [
+    studies = commit_study_recipe(root, env, "stopped") + [
         "--only", "disp-seed0", "disp-depth-seed0", "--restart-after", "30"]
     log = tmp_path / "study.log"
     with log.open("w") as output:

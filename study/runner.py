@@ -54,9 +54,6 @@ from study.recipes import set_flags
 UPSTREAM_STAGES = ("synth", "detector", "masks")
 POLL_SECONDS = 20  # between looks at DVC's queue (a study's run takes minutes to hours)
 SHOW_ATTEMPTS = 5
-# how many commits back from HEAD the runs of a study are looked for: work committed while
-# they train (`dvc exp show -n`: about 2 s for 30 here, against a minute for every commit)
-BASELINE_COMMITS = 50
 # how long runs may wait queued with none running before the call starts the worker again: a
 # worker takes a few seconds to start, and to start the next run after one
 STALL_SECONDS = 60
@@ -74,12 +71,11 @@ def dvc(project: Path, *args: str, capture: bool = True) -> subprocess.Completed
 
 def experiments_state(project: Path) -> dict[str, dict]:
     """name -> {"state": queued | running | failed | done, "rev": the experiment's commit} of
-    the experiments DVC knows in this clone, queued from HEAD or from one of the
-    BASELINE_COMMITS - 1 commits before it (`dvc exp show` alone shows HEAD's only, so a run
-    queued before the workspace's last commit would be queued again); where a name has runs
-    from several commits, the newest commit's."""
+    the experiments DVC knows in this clone from HEAD (`dvc exp show --json`). Runs queued
+    before a later commit are not among them: commit while a study trains, and its runner,
+    started again, queues those runs again."""
     for attempt in range(SHOW_ATTEMPTS):
-        shown = dvc(project, "exp", "show", "--json", "-n", str(BASELINE_COMMITS))
+        shown = dvc(project, "exp", "show", "--json")
         if shown.returncode == 0:
             break
         # a worker setting up its temporary workspace makes `dvc exp show` fail for a moment
@@ -95,9 +91,8 @@ def experiments_state(project: Path) -> dict[str, dict]:
             # a finished experiment shows "success" while the queue remembers its task, and no
             # executor after
             state = executor.get("state") or DONE
-            # `dvc exp show` lists the newest commit first
-            states.setdefault(name, {"state": DONE if state == SUCCESS else state, "rev": rev,
-                                     "log": (executor.get("local") or {}).get("log")})
+            states[name] = {"state": DONE if state == SUCCESS else state, "rev": rev,
+                            "log": (executor.get("local") or {}).get("log")}
     return states
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from study.runner import experiments_state, run_record
+from study.runner import run_record
 from study.tiny_project import COMMAND_TIMEOUT_S, make_tiny_project, project_environment, run
 
 PROJECT = Path(__file__).resolve().parents[1]
@@ -275,19 +275,6 @@ def test_the_study_runner_queues_its_runs_trains_shared_stages_once_and_exports(
     late = run_record(root, "fgbg-l06-seed0", "shared", {}, record["experiment"], None)
     run(["git", "reset", "-q", "--soft", "HEAD~1"], root, env)
     assert late["commit"] == baseline == record["commit"]
-
-
-def test_a_run_queued_before_a_commit_is_found_after_it(repo, monkeypatch):
-    root, env, _ = repo
-    monkeypatch.setenv("PATH", env["PATH"])  # the runner's dvc: this interpreter's
-    run(["dvc", "exp", "run", "--queue", "-n", "queued-before", "-S", "finetune.seed=5"],
-        root, env)
-    run(["git", "commit", "--allow-empty", "-qm", "later work"], root, env)
-    try:
-        assert experiments_state(root)["queued-before"]["state"] == "queued"
-    finally:
-        run(["git", "reset", "-q", "--soft", "HEAD~1"], root, env)
-        run(["dvc", "queue", "remove", "queued-before"], root, env)
 
 
 def test_a_study_whose_queue_loses_its_worker_starts_one_again(repo, tmp_path):

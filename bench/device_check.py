@@ -107,10 +107,12 @@ class Sizes:
 
 
 # The smoke's AMP net is tiny: fp16 autocast on the CPU runs slow kernels (15-30x fp32). Its
-# original-vs-ours case is the smallest the original takes (256 x 256; batch 2, as a batch of 1
+# maxdisp is 64, not 32: at 32 the deepest hourglass volume has depth 2, a Conv3d whose bf16
+# weight gradient oneDNN gets wrong on AMD EPYCs with avx512_bf16 (pipeline/precision_check.py;
+# it gave the smoke a NaN loss now and then). Its original-vs-ours case is the smallest the original takes (256 x 256; batch 2, as a batch of 1
 # leaves one value per channel for the SPP's BatchNorm), and its memory processes only build
 # the model (4 steps of the two networks there already take ~25 s on one core).
-SMOKE = Sizes(amp_width=8, amp_hourglasses=1, amp_maxdisp=32, amp_crop=(32, 64),
+SMOKE = Sizes(amp_width=8, amp_hourglasses=1, amp_maxdisp=64, amp_crop=(32, 64),
               amp_batches=(2,), amp_warmup=1, amp_steps=1,
               vs_size=(256, 256), vs_maxdisp=16, vs_batches=(2,), vs_repeats=1,
               vs_memory_steps=0, mask_images=2, mask_size=(64, 160), parity_train_images=4,
@@ -211,11 +213,15 @@ def amp_step(model, case: StepCase, device: torch.device, precision: str):
     return step
 
 
-def measure_amp_case(sizes: Sizes, device: torch.device, batch: int, precision: str,
-                     deterministic: bool) -> dict:
-    case = StepCase(name=f"paper b{batch} {precision}", width=sizes.amp_width,
+def amp_case(sizes: Sizes, batch: int, precision: str) -> StepCase:
+    return StepCase(name=f"paper b{batch} {precision}", width=sizes.amp_width,
                     num_hourglasses=sizes.amp_hourglasses, maxdisp=sizes.amp_maxdisp,
                     crop=sizes.amp_crop, batch=batch, precision=precision)
+
+
+def measure_amp_case(sizes: Sizes, device: torch.device, batch: int, precision: str,
+                     deterministic: bool) -> dict:
+    case = amp_case(sizes, batch, precision)
     result = {"batch": batch, "precision": precision, "deterministic": deterministic,
               "crop": list(case.crop), "maxdisp": case.maxdisp, "width": case.width,
               "num_hourglasses": case.num_hourglasses}
@@ -250,11 +256,24 @@ def measure_amp_case(sizes: Sizes, device: torch.device, batch: int, precision: 
     return result
 
 
+def bf16_kernel_failures(sizes: Sizes, device: torch.device) -> list[str]:
+    """The CPU's bf16 check that a training runs first (pipeline.precision_check), over the
+    AMP case's convolutions: each failing call and why. Empty where all pass."""
+    from pipeline.precision_check import failing_cases, kernel_cases
+
+    case = amp_case(sizes, min(sizes.amp_batches), "bf16")
+    model, batch = build_model(case, device), random_batch(case, device)
+    calls = kernel_cases(lambda: model(batch["left"], batch["right"]))
+    return [f"{call.describe()}: {why}" for call, why in failing_cases(calls)]
+
+
 def section_amp(sizes: Sizes, device: torch.device, args) -> dict:
     precisions = ["fp32", "fp16"]
     bf16 = device.type != "cuda" or torch.cuda.is_bf16_supported()
     if bf16:
         precisions.append("bf16")
+    # on the CPU a bf16 NaN may be a faulty kernel rather than the code: the report says which
+    failures = bf16_kernel_failures(sizes, device) if bf16 and device.type == "cpu" else None
     plan = [(batch, precision, True) for batch in sizes.amp_batches for precision in precisions]
     plan.append((max(sizes.amp_batches), "fp16", False))  # cudnn.benchmark, no determinism
     cases, errors = [], 0
@@ -281,7 +300,7 @@ def section_amp(sizes: Sizes, device: torch.device, args) -> dict:
         finally:
             restore_torch_defaults()
     return {"status": "partial" if errors else "ok", "bf16_supported": bf16,
-            "loss": "disp+fgbg", "cases": cases}
+            "bf16_kernel_failures": failures, "loss": "disp+fgbg", "cases": cases}
 
 
 # --- 2. the original against ours -----------------------------------------------------------

@@ -42,6 +42,8 @@ def test_cpu_smoke_runs_every_section_and_records_the_machine(tmp_path):
 
     amp = sections["amp"]["cases"]
     assert {case["precision"] for case in amp} == {"fp32", "fp16", "bf16"}
+    # the smoke's sizes avoid the shapes whose bf16 kernels are known to be wrong on some CPUs
+    assert sections["amp"]["bf16_kernel_failures"] == []
     assert all(case["loss_finite"] for case in amp)
     if statuses["vs_original"] == "ok":
         case = sections["vs_original"]["cases"][0]

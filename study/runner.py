@@ -18,7 +18,9 @@ training does not give bit for bit, and without this step every experiment retra
 the lock's outputs are in the cache the step is a checkout.
 
 Resumable: a run whose folder holds run.json is not queued again, and one that finished in an
-earlier call but was not exported is exported without running. Runs that share a pretraining
+earlier call but was not exported is exported without running. Each run is looked for at the
+commit it was queued from (recorded in .dvc/tmp/studies/RECIPE.json), so work may be committed
+while a study trains, and the runner stopped and started again meanwhile. Runs that share a pretraining
 pretrain once: the training stages have no persistent outputs, so DVC's run cache gives the
 second experiment the first one's pretrained model (queue them with -j 1: two at once would both
 train it). Plans that depend on finished runs (the decisive study's lambda) are planned again
@@ -46,6 +48,7 @@ from pathlib import Path
 import yaml
 
 from pipeline.machine import machine_description
+from pipeline.output_files import write_json
 from pipeline.portable import kernel_pins
 from study.layout import ERROR_MAP, EXPORTS, PRETRAINED_EXPORTS, results_folder
 from study.recipes import set_flags
@@ -54,6 +57,9 @@ from study.recipes import set_flags
 UPSTREAM_STAGES = ("synth", "detector", "masks")
 POLL_SECONDS = 20  # between looks at DVC's queue (a study's run takes minutes to hours)
 SHOW_ATTEMPTS = 5
+# `dvc exp show` takes seconds; now and then it never returns, waiting in pygit2's BlobIO for a
+# blob of a running experiment (a lost wakeup in _BlobIO.readinto, pygit2 1.21): stop it, ask again
+SHOW_TIMEOUT_S = 120
 # how long runs may wait queued with none running before the call starts the worker again: a
 # worker takes a few seconds to start, and to start the next run after one
 STALL_SECONDS = 60
@@ -64,18 +70,50 @@ class StudyError(RuntimeError):
     """An experiment failed or DVC refused a command: the message says which and how to see why."""
 
 
-def dvc(project: Path, *args: str, capture: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run(["dvc", *args], cwd=project, check=False, text=True,
-                          capture_output=capture)
+def dvc(project: Path, *args: str, capture: bool = True,
+        timeout: float | None = None) -> subprocess.CompletedProcess:
+    """Run a DVC command in `project`; one still running after `timeout` seconds is stopped and
+    returns status -9."""
+    try:
+        return subprocess.run(["dvc", *args], cwd=project, check=False, text=True,
+                              capture_output=capture, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return subprocess.CompletedProcess(["dvc", *args], -9, "",
+                                           f"dvc {args[0]} still ran after {timeout:.0f} s")
 
 
-def experiments_state(project: Path) -> dict[str, dict]:
+def git(project: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["git", *args], cwd=project, check=False, text=True,
+                          capture_output=True)
+
+
+def baselines_file(project: Path, recipe: str) -> Path:
+    """Where the runner keeps the commit each of a recipe's runs was queued from: in DVC's tmp
+    folder, as the queue itself lives only in this clone."""
+    return project / ".dvc" / "tmp" / "studies" / f"{recipe}.json"
+
+
+def read_baselines(project: Path, recipe: str) -> dict[str, str]:
+    """name -> the commit the run was queued from, of the recipe's runs queued in this clone
+    and not since removed with their commits; {} before the first."""
+    path = baselines_file(project, recipe)
+    recorded = json.loads(path.read_text()) if path.is_file() else {}
+    return {name: rev for name, rev in recorded.items()
+            if git(project, "cat-file", "-e", f"{rev}^{{commit}}").returncode == 0}
+
+
+def experiments_state(project: Path, baselines: dict[str, str] | None = None) -> dict[str, dict]:
     """name -> {"state": queued | running | failed | done, "rev": the experiment's commit} of
-    the experiments DVC knows in this clone from HEAD (`dvc exp show --json`). Runs queued
-    before a later commit are not among them: commit while a study trains, and its runner,
-    started again, queues those runs again."""
+    the experiments DVC knows in this clone (`dvc exp show --json`): each run named in
+    `baselines` (name -> commit) as queued from that commit, any other from HEAD. So a run
+    stays found when work is committed while it trains, and another recipe's run of the same
+    name from another commit is not taken for it."""
+    head = git(project, "rev-parse", "HEAD").stdout.strip()
+    baselines = baselines or {}
+    revs = sorted({head, *baselines.values()})
     for attempt in range(SHOW_ATTEMPTS):
-        shown = dvc(project, "exp", "show", "--json")
+        shown = dvc(project, "exp", "show", "--json", *(f"--rev={rev}" for rev in revs),
+                    timeout=SHOW_TIMEOUT_S)
         if shown.returncode == 0:
             break
         # a worker setting up its temporary workspace makes `dvc exp show` fail for a moment
@@ -86,6 +124,8 @@ def experiments_state(project: Path) -> dict[str, dict]:
     for commit in json.loads(shown.stdout or "[]"):
         for experiment in commit.get("experiments") or []:
             name = experiment.get("name")
+            if commit.get("rev") != baselines.get(name, head):
+                continue
             executor = experiment.get("executor") or {}
             rev = experiment["revs"][0]["rev"] if experiment.get("revs") else None
             # a finished experiment shows "success" while the queue remembers its task, and no
@@ -173,14 +213,18 @@ def run_record(project: Path, name: str, recipe: str, overrides: dict, rev: str,
             "machine": {**machine_description(device), "kernel_pins": pins}}
 
 
-def queue(project: Path, name: str, overrides: dict) -> None:
+def queue(project: Path, recipe: str, name: str, overrides: dict) -> None:
     """Queue one experiment, first removing any experiment or queued task of the same name
-    (left by an interrupted or failed study: DVC refuses a name twice)."""
+    (left by an interrupted or failed study: DVC refuses a name twice), and record the commit
+    it is queued from (baselines_file)."""
     dvc(project, "queue", "remove", name)
     dvc(project, "exp", "remove", name)
     queued = dvc(project, "exp", "run", "--queue", "-n", name, *set_flags(overrides))
     if queued.returncode != 0:
         raise StudyError(f"dvc exp run --queue -n {name} failed: {queued.stderr.strip()}")
+    baselines = read_baselines(project, recipe)
+    baselines[name] = git(project, "rev-parse", "HEAD").stdout.strip()
+    write_json(baselines_file(project, recipe), baselines)
     print(f"study: queued {name}", flush=True)
 
 
@@ -273,13 +317,14 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
     # is the run's own with one worker
     last_end = time.time()
     # runs already running when this call began: their start is not known here, so no wall time
-    running_before = {name for name, state in experiments_state(project).items()
+    running_before = {name for name, state in
+                      experiments_state(project, read_baselines(project, recipe)).items()
                       if state.get("state") == RUNNING}
     while True:
         planned = {name: overrides for name, overrides in plan() if not is_done(folder, name)}
         if not planned:
             return exported
-        states = experiments_state(project)
+        states = experiments_state(project, read_baselines(project, recipe))
         waiting = False
         for name, overrides in planned.items():
             state = states.get(name, {})
@@ -315,7 +360,7 @@ def run_study(project: Path, recipe: str, plan: Callable[[], list[tuple[str, dic
                 if not upstream_ready:
                     reproduce_upstream(project, list(planned.values()))
                     upstream_ready = True
-                queue(project, name, overrides)
+                queue(project, recipe, name, overrides)
                 queued_here.add(name)
                 waiting = True
         if waiting:

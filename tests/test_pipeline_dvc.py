@@ -292,11 +292,31 @@ def test_a_study_whose_queue_loses_its_worker_starts_one_again(repo, tmp_path):
         while "Running" not in run(["dvc", "queue", "status"], root, env):
             assert study.poll() is None and time.time() < deadline, log.read_text()
             time.sleep(2)
+        # work committed while the runs train: the runner still finds them, at their baseline
+        baseline = run(["git", "rev-parse", "HEAD"], root, env).strip()
+        run(["git", "commit", "--allow-empty", "-qm", "work committed while a study trains"],
+            root, env)
         run(["dvc", "queue", "stop"], root, env)
         study.wait(timeout=900)
     text = log.read_text()
     assert study.returncode == 0, text
     assert "none runs; starting its worker again" in text and "2 run(s) exported" in text, text
+    assert text.count("study: queued") == 2, text
     folder = root / "results" / "ablation" / "stopped"
-    assert {path.parent.name for path in folder.glob("*/run.json")} == {"disp-seed0",
-                                                                       "disp-depth-seed0"}
+    names = {"disp-seed0", "disp-depth-seed0"}
+    assert {path.parent.name for path in folder.glob("*/run.json")} == names
+    for name in names:
+        assert json.loads((folder / name / "run.json").read_text())["commit"] == baseline
+    # what a runner started again now sees: its runs at the commit they were queued from (the
+    # shared recipe's disp-seed0, from another commit, is not taken for this one's), and none
+    # of them from HEAD alone
+    look = ("import json, sys; from pathlib import Path; "
+            "from study.runner import experiments_state, read_baselines; root = Path('.'); "
+            "print(json.dumps([experiments_state(root, read_baselines(root, 'stopped')), "
+            "experiments_state(root)]))")
+    found, from_head = json.loads(run([sys.executable, "-c", look], root, env))
+    assert {name: found[name]["state"] for name in names} == {name: "done" for name in names}
+    for name in names:
+        parent = run(["git", "rev-parse", f"{found[name]['rev']}^"], root, env).strip()
+        assert parent == baseline
+    assert not names & set(from_head)

@@ -98,8 +98,9 @@ def read_baselines(project: Path, recipe: str) -> dict[str, str]:
     and not since removed with their commits; {} before the first."""
     path = baselines_file(project, recipe)
     recorded = json.loads(path.read_text()) if path.is_file() else {}
-    return {name: rev for name, rev in recorded.items()
-            if git(project, "cat-file", "-e", f"{rev}^{{commit}}").returncode == 0}
+    present = {rev for rev in set(recorded.values())
+               if git(project, "cat-file", "-e", f"{rev}^{{commit}}").returncode == 0}
+    return {name: rev for name, rev in recorded.items() if rev in present}
 
 
 def experiments_state(project: Path, baselines: dict[str, str] | None = None) -> dict[str, dict]:

@@ -486,8 +486,13 @@ def test_the_cost_section_times_each_machine_of_a_round_apart():
     study["fgbg-l06-p4-seed0"] = {"run": {"seconds": 1800, "machine": machine}}
     third = next(line for line in decisive_page.section_cost(study, context).splitlines()
                  if line.startswith("- The third round"))
-    assert ("no phase times in the metrics; its 2 exported runs (1 of them not timed, and not "
-            "in that) took 0.5 h of wall time") in third
+    assert ("no phase times (the metrics hold none, so that they repeat bit for bit); its 2 "
+            "exported runs (1 of them not timed, and not in that) took 0.5 h of wall time, a mean "
+            "30 min a run") in third
+    del study["fgbg-l06-p4-seed0"]
+    third = next(line for line in decisive_page.section_cost(study, context).splitlines()
+                 if line.startswith("- The third round"))
+    assert third.endswith("its 1 exported runs were not timed (run.json).")
 
 
 def test_bin_rows_give_disparity_beyond_80_m_and_depth_inside():

@@ -606,10 +606,12 @@ def section_cost(study: dict, context: Context) -> str:
             finetunes = [e["finetune.json"]["seconds"] for e in entries
                          if "seconds" in e.get("finetune.json", {})]
             walls = [e["run"]["seconds"] for e in entries if e["run"].get("seconds") is not None]
-            wall = sum(walls) / 3600
             # a run already running when the runner's call began has no wall time
             untimed = (f" ({len(entries) - len(walls)} of them not timed, and not in that)"
-                       if len(walls) < len(entries) else "")
+                       if walls and len(walls) < len(entries) else "")
+            took = (f"took {sum(walls) / 3600:.1f} h of wall time, a mean "
+                    f"{sum(walls) / len(walls) / 60:.0f} min a run (run.json: evaluation and DVC "
+                    "included)") if walls else "were not timed (run.json)"
             training = (sum(s for s, _ in pretrainings) + sum(finetunes)) / 3600
             step = summarize(s / n for s, n in pretrainings)
             finetune = summarize(s / 60 for s in finetunes)
@@ -618,11 +620,10 @@ def section_cost(study: dict, context: Context) -> str:
                 f"for {training:.1f} h (their metrics' seconds, each pretraining once), a mean "
                 f"{fmt(step and step.mean, 3)} s per pretraining step and "
                 f"{fmt(finetune and finetune.mean, 1)} min per finetuning; "
-            ) if pretrainings or finetunes else "no phase times in the metrics; "
-            lines.append(
-                f"- The {round_name} round, on {label}: {phases}its {len(entries)} exported "
-                f"runs{untimed} took {wall:.1f} h of wall time (run.json: evaluation and DVC "
-                "included).")
+            ) if pretrainings or finetunes else ("no phase times (the metrics hold none, so "
+                                                 "that they repeat bit for bit); ")
+            lines.append(f"- The {round_name} round, on {label}: {phases}its {len(entries)} "
+                         f"exported runs{untimed} {took}.")
     if undated:
         lines += ["", ("Runs recorded before machine records held the CPU's generation (family "
                        "and model) name the CPU by its model name only: one such label may cover "

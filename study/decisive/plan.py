@@ -13,7 +13,8 @@ own loss and masks and then finetuned with them, from several pretraining seeds.
 - third round: power (the mask sources and L_disp + L_depth at lambda 0.6 from POWER_SEEDS,
   finetuned once, in the portable mode: one compute class on every CPU kind). Six seeds: the
   most the budget buys by `studies.py estimate --parts power` (11.6 h of a 2-core CPU at the
-  default run's step, which undercounts: the page's Cost gives what the runs took), against
+  default run's step, which leaves out evaluation and DVC: a run alone on the CPU takes a few
+  minutes more than its share, the page's Cost gives what the runs took), against
   3 and 4 that D1 fg's detector - control and oracle - control would need (the page's "Seeds
   needed"); oracle - detector (8) may stay not shown.
 

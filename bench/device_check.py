@@ -109,8 +109,9 @@ class Sizes:
 # The smoke's AMP net is tiny: fp16 autocast on the CPU runs slow kernels (15-30x fp32). Its
 # maxdisp is 64, not 32: at 32 the deepest hourglass volume has depth 2, a Conv3d whose bf16
 # weight gradient oneDNN gets wrong on AMD EPYCs with avx512_bf16 (pipeline/precision_check.py;
-# it gave the smoke a NaN loss now and then). Its original-vs-ours case is the smallest the original takes (256 x 256; batch 2, as a batch of 1
-# leaves one value per channel for the SPP's BatchNorm), and its memory processes only build
+# it gave the smoke a NaN loss now and then). Its original-vs-ours case is the smallest the
+# original takes (256 x 256; batch 2, as a batch of 1 leaves one value per channel for the
+# SPP's BatchNorm), and its memory processes only build
 # the model (4 steps of the two networks there already take ~25 s on one core).
 SMOKE = Sizes(amp_width=8, amp_hourglasses=1, amp_maxdisp=64, amp_crop=(32, 64),
               amp_batches=(2,), amp_warmup=1, amp_steps=1,

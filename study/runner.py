@@ -19,9 +19,9 @@ the lock's outputs are in the cache the step is a checkout.
 
 Resumable: a run whose folder holds run.json is not queued again, and one that finished in an
 earlier call but was not exported is exported without running. Each run is looked for at the
-commit it was queued from (recorded in .dvc/tmp/studies/RECIPE.json), so work may be committed
-while a study trains, and the runner stopped and started again meanwhile. Runs that share a pretraining
-pretrain once: the training stages have no persistent outputs, so DVC's run cache gives the
+commit it was queued from (recorded in .dvc/tmp/studies/RECIPE.json), so work may be
+committed while a study trains, and the runner stopped and started again meanwhile. Runs that
+share a pretraining pretrain once: the training stages have no persistent outputs, so DVC's run cache gives the
 second experiment the first one's pretrained model (queue them with -j 1: two at once would both
 train it). Plans that depend on finished runs (the decisive study's lambda) are planned again
 after each export.

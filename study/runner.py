@@ -21,10 +21,10 @@ Resumable: a run whose folder holds run.json is not queued again, and one that f
 earlier call but was not exported is exported without running. Each run is looked for at the
 commit it was queued from (recorded in .dvc/tmp/studies/RECIPE.json), so work may be
 committed while a study trains, and the runner stopped and started again meanwhile. Runs that
-share a pretraining pretrain once: the training stages have no persistent outputs, so DVC's run cache gives the
-second experiment the first one's pretrained model (queue them with -j 1: two at once would both
-train it). Plans that depend on finished runs (the decisive study's lambda) are planned again
-after each export.
+share a pretraining pretrain once: the training stages have no persistent outputs, so DVC's run
+cache gives the second experiment the first one's pretrained model (queue them with -j 1: two
+at once would both train it). Plans that depend on finished runs (the decisive study's
+lambda) are planned again after each export.
 
 The queue costs about 8 s per experiment more than a loop of `dvc exp run` in the workspace
 (bench/README.md section 11): nothing beside a study's minutes of training per run. On two

@@ -13,8 +13,9 @@ section; pretraining with its own pretrain.loss, so that an experiment on the lo
 Processes: with runtime.nproc_per_node (or nnodes) above 1 the stage launches itself under
 torch's torchrun, one process per GPU (gloo on the CPU), batch_size staying the global batch.
 
-The phase's work files, models/<phase>/checkpoint.pt and its DVCLive log models/<phase>/live/,
-are not DVC outputs: they outlive a kill and a change of params, code or data, and DVC's run
+The phase's work files, models/<phase>/checkpoint.pt, its DVCLive log models/<phase>/live/ and a
+depth-matched control's drawn masks (models/<phase>/masks-<source>-seed<seed>.h5), are not DVC
+outputs: they outlive a kill and a change of params, code or data, and DVC's run
 cache can restore a finished stage (so experiments that share a pretraining train it once). A
 checkpoint of the same settings and inputs (the pipeline package's code among them) is resumed;
 one of others is started over from scratch, and replaced at the end of the first new epoch
@@ -109,12 +110,15 @@ def init_weights(params: dict, phase: str, recipe: TrainConfig) -> Path | None:
     return None if path is None else Path(path)
 
 
-def mask_source(recipe: TrainConfig, masks: MaskStore, reader) -> dict:
-    """The training dataset's mask arguments for `recipe.masks` (pipeline.engine.mask_sources)."""
+def mask_source(recipe: TrainConfig, masks: MaskStore, reader, work_dir) -> dict:
+    """The training dataset's mask arguments for `recipe.masks` (pipeline.engine.mask_sources).
+    A depth-matched source's masks are drawn into work_dir, beside the checkpoint: a work file,
+    drawn again (the same) at each start."""
     if recipe.masks == "oracle":
         return {"use_dataset_foreground": True}
     if recipe.masks in DEPTH_MATCHED_SOURCES:
-        return {"masks": DepthMatchedMasks(masks, reader, recipe.seed, recipe.masks)}
+        path = Path(work_dir) / f"masks-{recipe.masks}-seed{recipe.seed}.h5"
+        return {"masks": DepthMatchedMasks(masks, reader, recipe.seed, recipe.masks, path)}
     if recipe.masks == "shuffled":
         return {"masks": ShuffledMasks(masks, reader.ids, recipe.seed)}
     return {"masks": masks}
@@ -139,7 +143,7 @@ def run_training_phase(reader, masks_path, model_config: ModelConfig, train_conf
           f"{time.perf_counter() - started:.1f} s")
     dataset = StereoTrainingDataset(reader, crop_size=train_config.crop, train=True,
                                     seed=train_config.seed,
-                                    **mask_source(train_config, masks, reader))
+                                    **mask_source(train_config, masks, reader, work_dir))
     def start_over(mismatch: CheckpointMismatchError) -> None:
         # the old checkpoint stays until the first new epoch replaces it: every mask entry is
         # read first, so that a damaged cache stops the run before it replaces a finished one

@@ -11,6 +11,9 @@ bins) from the detector's, its share nearer than 5 m, and its pixels at 50-80 m 
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
+
 import numpy as np
 
 from pipeline.datasets import make_reader
@@ -66,7 +69,10 @@ def mask_source_stats(project, data: dict, masks_path, seed: int = 0) -> dict:
     ids = None if data["train_split"] is None else read_split(project / data["train_split"])
     reader = make_reader(data["kind"], project / data["root"], ids=ids, **data["options"])
     store = MaskStore(masks_path)
-    random_sources = {source: DepthMatchedMasks(store, reader, seed, source)
+    # the random sources draw their masks into files of their own, removed at the end
+    drawn = tempfile.TemporaryDirectory(prefix="mask-statistics-")
+    random_sources = {source: DepthMatchedMasks(store, reader, seed, source,
+                                                Path(drawn.name) / f"{source}.h5")
                       for source in DEPTH_MATCHED_SOURCES}
     random_sources["shuffled"] = ShuffledMasks(store, reader.ids, seed)
     tally = {source: {"share": [], "depth": [], "on_vehicles": 0, "marked": 0, "iou": []}
@@ -92,6 +98,7 @@ def mask_source_stats(project, data: dict, masks_path, seed: int = 0) -> dict:
             record["marked"] += int(marked.sum())
             union = (mask | vehicles).sum()
             record["iou"].append(float((mask & vehicles).sum() / union) if union else 1.0)
+    drawn.cleanup()
     sources = {}
     detector_depth = np.concatenate(tally["detector"]["depth"])
     for source, record in tally.items():

@@ -8,6 +8,7 @@ Real rendered images and a real HDF5 mask cache; the training dataset the stages
 
 from __future__ import annotations
 
+import pickle
 from dataclasses import replace
 
 import numpy as np
@@ -184,7 +185,8 @@ def test_background_matched_pooled_matches_the_sets_depths_off_every_vehicle(tmp
     samples = {image_id: reader.load(image_id) for image_id in reader.ids}
     truth = {image_id: sample.foreground for image_id, sample in samples.items()}
     store = write_store(tmp_path / "m.h5", truth)  # the cache marks exactly the vehicles
-    pooled = DepthMatchedMasks(store, reader, seed=1, source="background-matched-pooled")
+    pooled = DepthMatchedMasks(store, reader, seed=1, source="background-matched-pooled",
+                               path=tmp_path / "pooled.h5")
     marked, wanted, background = (np.zeros(len(MATCH_BANDS_M) - 1, int) for _ in range(3))
     for image_id, sample in samples.items():
         mask = pooled.mask(image_id)
@@ -198,8 +200,32 @@ def test_background_matched_pooled_matches_the_sets_depths_off_every_vehicle(tmp
     assert np.array_equal(marked, np.minimum(wanted, background))
     # the nearest band with vehicles has no road in view in these small images: left short
     assert ((marked < wanted) & (background == 0)).any()
-    again = DepthMatchedMasks(store, reader, seed=1, source="background-matched-pooled")
+    again = DepthMatchedMasks(store, reader, seed=1, source="background-matched-pooled",
+                              path=tmp_path / "again.h5")
     assert all(np.array_equal(pooled.mask(i), again.mask(i)) for i in reader.ids)
+
+
+def test_depth_matched_masks_are_drawn_into_a_mask_cache_and_read_from_it(tmp_path):
+    """The drawn masks live in a file, not in memory: a real mask cache at the given path,
+    one entry per image, that a DataLoader worker (a pickled copy) reads the same."""
+    render_dataset(tmp_path / "data", SynthConfig(num_images=3, seed=2, height=48, width=128),
+                   progress=False)
+    reader = make_reader("kitti2015", tmp_path / "data")
+    store = write_store(tmp_path / "m.h5", {i: reader.load(i).foreground for i in reader.ids})
+    drawn = DepthMatchedMasks(store, reader, seed=4, source="background-matched",
+                              path=tmp_path / "work" / "drawn.h5")
+    on_disk = MaskStore(tmp_path / "work" / "drawn.h5")
+    assert on_disk.ids == sorted(reader.ids)
+    assert (on_disk.attrs["source"], on_disk.attrs["seed"]) == ("background-matched", 4)
+    assert on_disk.attrs["drawn_from"] == store.attrs
+    in_worker = pickle.loads(pickle.dumps(drawn))
+    for image_id in reader.ids:
+        mask = drawn.mask(image_id)
+        assert mask.any() and mask.shape == store.mask(image_id).shape
+        assert np.array_equal(on_disk.mask(image_id), mask)
+        assert np.array_equal(in_worker.mask(image_id), mask)
+    with pytest.raises(ValueError, match="source 'gt' is none of"):
+        DepthMatchedMasks(store, reader, seed=4, source="gt", path=tmp_path / "gt.h5")
 
 
 def test_training_items_carry_the_chosen_source(tmp_path):
@@ -213,16 +239,15 @@ def test_training_items_carry_the_chosen_source(tmp_path):
     def foregrounds(source: str) -> dict:
         recipe = replace(TINY_TRAIN, masks=source)
         dataset = StereoTrainingDataset(reader, crop_size=(48, 128), train=False,
-                                        **mask_source(recipe, store, reader))
+                                        **mask_source(recipe, store, reader, tmp_path / source))
         return {item["image_id"]: item["foreground"].numpy() for item in dataset}
 
     detector, oracle, shuffled, matched, background, pooled = (
         foregrounds(s) for s in ("detector", "oracle", "shuffled", "depth-matched-any",
                                  "background-matched", "background-matched-pooled"))
-    expected = DepthMatchedMasks(store, reader, TINY_TRAIN.seed, "depth-matched-any")
-    expected_background = DepthMatchedMasks(store, reader, TINY_TRAIN.seed, "background-matched")
-    expected_pooled = DepthMatchedMasks(store, reader, TINY_TRAIN.seed,
-                                        "background-matched-pooled")
+    expected, expected_background, expected_pooled = (
+        DepthMatchedMasks(store, reader, TINY_TRAIN.seed, source, tmp_path / f"{source}.h5")
+        for source in ("depth-matched-any", "background-matched", "background-matched-pooled"))
     for image_id in reader.ids:
         assert np.array_equal(detector[image_id], ~truth[image_id])
         assert np.array_equal(oracle[image_id], truth[image_id])

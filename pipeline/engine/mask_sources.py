@@ -33,9 +33,12 @@
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Mapping
 
 import cv2
 import numpy as np
+
+from pipeline.masks.store import MaskEntry, MaskStore, write_mask_store
 
 MASK_SOURCES = ("detector", "oracle", "background-matched", "background-matched-pooled",
                 "depth-matched-any", "shuffled")
@@ -195,21 +198,28 @@ class DepthMatchedMasks:
     """`mask(image_id)`: the random mask of `source` (one of DEPTH_MATCHED_SOURCES) drawn from
     `store`'s mask for each image of `reader`.
 
-    Made once for every image at construction (it needs each image's ground truth: one pass
+    Drawn once for every image at construction (it needs each image's ground truth: one pass
     over the reader, two for the pooled source), from generators of (seed, source) and (seed,
-    source, image index), so a mask is the same in every DataLoader worker and epoch.
+    source, image index), so a mask is the same in every DataLoader worker and epoch. The
+    masks go into a mask cache at `path` (pipeline.masks.store) as they are drawn and are read
+    from there, as the detector's are: memory holds one image's at a time, not the set's (a
+    bit a pixel would still be 7.7 GB over DrivingStereo's 174,437 training pairs). The pooled
+    source also keeps two counts per image and disparity bin (int64: about 2 GB there, at some
+    700 bins of 0.25 px).
     """
 
-    def __init__(self, store, reader, seed: int, source: str = "background-matched"):
+    def __init__(self, store, reader, seed: int, source: str, path):
         if source not in DEPTH_MATCHED_SOURCES:
             raise ValueError(f"source '{source}' is none of {DEPTH_MATCHED_SOURCES}")
         stream = _DEPTH_MATCHED_STREAMS[source]
+        counts = None
         if source == "background-matched-pooled":
             counts = self._pooled_counts(store, reader, np.random.default_rng([int(seed), stream]))
-        self.masks = {}
-        for index, image_id in enumerate(reader.ids):
+        index = {image_id: i for i, image_id in enumerate(reader.ids)}
+
+        def draw(image_id: str) -> MaskEntry:
             sample = reader.load(image_id)
-            rng = np.random.default_rng([int(seed), stream, index])
+            rng = np.random.default_rng([int(seed), stream, index[image_id]])
             cached = np.asarray(store.mask(image_id), dtype=bool)
             if source == "depth-matched-any":
                 mask = depth_matched_mask(cached, sample.disparity, sample.valid, rng)
@@ -219,9 +229,14 @@ class DepthMatchedMasks:
             else:
                 bins, candidates, _ = _draw_candidates(
                     cached, sample.disparity, sample.valid, _background(cached, sample.foreground))
-                mask = _draw_per_bin(bins, candidates, counts[index], cached.size,
+                mask = _draw_per_bin(bins, candidates, counts[index[image_id]], cached.size,
                                      rng).reshape(cached.shape)
-            self.masks[image_id] = mask
+            return MaskEntry(mask=mask, boxes=np.zeros((0, 4)), scores=np.zeros(0),
+                             labels=np.zeros(0))
+
+        attrs = {"source": source, "seed": int(seed), "drawn_from": store.attrs}
+        write_mask_store(path, _DrawnEntries(reader.ids, draw), attrs)
+        self.store = MaskStore(path)
 
     @staticmethod
     def _pooled_counts(store, reader, rng: np.random.Generator) -> np.ndarray:
@@ -247,4 +262,20 @@ class DepthMatchedMasks:
         return pooled_counts(table(wanted), table(available), bands, rng)
 
     def mask(self, image_id: str) -> np.ndarray:
-        return self.masks[image_id]
+        return self.store.mask(image_id)
+
+
+class _DrawnEntries(Mapping):
+    """The entries write_mask_store writes, each drawn as it is asked for (none kept)."""
+
+    def __init__(self, ids, draw):
+        self.ids, self.draw = list(ids), draw
+
+    def __getitem__(self, image_id: str) -> MaskEntry:
+        return self.draw(image_id)
+
+    def __iter__(self):
+        return iter(self.ids)
+
+    def __len__(self) -> int:
+        return len(self.ids)

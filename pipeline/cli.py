@@ -25,14 +25,18 @@ COMMANDS = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands=COMMANDS) -> argparse.ArgumentParser:
+    """The parser of every subcommand; only those in `commands` get their arguments. Each
+    of those imports its module, and some import torch (seconds), so `main` gives only the
+    one it runs: `lrstereo summary` and `lrstereo --help` start in a fraction of that."""
     parser = argparse.ArgumentParser(prog="lrstereo", description=__doc__.splitlines()[0])
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, help_text in COMMANDS.items():
-        module = importlib.import_module(f"pipeline.commands.{name}")
         sub = subparsers.add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(sub)
-        sub.set_defaults(run=module.run)
+        if name in commands:
+            module = importlib.import_module(f"pipeline.commands.{name}")
+            module.add_arguments(sub)
+            sub.set_defaults(run=module.run)
     return parser
 
 
@@ -41,7 +45,10 @@ def main(argv: list[str] | None = None) -> int:
     # a path the OS accepts may not be valid UTF-8: print it escaped rather than fail on it
     if hasattr(sys.stdout, "reconfigure"):  # not where a caller replaced stdout
         sys.stdout.reconfigure(errors="backslashreplace")
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    # the top-level parser has no options but --help: the first word is the command
+    command = next((arg for arg in argv if not arg.startswith("-")), None)
+    args = build_parser(commands={command} & COMMANDS.keys()).parse_args(argv)
     return exit_code_of(lambda: args.run(args), f"lrstereo {args.command}")
 
 

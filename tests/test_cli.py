@@ -39,6 +39,24 @@ def test_every_command_module_is_listed_and_shown_in_help(capsys):
         assert capsys.readouterr().out.startswith(f"usage: lrstereo {name}")
 
 
+def test_a_command_imports_its_own_module_only(tmp_path):
+    """`lrstereo summary` and `lrstereo --help` do not wait seconds for torch: `main` gives
+    arguments to the command it runs only."""
+    look = ("import json, sys\nfrom pipeline.cli import main\ntry:\n    main(sys.argv[1:])\n"
+            "except SystemExit:\n    pass\nprint(json.dumps(sorted(name for name in sys.modules "
+            "if name == 'torch' or name.startswith('pipeline.commands.'))))")
+
+    def imported(*argv):
+        done = subprocess.run([sys.executable, "-c", look, *argv], cwd=tmp_path,
+                              capture_output=True, text=True, check=True)
+        return json.loads(done.stdout.splitlines()[-1])
+
+    assert imported("--help") == []
+    assert imported("summary", "missing.json") == ["pipeline.commands.summary"]
+    stats = imported("stats", "--help")
+    assert "pipeline.commands.stats" in stats and "pipeline.commands.predict" not in stats
+
+
 def test_synth_then_stats_through_the_console_script(tmp_path):
     out = tmp_path / "bench"
     subprocess.run([str(LRSTEREO), "synth", "--out", str(out), "--num", "2", "--seed", "3",

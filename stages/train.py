@@ -14,11 +14,11 @@ Processes: with runtime.nproc_per_node (or nnodes) above 1 the stage launches it
 torch's torchrun, one process per GPU (gloo on the CPU), batch_size staying the global batch.
 
 The phase's work files, models/<phase>/checkpoint.pt, its DVCLive log models/<phase>/live/ and a
-depth-matched control's drawn masks (models/<phase>/masks-<source>-seed<seed>.h5), are not DVC
-outputs: they outlive a kill and a change of params, code or data, and DVC's run
-cache can restore a finished stage (so experiments that share a pretraining train it once). A
-checkpoint of the same settings and inputs (the pipeline package's code among them) is resumed;
-one of others is started over from scratch, and replaced at the end of the first new epoch
+depth-matched control's drawn masks (models/<phase>/control_masks.h5), are not DVC outputs:
+they outlive a kill and a change of params, code or data, and DVC's run cache can restore a
+finished stage (so experiments that share a pretraining train it once). A checkpoint of the same
+settings and inputs (the pipeline package's code among them) is resumed; one of others is
+started over from scratch, and replaced at the end of the first new epoch
 (`run_training_phase`). At the end the log is copied to results/<phase>/live/ for DVC's plots.
 """
 
@@ -117,7 +117,7 @@ def mask_source(recipe: TrainConfig, masks: MaskStore, reader, work_dir) -> dict
     if recipe.masks == "oracle":
         return {"use_dataset_foreground": True}
     if recipe.masks in DEPTH_MATCHED_SOURCES:
-        path = Path(work_dir) / f"masks-{recipe.masks}-seed{recipe.seed}.h5"
+        path = Path(work_dir) / "control_masks.h5"
         return {"masks": DepthMatchedMasks(masks, reader, recipe.seed, recipe.masks, path)}
     if recipe.masks == "shuffled":
         return {"masks": ShuffledMasks(masks, reader.ids, recipe.seed)}

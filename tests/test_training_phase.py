@@ -24,7 +24,13 @@ from stage_scripts import load_stage
 from pipeline.datasets import make_reader
 from pipeline.datasets.synthetic import SynthConfig, render_dataset
 from pipeline.fingerprint import source_fingerprint
-from pipeline.masks.store import MaskCacheError, MaskEntry, cache_attrs, write_mask_store
+from pipeline.masks.store import (
+    MaskCacheError,
+    MaskEntry,
+    MaskStore,
+    cache_attrs,
+    write_mask_store,
+)
 
 PROJECT = Path(__file__).resolve().parents[1]
 run_training_phase = load_stage("train").run_training_phase  # stages/train.py
@@ -86,6 +92,29 @@ def test_a_replaced_mask_cache_starts_over_naming_it(phase, capsys):
     assert "input.mask_cache" in out and "Starting this phase over" in out
     assert "Delete" not in out  # the library's advice; the stage starts over by itself
     assert result.resumed_from_epoch is None and result.steps == 1
+
+
+def test_a_control_trains_with_its_masks_drawn_into_the_work_folder(tmp_path):
+    """A depth-matched control's masks go into models/<phase>/control_masks.h5, a mask cache
+    read as the detector's is; a second start draws the same ones and resumes."""
+    data = tmp_path / "data"
+    render(data, seed=1)
+    reader = make_reader("kitti2015", data)
+    write_masks(tmp_path / "masks.h5", reader)
+    recipe = replace(RECIPE, masks="background-matched-pooled")
+    work = tmp_path / "work"
+    first = run_training_phase(reader, tmp_path / "masks.h5", TINY_MODEL, recipe, TINY_LOSS, work,
+                               mask_settings=MASK_SETTINGS)
+    drawn = MaskStore(work / "control_masks.h5")
+    assert drawn.ids == sorted(reader.ids) and first.steps == 1
+    assert (drawn.attrs["source"], drawn.attrs["seed"]) == (recipe.masks, recipe.seed)
+    masks = {image_id: drawn.mask(image_id) for image_id in reader.ids}
+    drawn.close()
+    again = run_training_phase(reader, tmp_path / "masks.h5", TINY_MODEL, recipe, TINY_LOSS, work,
+                               mask_settings=MASK_SETTINGS)
+    assert again.resumed_from_epoch == 1
+    redrawn = MaskStore(work / "control_masks.h5")
+    assert all(np.array_equal(redrawn.mask(i), mask) for i, mask in masks.items())
 
 
 def test_a_start_over_that_fails_on_an_unreadable_image_keeps_the_finished_checkpoint(phase):

@@ -55,8 +55,11 @@ from study.recipes import set_flags
 
 # the stages before training, the same in every run of a study whose overrides leave their params
 UPSTREAM_STAGES = ("synth", "detector", "masks")
-POLL_SECONDS = 20  # between looks at DVC's queue (a study's run takes minutes to hours)
+# between looks at DVC's queue: a look (`dvc exp show`) takes about 2 s of CPU from the
+# training beside it (25 experiments, 2 cores), and a study's run takes half an hour or more
+POLL_SECONDS = 60
 SHOW_ATTEMPTS = 5
+SHOW_RETRY_SECONDS = 20
 # `dvc exp show` takes seconds; now and then it never returns, waiting in pygit2's BlobIO for a
 # blob of a running experiment (a lost wakeup in _BlobIO.readinto, pygit2 1.21): stop it, ask again
 SHOW_TIMEOUT_S = 120
@@ -118,7 +121,7 @@ def experiments_state(project: Path, baselines: dict[str, str] | None = None) ->
         if shown.returncode == 0:
             break
         # a worker setting up its temporary workspace makes `dvc exp show` fail for a moment
-        time.sleep(POLL_SECONDS)
+        time.sleep(SHOW_RETRY_SECONDS)
     else:
         raise StudyError(f"dvc exp show failed: {shown.stderr.strip()}")
     states = {}

@@ -221,7 +221,7 @@ def commit_study_recipe(root, env, name):
     run(["git", "checkout", "--", "params.yaml", "dvc.lock"], root, env)
     run(["git", "add", "-A"], root, env)
     run(["git", "commit", "-qm", f"the {name} recipe"], root, env)
-    # the tiny runs take seconds: look at the queue every 2 s, not a study's 20
+    # the tiny runs take seconds: look at the queue every 2 s, not a study's 60
     return [sys.executable, "scripts/studies.py", "run", "--recipe", name, "--parts",
             "variants", "--seeds", "0", "--poll-seconds", "2"]
 

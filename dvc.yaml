@@ -11,6 +11,7 @@ stages:
       deps:
         - stages/synth.py
         - stages/stage_params.py
+        - stages/portable_start.py
         - pipeline/__init__.py
         - pipeline/classes.py
         - pipeline/config_dicts.py
@@ -37,6 +38,7 @@ stages:
     deps:
       - stages/detector.py
       - stages/stage_params.py
+      - stages/portable_start.py
       - pipeline/__init__.py
       - pipeline/checkpoint_files.py
       - pipeline/classes.py
@@ -75,6 +77,7 @@ stages:
       deps:
         - stages/masks.py
         - stages/stage_params.py
+        - stages/portable_start.py
         - pipeline/__init__.py
         - pipeline/checkpoint_files.py
         - pipeline/classes.py
@@ -113,6 +116,7 @@ stages:
     deps:
       - stages/stats.py
       - stages/stage_params.py
+      - stages/portable_start.py
       - pipeline/__init__.py
       - pipeline/config_dicts.py
       - pipeline/errors.py
@@ -140,6 +144,7 @@ stages:
       - stages/train.py
       - stages/dvclive_logger.py
       - stages/stage_params.py
+      - stages/portable_start.py
       - pipeline/__init__.py
       - pipeline/checkpoint_files.py
       - pipeline/config_dicts.py
@@ -187,6 +192,7 @@ stages:
       - stages/train.py
       - stages/dvclive_logger.py
       - stages/stage_params.py
+      - stages/portable_start.py
       - pipeline/__init__.py
       - pipeline/checkpoint_files.py
       - pipeline/config_dicts.py
@@ -232,6 +238,7 @@ stages:
     deps:
       - stages/evaluate.py
       - stages/stage_params.py
+      - stages/portable_start.py
       - pipeline/__init__.py
       - pipeline/checkpoint_files.py
       - pipeline/config_dicts.py

@@ -16,6 +16,10 @@ import sys
 import time
 from pathlib import Path
 
+from portable_start import start_pinned_if_portable
+
+start_pinned_if_portable(__name__)  # before torch and numpy load: their imports paid once
+
 from stage_params import SYNTHETIC_SETS, apply_runtime_settings, load_params
 
 from pipeline.config_dicts import ConfigError, config_from_dict

@@ -11,6 +11,10 @@ have one, else by the finetuning set's mask cache (data/masks/finetune.h5, stage
 import sys
 from pathlib import Path
 
+from portable_start import start_pinned_if_portable
+
+start_pinned_if_portable(__name__)  # before torch and numpy load: their imports paid once
+
 from stage_params import apply_runtime_settings, dataset_reader, eval_settings, load_params
 
 from pipeline.engine.model_evaluation import evaluate_model

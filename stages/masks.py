@@ -7,6 +7,10 @@ the dataset has ground-truth foreground (obj_map), the masks' IoU / precision / 
 import sys
 from pathlib import Path
 
+from portable_start import start_pinned_if_portable
+
+start_pinned_if_portable(__name__)  # before torch and numpy load: their imports paid once
+
 from stage_params import apply_runtime_settings, dataset_reader, load_params, mask_settings
 
 from pipeline.errors import exit_code_of

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import yaml
+from portable_start import PARAMS_FILE
 
 from pipeline.config_dicts import ConfigError, config_from_dict, reject_unknown_keys
 from pipeline.datasets import make_reader
@@ -25,7 +26,6 @@ from pipeline.host_memory import keep_freed_memory
 from pipeline.portable import portable_in_force, restart_with_pins
 from pipeline.runtime import DeviceError, check_runtime_settings, resolve_device
 
-PARAMS_FILE = Path("params.yaml")
 # where the synth stages render the embedded benchmark's sets (synth@pretrain, synth@finetune);
 # the pretraining set's instance annotations are what the detector trains on
 SYNTHETIC_SETS = {"pretrain": Path("data/synth/pretrain"), "finetune": Path("data/synth/kitti")}

@@ -3,6 +3,10 @@
 import sys
 from pathlib import Path
 
+from portable_start import start_pinned_if_portable
+
+start_pinned_if_portable(__name__)  # before torch and numpy load: their imports paid once
+
 from stage_params import dataset_reader, load_params, pin_kernels
 
 from pipeline.errors import exit_code_of

@@ -17,6 +17,10 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from portable_start import start_pinned_if_portable
+
+start_pinned_if_portable(__name__)  # before torch and numpy load: their imports paid once
+
 from stage_params import SYNTHETIC_SETS, dataset_section, load_params, pin_kernels
 
 from pipeline.config_dicts import (

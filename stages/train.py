@@ -29,6 +29,10 @@ import sys
 import time
 from pathlib import Path
 
+from portable_start import start_pinned_if_portable
+
+start_pinned_if_portable(__name__)  # before torch and numpy load: their imports paid once
+
 from dvclive_logger import DVCLiveLogger
 from stage_params import (
     RuntimeSettings,

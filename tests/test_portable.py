@@ -1,15 +1,18 @@
 """The portable mode (`runtime.portable`): a stage started without the pins starts again with
-them, and the kernel libraries then run the pinned code (their own verbose logs say which); it
-computes in fp32; machine records name the pins; the fingerprint check names the first op where
-two fingerprints differ (this machine's against the committed one of its kind:
-tests/test_pipeline_dvc.py, on its tiny project)."""
+them before it imports torch or numpy, and the kernel libraries then run the pinned code (their
+own verbose logs say which); it computes in fp32; machine records name the pins; the
+fingerprint check names the first op where two fingerprints differ (this machine's against the
+committed one of its kind: tests/test_pipeline_dvc.py, on its tiny project)."""
 
+import ast
 import copy
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 from stage_scripts import stage_module
 
@@ -17,6 +20,8 @@ from pipeline.machine import machine_description, machine_label
 from pipeline.portable import PORTABLE_PINS
 
 PROJECT = Path(__file__).resolve().parents[1]
+# what a stage script may import before it asks for the pins: none of these loads torch or numpy
+ALLOWED_FIRST = {*sys.stdlib_module_names, "portable_start"}
 sys.path.insert(0, str(PROJECT / "scripts"))
 import fingerprint
 
@@ -61,6 +66,51 @@ def test_a_stage_without_the_pins_starts_again_and_runs_the_pinned_kernels(tmp_p
     assert "isa:Intel AVX2" in log and "exec,cpu,convolution" in log  # oneDNN, capped
     assert "SGEMM" in log and "CNR:COMPATIBLE" in log  # MKL's one branch for every x86 CPU
     assert "portable kernels" in log.split("label", 1)[1]
+
+
+@pytest.mark.parametrize("portable", [True, False])
+def test_a_stage_script_starts_again_before_it_imports_torch_or_numpy(tmp_path, portable):
+    """stages/portable_start.py: the restart comes before the stage's imports, so they are paid
+    once (-X importtime logs each import on stderr, in order with the pinning line)."""
+    params = yaml.safe_load((PROJECT / "params.yaml").read_text())
+    params["runtime"]["portable"] = portable
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    # the stage fails later (this folder has no data): only its start is looked at
+    done = subprocess.run([sys.executable, "-X", "importtime", str(PROJECT / "stages/stats.py")],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          check=False, env=unpinned_environment(), cwd=tmp_path, timeout=300)
+    heavy = re.compile(r"\|\s+(torch|numpy)$", re.MULTILINE)
+    assert heavy.search(done.stdout), done.stdout[-2000:]  # the stage does import them
+    if portable:
+        before, pinning, _ = done.stdout.partition("runtime.portable: pinning")
+        assert pinning and not heavy.search(before), before[-2000:]
+        assert done.stdout.count("runtime.portable: pinning") == 1
+    else:
+        assert "runtime.portable: pinning" not in done.stdout
+
+
+def stage_scripts() -> set[Path]:
+    """The scripts dvc.yaml's stages run (`python stages/<name>.py ...`)."""
+    dvc_yaml = yaml.safe_load((PROJECT / "dvc.yaml").read_text())
+    commands = [stage.get("do", stage)["cmd"] for stage in dvc_yaml["stages"].values()]
+    return {PROJECT / command.split()[1] for command in commands}
+
+
+def test_every_stage_script_asks_for_the_pins_before_any_import_but_the_standard_library():
+    """What the run above shows for stats.py, read off every stage script's source: the call
+    comes before the first import of the project, the stage helpers or a third-party package."""
+    for script in sorted(stage_scripts()):
+        body = ast.parse(script.read_text()).body
+        call = next((i for i, node in enumerate(body) if isinstance(node, ast.Expr)
+                     and isinstance(node.value, ast.Call)
+                     and getattr(node.value.func, "id", "") == "start_pinned_if_portable"), None)
+        assert call is not None, f"{script.name} never calls start_pinned_if_portable"
+        for node in body[:call]:
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                modules = ([alias.name for alias in node.names] if isinstance(node, ast.Import)
+                           else [node.module or ""])
+                assert all(name.split(".")[0] in ALLOWED_FIRST for name in modules), \
+                    f"{script.name} imports {modules} before it asks for the pins"
 
 
 def test_without_the_portable_mode_nothing_is_pinned(tmp_path):

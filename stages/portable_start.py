@@ -2,8 +2,8 @@
 process lacks its pins, start the stage again with them before torch and numpy load.
 
 The libraries read the pins only when they load (pipeline.portable), so a stage that found out
-after its imports would pay them twice: 2-5 s of CPU a stage. This reads one key with plain
-YAML and nothing else; a params.yaml it cannot read is left to the stage's own checks
+after its imports would pay for them twice. This reads one key with plain YAML and nothing
+else; a params.yaml it cannot read is left to the stage's own checks
 (stage_params.apply_runtime_settings, which pins too where this did not, or names what is
 wrong).
 """

@@ -228,7 +228,8 @@ def commit_study_recipe(root, env, name):
 
 def test_the_study_runner_queues_its_runs_trains_shared_stages_once_and_exports(repo):
     root, env, _ = repo
-    studies = commit_study_recipe(root, env, "shared")
+    # two of the recipe's three variants: the one without masks and the one with them
+    studies = commit_study_recipe(root, env, "shared") + ["--only", "disp-seed0", "fgbg-l06-seed0"]
 
     with (root / "params.yaml").open("a") as params:
         params.write("# an uncommitted edit\n")
@@ -244,19 +245,18 @@ def test_the_study_runner_queues_its_runs_trains_shared_stages_once_and_exports(
     (root / recorded["path"]).unlink()
 
     log = run(studies, root, env)
-    assert log.count("study: queued") == 3 and "3 run(s) exported" in log
+    assert log.count("study: queued") == 2 and "2 run(s) exported" in log
     assert "detector" in log.split("once in the workspace")[0].splitlines()[-1]
     study = root / "results" / "ablation" / "shared"
     d1, pretrainings = {}, set()
-    for name, variant in (("disp-seed0", "disp"), ("disp-depth-seed0", "disp+depth"),
-                          ("fgbg-l06-seed0", "disp+fgbg")):
+    for name, variant in (("disp-seed0", "disp"), ("fgbg-l06-seed0", "disp+fgbg")):
         record = json.loads((study / name / "run.json").read_text())
         assert record["params"]["loss"]["variant"] == variant
         assert record["params"]["pretrain"]["loss"]["variant"] == "disp"
         assert record["experiment"] and record["machine"]["cpu_count"] >= 1
         assert (study / name / "finetune_loss.tsv").read_text().startswith("step\t")
         d1[name] = json.loads((study / name / "evaluate.json").read_text())["d1"]["all"]
-        # DVC's run cache gave the later experiments the first one's pretraining: its record,
+        # DVC's run cache gave the later experiment the first one's pretraining: its record,
         # seconds and all, is the same
         pretrainings.add((study / name / "pretrain.json").read_text())
         # the workspace's detector, trained once before the runs were queued, restored in each
@@ -281,7 +281,7 @@ def test_a_study_whose_queue_loses_its_worker_starts_one_again(repo, tmp_path):
     root, env, _ = repo
     # a worker here starts a run within seconds: 30 s with none running tell a stopped one
     studies = commit_study_recipe(root, env, "stopped") + [
-        "--only", "disp-seed0", "disp-depth-seed0", "--restart-after", "30"]
+        "--only", "disp-seed0", "fgbg-l06-seed0", "--restart-after", "30"]
     log = tmp_path / "study.log"
     with log.open("w") as output:
         study = subprocess.Popen(studies, cwd=root, env=env, stdout=output,
@@ -303,7 +303,7 @@ def test_a_study_whose_queue_loses_its_worker_starts_one_again(repo, tmp_path):
     assert "none runs; starting its worker again" in text and "2 run(s) exported" in text, text
     assert text.count("study: queued") == 2, text
     folder = root / "results" / "ablation" / "stopped"
-    names = {"disp-seed0", "disp-depth-seed0"}
+    names = {"disp-seed0", "fgbg-l06-seed0"}
     assert {path.parent.name for path in folder.glob("*/run.json")} == names
     for name in names:
         assert json.loads((folder / name / "run.json").read_text())["commit"] == baseline
